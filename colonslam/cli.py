@@ -1,0 +1,153 @@
+"""The ``colonslam`` command. Thin by design: parse arguments, call one stage function, map errors.
+
+Each subcommand names its handler as "module:function"; the module is imported only when that
+subcommand runs, so ``colonslam --help`` and ``colonslam info`` never load torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from colonslam import __version__
+from colonslam.errors import ColonSLAMError
+
+
+class NotYetImplemented(ColonSLAMError):
+    pass
+
+
+def _add_simulate(sub) -> None:
+    p = sub.add_parser("simulate", help="simulate a colonoscopy: a sequence with ground truth")
+    p.add_argument("--out", required=True, help="output sequence folder (or a folder of sequences for 'paper')")
+    p.add_argument("--profile", default="demo", help="tiny | demo | paper (default: demo)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--mesh", nargs="+", help="CT-derived colon surface(s): VTK or PLY")
+    p.add_argument("--centerline", help="midline path JSON matching --mesh")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.set_defaults(entry="colonslam.sim.command:simulate_command")
+
+
+def _add_run(sub) -> None:
+    p = sub.add_parser("run", help="build the topological map of a sequence")
+    p.add_argument("sequence")
+    p.add_argument("--out", required=True, help="map folder to write")
+    p.add_argument("--mode", default="full",
+                   help="full | network | retrieval | lightglue | voting (default: full)")
+    p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
+    p.add_argument("--config", help="TOML file overriding configuration defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one option")
+    p.set_defaults(entry="colonslam.topo.command:run_command")
+
+
+def _add_localize(sub) -> None:
+    p = sub.add_parser("localize", help="localize a second exploration against a saved map")
+    p.add_argument("map")
+    p.add_argument("sequence")
+    p.add_argument("--out", required=True, help="where to write the reuse decisions")
+    p.add_argument("--config", help="TOML file overriding configuration defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(entry="colonslam.topo.command:localize_command")
+
+
+def _add_evaluate(sub) -> None:
+    p = sub.add_parser("evaluate", help="precision/recall of a map, or the ablation table")
+    p.add_argument("maps", nargs="*", help="map folder(s) to score against their sequence's labels")
+    p.add_argument("--labels", help="labels.txt to use instead of the sequence's own")
+    p.add_argument("--ablation", nargs="+", metavar="SEQUENCE", help="run every method variant on these")
+    p.add_argument("--out", help="folder for tables and figures")
+    p.add_argument("--config", help="TOML file overriding configuration defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(entry="colonslam.evaluation.command:evaluate_command")
+
+
+def _add_explore(sub) -> None:
+    p = sub.add_parser("explore", help="serve a map in the browser")
+    p.add_argument("map")
+    p.add_argument("--labels", help="labels.txt to colour localizations by correctness")
+    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    p.add_argument("--port", type=int, default=8080)
+    p.set_defaults(entry="explorer.command:explore_command")
+
+
+def _add_train(sub) -> None:
+    p = sub.add_parser("train", help="train the localization network L")
+    p.add_argument("--sequences", nargs="+", required=True, help="labelled training sequences")
+    p.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
+    p.add_argument("--out", required=True, help="checkpoint file to write")
+    p.add_argument("--config", help="TOML file overriding training defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.set_defaults(entry="colonslam.training.command:train_command")
+
+
+def _add_import_colmap(sub) -> None:
+    p = sub.add_parser("import-colmap", help="turn COLMAP sparse models into a sequence")
+    p.add_argument("sparse_dir", help="folder of sparse models (0/, 1/, ... text or binary)")
+    p.add_argument("images_dir", help="folder holding the images the models register")
+    p.add_argument("out", help="sequence folder to write")
+    p.add_argument("--link", action="store_true", help="hard-link images instead of copying")
+    p.add_argument("--fps", type=float, help="video frame rate, for keyframe timestamps")
+    p.set_defaults(entry="colonslam.io.colmap:import_colmap_command")
+
+
+def _add_export(sub) -> None:
+    p = sub.add_parser("export", help="export node point clouds as PLY")
+    p.add_argument("map")
+    p.add_argument("--node", type=int, help="node id to export")
+    p.add_argument("--out", help="PLY file for --node")
+    p.add_argument("--all", metavar="DIR", help="write one PLY per node into DIR")
+    p.add_argument("--colors", choices=["image", "submap"], default="image")
+    p.set_defaults(entry="explorer.command:export_command")
+
+
+def _add_info(sub) -> None:
+    p = sub.add_parser("info", help="summarise a sequence folder")
+    p.add_argument("sequence")
+    p.add_argument("--no-check-images", action="store_true", help="skip decoding every image")
+    p.set_defaults(entry="colonslam.io.summary:info_command")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="colonslam", description="Topological SLAM for colonoscopy.")
+    parser.add_argument("--version", action="version", version=f"colonslam {__version__}")
+    parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in (_add_simulate, _add_run, _add_localize, _add_evaluate, _add_explore, _add_train,
+                _add_import_colmap, _add_export, _add_info):
+        add(sub)
+    return parser
+
+
+def _resolve(entry: str):
+    module_name, function = entry.split(":")
+    try:
+        module = importlib.import_module(module_name)
+        return getattr(module, function)
+    except (ModuleNotFoundError, AttributeError) as exc:
+        if isinstance(exc, ModuleNotFoundError) and exc.name and not exc.name.startswith(
+                module_name.split(".")[0]):
+            raise  # a real missing dependency, not an unbuilt command
+        raise NotYetImplemented(None, "this command is not yet implemented") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.threads:
+            import torch
+
+            torch.set_num_threads(args.threads)
+        handler = _resolve(args.entry)
+        return int(handler(args) or 0)
+    except ColonSLAMError as exc:
+        message = " ".join(str(exc).split())  # always one line
+        print(f"colonslam {args.command}: error: {message}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"colonslam {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

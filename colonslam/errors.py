@@ -1,0 +1,33 @@
+"""Errors a user can act on: each names the file and the problem in one line.
+
+The CLI prints ``str(error)`` and exits with code 2; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class ColonSLAMError(Exception):
+    """Bad input or a missing resource, reported as ``<path>: <reason>``."""
+
+    def __init__(self, path: str | Path | None, reason: str):
+        self.path = Path(path) if path is not None else None
+        self.reason = reason
+        super().__init__(f"{path}: {reason}" if path is not None else reason)
+
+
+class SequenceError(ColonSLAMError):
+    """A sequence folder, keyframe, pose, point cloud or label file is unusable."""
+
+
+class MapError(ColonSLAMError):
+    """A saved topological map is missing, malformed or of an unknown version."""
+
+
+class ConfigError(ColonSLAMError):
+    """A configuration file or option has an unknown key or a bad value."""
+
+
+class WeightsError(ColonSLAMError):
+    """A model weight file is missing; the reason carries the exact install command."""

@@ -1,0 +1,5 @@
+"""Metrics (the paper's precision/recall protocol), ablation tables, PR sweeps, figures."""
+
+from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+
+__all__ = ["Evaluation", "evaluate_nodes"]

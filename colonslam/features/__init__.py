@@ -1,0 +1,1 @@
+"""Global descriptors and the localization network L; local features and LightGlue matching."""

@@ -1,0 +1,128 @@
+"""The data model every stage shares: plain dataclasses and numpy arrays.
+
+A submap lives in its own frame and scale (monocular SLAM): nothing here relates two submaps
+geometrically. Images are read only when asked for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from colonslam.io.images import read_image
+
+CAMERA_MODELS = ("pinhole", "kannala_brandt")
+
+
+@dataclass
+class Camera:
+    model: str
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    k: list[float] = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return {"model": self.model, "width": self.width, "height": self.height, "fx": self.fx,
+                "fy": self.fy, "cx": self.cx, "cy": self.cy, "k": list(self.k)}
+
+
+@dataclass
+class Keyframe:
+    image_path: Path
+    frame: int
+    timestamp: float | None = None
+    pose: np.ndarray | None = None  # 4x4 float64, T_submap_cam: camera pose in its submap's frame
+
+    @property
+    def name(self) -> str:
+        return self.image_path.name
+
+    def load_image(self) -> np.ndarray:
+        """RGB uint8 (H, W, 3); raises SequenceError naming the file when it cannot be decoded."""
+        return read_image(self.image_path)
+
+
+@dataclass
+class Submap:
+    id: int
+    name: str
+    keyframes: list[Keyframe]
+    points: np.ndarray | None = None  # (N, 3) float32 in the submap's own frame
+    colors: np.ndarray | None = None  # (N, 3) uint8
+    path: Path | None = None
+
+    @property
+    def has_poses(self) -> bool:
+        return bool(self.keyframes) and all(kf.pose is not None for kf in self.keyframes)
+
+    @property
+    def has_points(self) -> bool:
+        return self.points is not None and len(self.points) > 0
+
+    @property
+    def frame_range(self) -> tuple[int, int]:
+        return self.keyframes[0].frame, self.keyframes[-1].frame
+
+    @property
+    def time_span(self) -> tuple[float, float] | None:
+        times = [kf.timestamp for kf in self.keyframes]
+        if any(t is None for t in times):
+            return None
+        return min(times), max(times)
+
+
+@dataclass
+class CovisibilityLabels:
+    """Ground-truth places: each a chronological list of the ids of submaps that image it."""
+
+    places: list[list[int]]
+
+    def __post_init__(self) -> None:
+        self._place_of = {s: p for p, place in enumerate(self.places) for s in place}
+
+    def place_of(self, submap: int) -> int | None:
+        return self._place_of.get(submap)
+
+    def positives(self, submap: int) -> set[int]:
+        """The other submaps labelled as imaging the same place."""
+        place = self.place_of(submap)
+        return set() if place is None else set(self.places[place]) - {submap}
+
+    def covisible(self, a: int, b: int) -> bool:
+        place = self.place_of(a)
+        return a != b and place is not None and place == self.place_of(b)
+
+    def is_place_start(self, submap: int) -> bool:
+        """True when ``submap`` should start a new node: first on its line, or on no line."""
+        place = self.place_of(submap)
+        return place is None or self.places[place][0] == submap
+
+    def revisited_places(self) -> list[list[int]]:
+        return [place for place in self.places if len(place) > 1]
+
+
+@dataclass
+class Sequence:
+    name: str
+    root: Path
+    submaps: list[Submap]
+    camera: Camera | None = None
+    fps: float | None = None
+    source: str | None = None
+    labels: CovisibilityLabels | None = None
+
+    def __len__(self) -> int:
+        return len(self.submaps)
+
+    def __getitem__(self, submap_id: int) -> Submap:
+        return self.submaps[submap_id]
+
+    @property
+    def num_keyframes(self) -> int:
+        return sum(len(s.keyframes) for s in self.submaps)

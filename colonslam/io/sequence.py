@@ -1,0 +1,256 @@
+"""Sequence folders (DESIGN.md §3.1): read, validate, write.
+
+A bare ColonSLAM-layout folder (``<submap>/KeyFrames/*.png`` only) is a valid sequence; every
+other file is optional and adds poses, points, camera or labels.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from colonslam.errors import SequenceError
+from colonslam.io.atomic import atomic_directory, atomic_write_text
+from colonslam.io.images import IMAGE_SUFFIXES, read_image
+from colonslam.io.labels import read_labels, write_labels
+from colonslam.io.model import CAMERA_MODELS, Camera, Keyframe, Sequence, Submap
+from colonslam.io.ply import read_points_ply, write_points_ply
+
+SEQUENCE_FORMAT = "colonslam-sequence"
+SEQUENCE_VERSION = 1
+KEYFRAME_DIR = "KeyFrames"
+RESERVED_DIRS = {"ground_truth"}
+ROTATION_TOLERANCE = 1e-3
+
+
+def natural_key(text: str) -> tuple:
+    """Order '2' before '10' and 'f_9' before 'f_10'."""
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
+
+
+def frame_from_name(name: str) -> int | None:
+    digits = re.findall(r"\d+", Path(name).stem)
+    return int(digits[-1]) if digits else None
+
+
+def read_sequence(root: str | Path, check_images: bool = False) -> Sequence:
+    """Load a sequence; ``check_images`` also decodes every keyframe image to catch corrupt files."""
+    root = Path(root)
+    if not root.is_dir():
+        raise SequenceError(root, "sequence folder does not exist" if not root.exists() else "not a folder")
+    meta = _read_sequence_json(root / "sequence.json")
+    camera = _parse_camera(meta.get("camera"), root / "sequence.json")
+    fps = meta.get("fps")
+    submap_dirs = sorted((d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")
+                          and d.name not in RESERVED_DIRS and (d / KEYFRAME_DIR).is_dir()),
+                         key=lambda d: natural_key(d.name))
+    if not submap_dirs:
+        raise SequenceError(root, f"no submap folders found (expected <submap>/{KEYFRAME_DIR}/*.png)")
+    submaps = [_read_submap(i, d, fps) for i, d in enumerate(submap_dirs)]
+    sequence = Sequence(name=meta.get("name") or root.name, root=root, submaps=submaps, camera=camera,
+                        fps=fps, source=meta.get("source"))
+    labels_path = root / "labels.txt"
+    if labels_path.exists():
+        sequence.labels = read_labels(labels_path, num_submaps=len(submaps))
+    if check_images:
+        validate_images(sequence)
+    return sequence
+
+
+def validate_images(sequence: Sequence) -> None:
+    for submap in sequence.submaps:
+        for kf in submap.keyframes:
+            read_image(kf.image_path)
+
+
+def _read_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise SequenceError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SequenceError(path, f"cannot read ({exc})") from None
+
+
+def _read_sequence_json(path: Path) -> dict:
+    if not path.exists():
+        return {}
+    meta = _read_json(path)
+    if not isinstance(meta, dict):
+        raise SequenceError(path, "must hold a JSON object")
+    if meta.get("format", SEQUENCE_FORMAT) != SEQUENCE_FORMAT:
+        raise SequenceError(path, f"format is {meta.get('format')!r}, expected {SEQUENCE_FORMAT!r}")
+    version = meta.get("version", SEQUENCE_VERSION)
+    if version != SEQUENCE_VERSION:
+        raise SequenceError(path, f"version {version!r} is not supported (this ColonSLAM reads version "
+                                  f"{SEQUENCE_VERSION})")
+    fps = meta.get("fps")
+    if fps is not None and (not isinstance(fps, (int, float)) or not fps > 0):
+        raise SequenceError(path, f"fps must be a positive number, got {fps!r}")
+    return meta
+
+
+def _parse_camera(data, path: Path) -> Camera | None:
+    if data is None:
+        return None
+    try:
+        camera = Camera(model=str(data["model"]), width=int(data["width"]), height=int(data["height"]),
+                        fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]),
+                        cy=float(data["cy"]), k=[float(v) for v in data.get("k", [])])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SequenceError(path, f"camera: missing or bad field ({exc})") from None
+    if camera.model not in CAMERA_MODELS:
+        raise SequenceError(path, f"camera model {camera.model!r} unknown (use one of {', '.join(CAMERA_MODELS)})")
+    return camera
+
+
+def _read_submap(submap_id: int, folder: Path, fps: float | None) -> Submap:
+    keyframe_dir = folder / KEYFRAME_DIR
+    images = {p.name: p for p in keyframe_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
+    if not images:
+        raise SequenceError(keyframe_dir, "submap has no keyframe images (*.png, *.jpg)")
+    json_path = folder / "keyframes.json"
+    if json_path.exists():
+        keyframes = _parse_keyframes_json(json_path, images, fps)
+    else:
+        keyframes = [Keyframe(image_path=p, frame=frame_from_name(name) if frame_from_name(name) is not None
+                              else i, timestamp=None)
+                     for i, (name, p) in enumerate(sorted(images.items(), key=lambda kv: natural_key(kv[0])))]
+        if fps:
+            for kf in keyframes:
+                kf.timestamp = kf.frame / fps
+    frames: dict[int, str] = {}
+    for kf in keyframes:
+        if kf.frame in frames:
+            raise SequenceError(keyframe_dir, f"duplicate keyframe number {kf.frame} "
+                                              f"({frames[kf.frame]} and {kf.name})")
+        frames[kf.frame] = kf.name
+    keyframes.sort(key=lambda kf: kf.frame)
+    submap = Submap(id=submap_id, name=folder.name, keyframes=keyframes, path=folder)
+    ply_path = folder / "points.ply"
+    if ply_path.exists():
+        submap.points, submap.colors, _ = read_points_ply(ply_path)
+    return submap
+
+
+def _parse_keyframes_json(path: Path, images: dict[str, Path], fps: float | None) -> list[Keyframe]:
+    entries = _read_json(path)
+    if not isinstance(entries, list) or not entries:
+        raise SequenceError(path, "must hold a non-empty JSON list of keyframes")
+    keyframes = []
+    for i, entry in enumerate(entries):
+        where = f"entry {i}"
+        if not isinstance(entry, dict) or "image" not in entry:
+            raise SequenceError(path, f"{where}: needs an 'image' field")
+        name = str(entry["image"])
+        if name not in images:
+            raise SequenceError(path, f"{where}: image {name!r} is not in {KEYFRAME_DIR}/")
+        frame = entry.get("frame", frame_from_name(name))
+        if not isinstance(frame, int) or isinstance(frame, bool):
+            raise SequenceError(path, f"{where}: 'frame' must be an integer, got {frame!r}")
+        t = entry.get("t")
+        if t is not None and (not isinstance(t, (int, float)) or not math.isfinite(t)):
+            raise SequenceError(path, f"{where}: 't' must be a finite number, got {t!r}")
+        if t is None and fps:
+            t = frame / fps
+        pose = entry.get("T_submap_cam")
+        keyframes.append(Keyframe(image_path=images[name], frame=frame,
+                                  timestamp=None if t is None else float(t),
+                                  pose=None if pose is None else parse_pose(pose, path, where)))
+    return keyframes
+
+
+def parse_pose(value, path: Path, where: str) -> np.ndarray:
+    """A 4x4 rigid transform (nested rows or 16 numbers, row-major); rejects anything else."""
+    try:
+        pose = np.asarray(value, dtype=np.float64).reshape(4, 4)
+    except (TypeError, ValueError):
+        raise SequenceError(path, f"{where}: T_submap_cam must be 4x4 (16 numbers, row-major)") from None
+    if not np.isfinite(pose).all():
+        raise SequenceError(path, f"{where}: T_submap_cam holds non-finite values")
+    if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6):
+        raise SequenceError(path, f"{where}: T_submap_cam last row must be [0, 0, 0, 1]")
+    rotation = pose[:3, :3]
+    error = np.abs(rotation @ rotation.T - np.eye(3)).max()
+    if error > ROTATION_TOLERANCE or np.linalg.det(rotation) < 0:
+        raise SequenceError(path, f"{where}: T_submap_cam is not rigid (rotation not orthonormal, "
+                                  f"error {error:.2g} > {ROTATION_TOLERANCE})")
+    return pose
+
+
+# ---------------------------------------------------------------------------------------- writing
+
+def sequence_json(sequence: Sequence) -> dict:
+    meta = {"format": SEQUENCE_FORMAT, "version": SEQUENCE_VERSION, "name": sequence.name}
+    if sequence.fps is not None:
+        meta["fps"] = sequence.fps
+    if sequence.camera is not None:
+        meta["camera"] = sequence.camera.to_dict()
+    if sequence.source is not None:
+        meta["source"] = sequence.source
+    return meta
+
+
+def keyframes_json(submap: Submap) -> list[dict]:
+    entries = []
+    for kf in submap.keyframes:
+        entry: dict = {"image": kf.name, "frame": kf.frame}
+        if kf.timestamp is not None:
+            entry["t"] = kf.timestamp
+        if kf.pose is not None:
+            entry["T_submap_cam"] = np.asarray(kf.pose, dtype=float).tolist()
+        entries.append(entry)
+    return entries
+
+
+def write_sequence_metadata(sequence: Sequence, root: str | Path) -> None:
+    """Write everything but the images into ``root``, whose KeyFrames folders already hold them."""
+    root = Path(root)
+    names = [s.name for s in sequence.submaps]
+    if names != sorted(names, key=natural_key) or len(set(names)) != len(names):
+        raise ValueError("submap names must be unique and in natural order of their ids")
+    atomic_write_text(root / "sequence.json", json.dumps(sequence_json(sequence), indent=2) + "\n")
+    for submap in sequence.submaps:
+        folder = root / submap.name
+        atomic_write_text(folder / "keyframes.json", json.dumps(keyframes_json(submap)) + "\n")
+        if submap.points is not None:
+            write_points_ply(folder / "points.ply", submap.points, submap.colors)
+    if sequence.labels is not None:
+        write_labels(root / "labels.txt", sequence.labels)
+
+
+def write_sequence(sequence: Sequence, out: str | Path, overwrite: bool = False,
+                   link_images: bool = False) -> Sequence:
+    """Copy (or hard-link) the images and write the metadata; returns the sequence as written.
+
+    The folder appears only once complete, so an interrupted write leaves no half sequence.
+    """
+    out = Path(out)
+    try:
+        with atomic_directory(out, overwrite=overwrite) as tmp:
+            for submap in sequence.submaps:
+                target = tmp / submap.name / KEYFRAME_DIR
+                target.mkdir(parents=True)
+                for kf in submap.keyframes:
+                    _place_file(kf.image_path, target / kf.name, link_images)
+            write_sequence_metadata(sequence, tmp)
+    except FileExistsError:
+        raise SequenceError(out, "output folder already exists (choose another or remove it)") from None
+    return read_sequence(out)
+
+
+def _place_file(src: Path, dst: Path, link: bool) -> None:
+    if not src.is_file():
+        raise SequenceError(src, "image file does not exist")
+    if link:
+        try:
+            dst.hardlink_to(src)
+            return
+        except OSError:
+            pass
+    shutil.copy2(src, dst)

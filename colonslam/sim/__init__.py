@@ -1,0 +1,1 @@
+"""Synthetic colonoscopy: anatomy, appearance, rendering, trajectory, simulated metric SLAM, ground truth."""

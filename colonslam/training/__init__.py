@@ -1,0 +1,1 @@
+"""Training the localization network L: pair mining, the loop, checkpoints."""

@@ -1,0 +1,48 @@
+"""Shared fixtures: the real sample data (when ../shared is present) and tiny generated sequences."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = Path(os.environ.get("COLONSLAM_SHARED", REPO.parent / "shared"))
+ENDOMAPPER = SHARED / "data" / "endomapper_keyframes"
+GCA_COLON = SHARED / "data" / "gca_colon" / "EdinGCA_3D_00020"
+ARTIFACTS = REPO / "test-artifacts"
+
+
+@pytest.fixture(scope="session")
+def endomapper() -> Path:
+    if not ENDOMAPPER.is_dir():
+        pytest.skip(f"real Endomapper sample not found at {ENDOMAPPER} (set COLONSLAM_SHARED)")
+    return ENDOMAPPER
+
+
+@pytest.fixture(scope="session")
+def gca_colon() -> Path:
+    if not GCA_COLON.is_dir():
+        pytest.skip(f"CT colon mesh not found at {GCA_COLON} (set COLONSLAM_SHARED)")
+    return GCA_COLON
+
+
+@pytest.fixture(scope="session")
+def artifacts() -> Path:
+    ARTIFACTS.mkdir(exist_ok=True)
+    return ARTIFACTS
+
+
+def random_rigid(rng: np.random.Generator) -> np.ndarray:
+    q = rng.normal(size=4)
+    q /= np.linalg.norm(q)
+    w, x, y, z = q
+    rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    pose = np.eye(4)
+    pose[:3, :3] = rotation
+    pose[:3, 3] = rng.normal(size=3)
+    return pose
