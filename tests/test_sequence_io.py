@@ -76,3 +76,13 @@ def test_round_trip_with_poses_points_labels(tmp_path):
         np.testing.assert_array_equal(a.points, b.points)
         np.testing.assert_array_equal(a.colors, b.colors)
     assert written.num_keyframes == loaded.num_keyframes == 9
+
+
+def test_info_summarises_the_real_sample(endomapper, capsys):
+    from colonslam.cli import main
+
+    assert main(["info", str(endomapper / "seq_a")]) == 0
+    out = capsys.readouterr().out
+    assert "submaps    3" in out and "keyframes  25" in out and "labels     absent" in out
+    rows = [line.split() for line in out.splitlines() if line.strip()[:1].isdigit()]
+    assert [(r[1], r[2]) for r in rows] == [("093", "8"), ("094", "8"), ("095", "9")]
