@@ -1,0 +1,84 @@
+"""Configuration of the topological SLAM loop, with the paper's defaults (DESIGN.md §4.3).
+
+Everything a run depends on lives here so that ``map.json`` can record it whole and a TOML file
+or ``--set slam.m=3`` can change it (through ``colonslam.config.apply_overrides``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+from colonslam.errors import ConfigError
+
+MODES = ("full", "network", "retrieval", "lightglue", "voting")
+Mode = Literal["full", "network", "retrieval", "lightglue", "voting"]
+
+
+@dataclass
+class SLAMConfig:
+    mode: Mode = "full"
+    prior: bool = True  # search only nodes within m hops of the previous position
+    m: int = 5  # window radius in hops
+    th_sim: float | None = None  # None: the scorer's calibrated threshold (0.95 in the paper)
+    th_lg: int = 100  # LightGlue: same place when matches > th_lg
+    top_k: int = 3  # a keyframe's score against a submap = mean of its top-k similarities
+    # LightGlue trigger: which images of the incoming submap and of each map submap are tried.
+    lg_images: Literal["first_middle_last", "all"] = "first_middle_last"
+    # At most this many nodes (best network candidates first) are verified by LightGlue per
+    # submap in full/voting modes; None verifies the whole window as the paper does.
+    lg_max_nodes: int | None = None
+    # voting (the public code's default rule): a node's votes = mean over query keyframes of the
+    # fraction of the node's keyframes whose similarity exceeds th_sim.
+    vote_threshold: float = 0.5
+    vote_candidates: int = 5
+    vote_lightglue: bool = True
+    # Intra-submap covisibility filter: keep the largest mutually covisible keyframe set.
+    covisibility_filter: bool = False
+    covisibility_threshold: float | None = None  # None: th_sim
+    # Map reuse: the state is lost after more than this many failures in a row.
+    lost_after: int = 4
+    # Scorer / matcher selection (the features package loads them).
+    matcher: str = "aliked+lightglue"
+    checkpoint: str | None = None  # network weights; None: the shipped ones
+    cache_dir: str | None = None  # persist descriptors / features across runs
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def uses_network(self) -> bool:
+        return self.mode in ("full", "network", "retrieval", "voting")
+
+    @property
+    def uses_lightglue(self) -> bool:
+        return self.mode in ("full", "lightglue") or (self.mode == "voting" and self.vote_lightglue)
+
+    @property
+    def scorer_mode(self) -> str | None:
+        if self.mode == "retrieval":
+            return "retrieval"
+        return "network" if self.uses_network else None
+
+    def label(self) -> str:
+        """Short human name, e.g. 'network+prior'."""
+        return f"{self.mode}{'+prior' if self.prior else ''}"
+
+
+def validate(config: SLAMConfig, source: str = "config") -> None:
+    if config.mode not in MODES:
+        raise ConfigError(source, f"mode must be one of {', '.join(MODES)}, got {config.mode!r}")
+    if config.m < 0:
+        raise ConfigError(source, f"m must be >= 0, got {config.m}")
+    if config.top_k < 1:
+        raise ConfigError(source, f"top_k must be >= 1, got {config.top_k}")
+    if config.th_lg < 0:
+        raise ConfigError(source, f"th_lg must be >= 0, got {config.th_lg}")
+    if config.th_sim is not None and not 0.0 <= config.th_sim <= 1.0:
+        raise ConfigError(source, f"th_sim must be in [0, 1], got {config.th_sim}")
+    if config.lg_max_nodes is not None and config.lg_max_nodes < 1:
+        raise ConfigError(source, f"lg_max_nodes must be >= 1 or unset, got {config.lg_max_nodes}")
+    if config.vote_candidates < 1:
+        raise ConfigError(source, f"vote_candidates must be >= 1, got {config.vote_candidates}")
+    if config.lost_after < 0:
+        raise ConfigError(source, f"lost_after must be >= 0, got {config.lost_after}")

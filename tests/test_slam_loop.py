@@ -1,0 +1,260 @@
+"""Each rule of the loop (DESIGN.md §4.3) on constructed similarities and match counts."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from colonslam.errors import ConfigError
+from colonslam.topo.config import SLAMConfig
+from colonslam.topo.fakes import TableMatcher, TableScorer, make_submap
+from colonslam.topo.scoring import (largest_covisible_set, max_per_node, sample_indices, topk_mean_per_submap,
+                                    vote, voting_scores)
+from colonslam.topo.slam import ColonSLAM, MatchMemo
+from colonslam.topo.store import SimilarityMemo
+
+
+def places_sim(place_of: dict[int, int], same: float = 0.99, other: float = 0.1):
+    """Keyframes of submaps labelled with the same place are similar; unlabelled submaps are unique."""
+    return lambda q, r: same if place_of.get(q[0], ("q", q[0])) == place_of.get(r[0], ("r", r[0])) else other
+
+
+def run(config, scorer, matcher=None, n=None, sizes=None):
+    slam = ColonSLAM(config, scorer, matcher)
+    n = n if n is not None else len(sizes)
+    for i in range(n):
+        slam.process(make_submap(i, sizes[i] if sizes else 5))
+    return slam
+
+
+# --- pure scoring functions, numbers worked out by hand
+def test_topk_mean_uses_top_three_and_short_submaps_average_what_they_have():
+    sim = np.array([[0.9, 0.1, 0.8, 0.7, 0.2, 0.5, 0.3]], np.float32)
+    scores = topk_mean_per_submap(sim, np.array([5, 2]), k=3)
+    assert scores[0, 0] == pytest.approx((0.9 + 0.8 + 0.7) / 3)
+    assert scores[0, 1] == pytest.approx((0.5 + 0.3) / 2)
+
+
+def test_node_score_is_max_over_its_submaps():
+    per_submap = np.array([[0.2, 0.9, 0.4], [0.7, 0.1, 0.3]], np.float32)
+    np.testing.assert_allclose(max_per_node(per_submap, np.array([2, 1])), [[0.9, 0.4], [0.7, 0.3]])
+
+
+def test_vote_median_of_most_voted_and_tie_goes_to_higher_median():
+    scores = np.array([[0.9, 0.1], [0.8, 0.2], [0.5, 0.1], [0.1, 0.99]], np.float32)
+    verdict = vote(scores)
+    assert verdict.best == 0 and verdict.score_l == pytest.approx(0.8)  # median of 0.9, 0.8, 0.5
+    tie = vote(np.array([[0.6, 0.1], [0.7, 0.2], [0.1, 0.9], [0.2, 0.97]], np.float32))
+    assert tie.best == 1 and tie.score_l == pytest.approx((0.9 + 0.97) / 2)
+    assert [c.votes for c in tie.ranking] == [2, 2]
+
+
+def test_voting_scores_are_fractions_of_pairs_above_threshold():
+    sim = np.array([[0.96, 0.2, 0.99], [0.97, 0.96, 0.1]], np.float32)
+    assert voting_scores(sim, np.array([2, 1]), 0.95).tolist() == pytest.approx([3 / 4, 1 / 2])
+
+
+def test_largest_mutually_covisible_set_and_samples():
+    sim = np.full((5, 5), 0.99, np.float32)
+    sim[4, :] = sim[:, 4] = 0.1  # keyframe 4 sees nothing
+    sim[0, 3] = 0.5  # one direction only breaks mutual covisibility of 0 and 3
+    assert largest_covisible_set(sim, 0.95).tolist() in ([0, 1, 2], [1, 2, 3])
+    assert sample_indices(15) == [0, 7, 14] and sample_indices(2) == [0, 1] and sample_indices(1) == [0]
+
+
+# --- the loop
+def test_first_submap_creates_node_zero_and_new_places_chain_with_edges():
+    slam = run(SLAMConfig(mode="network"), TableScorer(places_sim({})), n=4)
+    assert slam.map.nodes == [[0], [1], [2], [3]]
+    assert slam.map.edges == [(0, 1), (1, 2), (2, 3)]
+    first = slam.map.decisions[0]
+    assert first.trigger == "first" and first.new_node and first.previous_position is None
+    assert [d.trigger for d in slam.map.decisions[1:]] == ["none"] * 3
+    assert all(d.elapsed_ms > 0 for d in slam.map.decisions)
+
+
+def test_window_limits_search_to_m_hops_and_no_prior_searches_everything():
+    place_of = {0: 0, 8: 0}  # submap 8 revisits the place of submap 0, 7 hops back along the chain
+    with_prior = run(SLAMConfig(mode="network", m=5), TableScorer(places_sim(place_of)), n=9)
+    last = with_prior.map.decisions[-1]
+    assert last.window == [2, 3, 4, 5, 6, 7] and last.new_node
+    no_prior = run(SLAMConfig(mode="network", prior=False), TableScorer(places_sim(place_of)), n=9)
+    last = no_prior.map.decisions[-1]
+    assert last.window == list(range(8)) and last.node == 0 and last.trigger == "network"
+    assert (0, 7) in no_prior.map.edges
+
+
+def test_window_radius_m_is_inclusive():
+    place_of = {0: 0, 3: 0}
+    slam = run(SLAMConfig(mode="network", m=2), TableScorer(places_sim(place_of)), n=4)
+    assert slam.map.decisions[-1].window == [0, 1, 2] and slam.map.decisions[-1].node == 0
+
+
+def test_top3_mean_not_max_decides():
+    def sim(q, r):  # submap 1's keyframes match only two of submap 0's keyframes well
+        if q[0] == 1 and r[0] == 0:
+            return 0.99 if r[1] < good else 0.1
+        return 0.1
+    good = 2
+    assert run(SLAMConfig(mode="network"), TableScorer(sim), n=2).map.nodes == [[0], [1]]
+    good = 3
+    slam = run(SLAMConfig(mode="network"), TableScorer(sim), n=2)
+    assert slam.map.nodes == [[0, 1]] and slam.map.decisions[1].score_l == pytest.approx(0.99)
+
+
+def test_max_over_submaps_of_a_node():
+    # Submaps 0 and 2 are place A, 1 is B; 3 matches only submap 2 of node A (not submap 0).
+    def sim(q, r):
+        pair = {q[0], r[0]}
+        return 0.99 if pair in ({0, 2}, {2, 3}) else 0.1
+    slam = run(SLAMConfig(mode="network"), TableScorer(sim), n=4)
+    assert slam.map.nodes == [[0, 2, 3], [1]]
+
+
+def test_most_voted_node_and_median_decide_score_l():
+    # Submap 2: three keyframes vote node 0 (scores 0.96, 0.97, 0.98), two vote node 1 (0.99 each).
+    table = {0: 0.96, 1: 0.97, 2: 0.98}
+    def sim(q, r):
+        if q[0] != 2:
+            return 0.1
+        if q[1] < 3:
+            return table[q[1]] if r[0] == 0 else 0.05
+        return 0.99 if r[0] == 1 else 0.05
+    slam = run(SLAMConfig(mode="network", th_sim=0.95), TableScorer(sim), n=3)
+    decision = slam.map.decisions[2]
+    assert decision.node == 0 and decision.score_l == pytest.approx(0.97)
+    assert decision.candidates[0] == {"node": 0, "score": pytest.approx(0.97), "votes": 3}
+    assert decision.candidates[1]["node"] == 1 and decision.candidates[1]["votes"] == 2
+    slam = run(SLAMConfig(mode="network", th_sim=0.975), TableScorer(sim), n=3)
+    assert slam.map.decisions[2].new_node  # node 1's higher 0.99 does not count: it got fewer votes
+
+
+def test_trigger_a_alone_lightglue_strictly_above_threshold():
+    scorer = TableScorer(lambda q, r: 0.1)
+    for count, localized in ((100, False), (101, True)):
+        matcher = TableMatcher(lambda a, b, c=count: c if {a[0], b[0]} == {0, 2} else 0)
+        slam = run(SLAMConfig(mode="full", prior=False), scorer, matcher, n=3)
+        last = slam.map.decisions[-1]
+        assert (last.node == 0) is localized
+        if localized:
+            assert last.trigger == "lightglue" and last.lg_matches == 101 and last.score_l == pytest.approx(0.1)
+
+
+def test_trigger_b_alone():
+    slam = run(SLAMConfig(mode="full"), TableScorer(places_sim({0: 0, 2: 0})), TableMatcher(lambda a, b: 5), n=3)
+    last = slam.map.decisions[-1]
+    assert last.node == 0 and last.trigger == "network" and last.lg_matches is None
+
+
+def test_lightglue_preferred_when_triggers_disagree():
+    scorer = TableScorer(places_sim({0: 0, 3: 0}))  # network says node 0
+    matcher = TableMatcher(lambda a, b: 300 if {a[0], b[0]} == {1, 3} else 0)  # LightGlue says node 1
+    slam = run(SLAMConfig(mode="full"), scorer, matcher, n=4)
+    assert slam.map.decisions[-1].node == 1 and slam.map.decisions[-1].trigger == "lightglue"
+
+
+def test_lightglue_follows_network_ranking_and_stops_at_first_success():
+    # Network ranks node 1 best, then node 0; LightGlue would succeed on both.
+    def sim(q, r):
+        return {(3, 1): 0.9, (3, 0): 0.6}.get((q[0], r[0]), 0.1)
+    matcher = TableMatcher(lambda a, b: 500 if a[0] == 3 and b[0] in (0, 1) else 0)
+    slam = run(SLAMConfig(mode="full"), TableScorer(sim), matcher, n=4)
+    decision = slam.map.decisions[-1]
+    assert decision.node == 1 and decision.trigger == "lightglue"
+    later = [p for p in matcher.pairs if p[0][0] == 3]
+    assert len(later) == 1 and later[0][1][0] == 1  # first pair tried hit node 1: nothing else matched
+
+
+def test_lightglue_mode_tries_first_middle_last_only():
+    matcher = TableMatcher(lambda a, b: 0)
+    slam = run(SLAMConfig(mode="lightglue"), None, matcher, sizes=[7, 9])
+    pairs = set(matcher.pairs)
+    assert pairs == {((1, i), (0, j)) for i in (0, 4, 8) for j in (0, 3, 6)}
+    assert slam.map.decisions[1].score_l is None and slam.map.decisions[1].new_node
+
+
+def test_lightglue_mode_without_prior_reaches_beyond_the_window():
+    matcher = TableMatcher(lambda a, b: 200 if {a[0], b[0]} == {0, 8} else 0)
+    assert run(SLAMConfig(mode="lightglue", m=5), None, matcher, n=9).map.decisions[-1].new_node
+    assert run(SLAMConfig(mode="lightglue", prior=False), None, matcher, n=9).map.decisions[-1].node == 0
+
+
+def test_no_self_edge_and_edge_to_distant_node():
+    # 0 A, 1 B, 2 B (stays in node 1: no new edge), 3 A (edge 1-0 already exists), 4 C, 5 B: edge 4-1.
+    place_of = {0: 0, 1: 1, 2: 1, 3: 0, 5: 1}
+    slam = run(SLAMConfig(mode="network"), TableScorer(places_sim(place_of)), n=6)
+    assert slam.map.nodes == [[0, 3], [1, 2, 5], [4]]
+    assert slam.map.edges == [(0, 1), (0, 2), (1, 2)]
+    assert all(a != b for a, b in slam.map.edges)
+    assert [d.previous_position for d in slam.map.decisions] == [None, 0, 1, 1, 0, 2]
+
+
+def test_voting_needs_votes_and_lightglue_verification():
+    place_of = {0: 0, 2: 0}
+    ok = TableMatcher(lambda a, b: 200)
+    slam = run(SLAMConfig(mode="voting"), TableScorer(places_sim(place_of, same=0.99)), ok, n=3)
+    assert slam.map.decisions[-1].node == 0 and slam.map.decisions[-1].score_l == pytest.approx(1.0)
+    refuse = TableMatcher(lambda a, b: 10)
+    slam = run(SLAMConfig(mode="voting"), TableScorer(places_sim(place_of, same=0.99)), refuse, n=3)
+    assert slam.map.decisions[-1].new_node
+    few_votes = TableScorer(lambda q, r: 0.99 if q[0] == 2 and r[0] == 0 and r[1] < 2 else 0.1)
+    ok = TableMatcher(lambda a, b: 200)
+    slam = run(SLAMConfig(mode="voting", vote_threshold=0.5), few_votes, ok, n=3)
+    assert slam.map.decisions[-1].new_node  # 2 of 5 keyframes above th_sim: 0.4 of pairs <= 0.5
+    assert not [p for p in ok.pairs if p[0][0] == 2]  # below the vote threshold LightGlue never runs
+
+
+def test_covisibility_filter_drops_outlier_keyframes():
+    # Keyframe 4 of every submap is junk (say, blurred): unlike its own submap's other keyframes,
+    # but similar to every keyframe of other submaps.
+    def sim(q, r):
+        junk = q[1] == 4 or r[1] == 4
+        if q[0] == r[0]:
+            return 0.1 if junk else 0.99
+        return 0.99 if junk else 0.1
+    plain = SLAMConfig(mode="network", th_sim=0.95, top_k=1)
+    assert run(plain, TableScorer(sim), n=2).map.nodes == [[0, 1]]  # fooled by the junk keyframe
+    filtered = SLAMConfig(mode="network", th_sim=0.95, top_k=1, covisibility_filter=True)
+    slam = run(filtered, TableScorer(sim), n=2)
+    assert slam.map.nodes == [[0], [1]]
+    assert slam.store.length(0) == 4
+
+
+def test_descriptors_computed_once_and_one_similarity_call_per_submap():
+    scorer = TableScorer(places_sim({0: 0, 5: 0}))
+    slam = run(SLAMConfig(mode="network"), scorer, n=8)
+    assert sorted(scorer.describe_calls) == sorted({(s, k) for s in range(8) for k in range(5)})
+    assert scorer.similarity_calls == 7  # one batched call per submap after the first
+    assert len(slam.store) == 40
+
+
+def test_memos_reproduce_decisions_and_save_work():
+    scorer = TableScorer(places_sim({0: 0, 4: 0, 1: 1, 6: 1}))
+    memo = SimilarityMemo()
+    runs = [ColonSLAM(SLAMConfig(mode="network", th_sim=t), scorer, memo=memo) for t in (0.95, 0.5)]
+    for slam in runs:
+        for i in range(8):
+            slam.process(make_submap(i))
+    plain = run(SLAMConfig(mode="network", th_sim=0.95), TableScorer(places_sim({0: 0, 4: 0, 1: 1, 6: 1})), n=8)
+    assert runs[0].map.nodes == plain.map.nodes and memo.hits > 0
+    matcher = TableMatcher(lambda a, b: 150 if {a[0], b[0]} in ({0, 4}, {1, 6}) else 0)
+    plain = run(SLAMConfig(mode="lightglue"), None, matcher, n=8)
+    shared = MatchMemo()
+    maps = []
+    for _ in range(2):
+        matcher.pairs.clear()
+        again = ColonSLAM(SLAMConfig(mode="lightglue"), None, matcher, match_memo=shared)
+        for i in range(8):
+            again.process(make_submap(i))
+        maps.append(again.map.nodes)
+    assert maps[0] == maps[1] == plain.map.nodes == [[0, 4], [1, 6], [2], [3], [5], [7]]
+    assert matcher.pairs == []  # the second run matched nothing anew
+
+
+def test_missing_models_are_config_errors():
+    with pytest.raises(ConfigError):
+        ColonSLAM(SLAMConfig(mode="full"), TableScorer(lambda q, r: 0.0), None)
+    with pytest.raises(ConfigError):
+        ColonSLAM(SLAMConfig(mode="network"), None, None)
+    with pytest.raises(ConfigError):
+        SLAMConfig(mode="nope")
