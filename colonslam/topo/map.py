@@ -16,7 +16,7 @@ import networkx as nx
 
 from colonslam import __version__
 from colonslam.errors import MapError
-from colonslam.io.atomic import atomic_write_text
+from colonslam.io.atomic import atomic_path, atomic_write_text
 
 MAP_FORMAT = "colonslam-map"
 MAP_VERSION = 1
@@ -126,6 +126,23 @@ class TopologicalMap:
                 "edges": [list(e) for e in self.edges],
                 "decisions": [d.to_dict() for d in self.decisions],
                 "created": self.created, "colonslam_version": __version__}
+
+
+def to_graphml_graph(tmap: TopologicalMap) -> nx.Graph:
+    """A copy of the graph with GraphML-safe attributes (scalars only) for Gephi, yEd, networkx."""
+    graph = nx.Graph()
+    for node, members in enumerate(tmap.nodes):
+        graph.add_node(node, submaps=",".join(str(s) for s in members), num_submaps=len(members),
+                       first_submap=members[0])
+    graph.add_edges_from(tmap.edges)
+    return graph
+
+
+def export_graphml(tmap: TopologicalMap, path: str | Path) -> Path:
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        nx.write_graphml(to_graphml_graph(tmap), tmp)
+    return path
 
 
 def replay(decisions: list[Decision], k: int | None = None, config: dict | None = None) -> TopologicalMap:
