@@ -33,8 +33,8 @@ def _add_run(sub) -> None:
     p = sub.add_parser("run", help="build the topological map of a sequence")
     p.add_argument("sequence")
     p.add_argument("--out", required=True, help="map folder to write")
-    p.add_argument("--mode", default="full",
-                   help="full | network | retrieval | lightglue | voting (default: full)")
+    p.add_argument("--mode", default=None,
+                   help="full | network | retrieval | lightglue | voting (default: full, or the config file's)")
     p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one option")
@@ -46,7 +46,8 @@ def _add_localize(sub) -> None:
     p.add_argument("map")
     p.add_argument("sequence")
     p.add_argument("--out", required=True, help="where to write the reuse decisions")
-    p.add_argument("--config", help="TOML file overriding configuration defaults")
+    p.add_argument("--start-node", type=int, help="node the second exploration starts in (default: search all)")
+    p.add_argument("--config", help="TOML file overriding the map's recorded configuration")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     p.set_defaults(entry="colonslam.topo.command:localize_command")
 
@@ -56,6 +57,8 @@ def _add_evaluate(sub) -> None:
     p.add_argument("maps", nargs="*", help="map folder(s) to score against their sequence's labels")
     p.add_argument("--labels", help="labels.txt to use instead of the sequence's own")
     p.add_argument("--ablation", nargs="+", metavar="SEQUENCE", help="run every method variant on these")
+    p.add_argument("--sweep", nargs="+", metavar="SEQUENCE", help="precision/recall over th_sim on these")
+    p.add_argument("--sweep-modes", default="network,retrieval", help="modes to sweep (default: network,retrieval)")
     p.add_argument("--out", help="folder for tables and figures")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

@@ -1,0 +1,182 @@
+"""``colonslam evaluate``: score maps against labels, run the ablation table, sweep th_sim."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import json
+import math
+import os
+import platform
+from pathlib import Path
+
+from colonslam.errors import ConfigError, MapError
+from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+from colonslam.io.atomic import atomic_write_text
+from colonslam.io.labels import read_labels
+from colonslam.io.model import CovisibilityLabels
+from colonslam.io.sequence import read_sequence
+from colonslam.topo.map import TopologicalMap, load_map, save_map
+
+
+def machine_description() -> str:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:
+        import torch
+
+        threads = f", torch {torch.get_num_threads()} threads"
+    except ImportError:  # pragma: no cover
+        threads = ""
+    return f"{platform.machine()} CPU, {cores} cores{threads}, no GPU"
+
+
+def _fmt(value: float) -> str:
+    return "–" if math.isnan(value) else f"{value:.3f}"
+
+
+def map_labels(tmap: TopologicalMap, map_dir: str | Path, labels_path: str | None) -> CovisibilityLabels:
+    if labels_path:
+        return read_labels(labels_path, num_submaps=tmap.num_submaps)
+    if tmap.sequence_root is not None and (Path(tmap.sequence_root) / "labels.txt").exists():
+        return read_labels(Path(tmap.sequence_root) / "labels.txt", num_submaps=tmap.num_submaps)
+    raise MapError(map_dir, "no ground truth: the map's sequence has no labels.txt (pass --labels FILE)")
+
+
+def evaluation_report(tmap: TopologicalMap, evaluation: Evaluation) -> dict:
+    return {"summary": evaluation.summary(), "outcome": {str(k): v for k, v in sorted(evaluation.outcome.items())},
+            "false_localizations": {str(n): {"false": s, "members": tmap.nodes[n]}
+                                    for n, s in evaluation.false_localizations(tmap.nodes).items()}}
+
+
+def _print_table(title: str, header: list[str], rows: list[list[str]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title=title, title_justify="left")
+    for i, name in enumerate(header):
+        table.add_column(name, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    Console().print(table)
+
+
+def evaluate_maps(args) -> int:
+    from colonslam.evaluation.figures import plot_chain_and_graph
+
+    out = Path(args.out) if args.out else None
+    rows, reports = [], {}
+    for map_dir in args.maps:
+        tmap = load_map(map_dir)
+        evaluation = evaluate_nodes(tmap.nodes, map_labels(tmap, map_dir, args.labels))
+        s = evaluation.summary()
+        name = Path(map_dir).resolve().name
+        rows.append([name, str(tmap.num_submaps), str(len(tmap.nodes)), str(s["TP"]), str(s["FP"]), str(s["TN"]),
+                     str(s["FN"]), _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f05"])])
+        reports[name] = evaluation_report(tmap, evaluation)
+        false = evaluation.false_localizations(tmap.nodes)
+        if out is not None:
+            suffix = f"_{name}" if len(args.maps) > 1 else ""
+            plot_chain_and_graph(tmap, out / f"fig3{suffix}.png", evaluation, title=name)
+        rows_false = [f"  node {n}: submap(s) {', '.join(map(str, s_))} wrongly merged (node holds {tmap.nodes[n]})"
+                      for n, s_ in false.items()]
+        reports[name]["lines"] = rows_false
+    _print_table("Precision / recall (DESIGN.md §5 protocol)",
+                 ["Map", "Submaps", "Nodes", "TP", "FP", "TN", "FN", "P", "R", "F0.5"], rows)
+    for name, report in reports.items():
+        lines = report.pop("lines")
+        print(f"{name}: false localizations per node" if lines else f"{name}: no false localizations")
+        for line in lines:
+            print(line)
+    if out is not None:
+        atomic_write_text(out / "evaluation.json", json.dumps(reports, indent=1) + "\n")
+        print(f"written to {out}")
+    return 0
+
+
+def ablation(args) -> int:
+    from rich.console import Console
+
+    from colonslam.evaluation.ablation import run_ablation, table_rows, to_csv, to_markdown
+    from colonslam.evaluation.figures import plot_chain_and_graph
+    from colonslam.topo.command import build_config
+    from colonslam.topo.models import Models
+
+    if not args.out:
+        raise ConfigError("--out", "the ablation needs --out DIR for its CSV and Markdown tables")
+    out = Path(args.out)
+    sequences = [read_sequence(path) for path in args.ablation]
+    names = [s.name for s in sequences]
+    if len(set(names)) != len(names):  # two sequences with one name would share a column
+        for i, s in enumerate(sequences):
+            s.name = f"{s.name}#{i}"
+    base = build_config(args.config, args.set)
+    console = Console(stderr=True)
+
+    def on_row(row):
+        s = row.evaluation.summary()
+        console.print(f"{row.sequence:>12}  {row.variant.key:<16} P {_fmt(s['precision'])}  R {_fmt(s['recall'])}"
+                      f"  {row.nodes:>3} nodes  {row.runtime_s:7.1f} s")
+
+    def on_map(variant, sequence, tmap):
+        save_map(tmap, out / "maps" / sequence.name / variant.key)
+        if variant.mode == "full":
+            plot_chain_and_graph(tmap, out / f"fig3_{sequence.name}.png",
+                                 evaluate_nodes(tmap.nodes, sequence.labels), title=f"{sequence.name} · full")
+
+    result = run_ablation(sequences, base, Models(base), on_row=on_row, on_map=on_map)
+    machine = machine_description()
+    atomic_write_text(out / "ablation.csv", to_csv(result))
+    atomic_write_text(out / "ablation.md", to_markdown(result, machine))
+    header, body = table_rows(result)
+    _print_table(f"Ablation (paper's Table 1) · {machine}", header, body)
+    print(f"tables written to {out / 'ablation.csv'} and {out / 'ablation.md'}")
+    return 0
+
+
+def sweep(args) -> int:
+    from colonslam.evaluation.figures import plot_pr_curves
+    from colonslam.evaluation.sweep import pooled, sweep_sequence
+    from colonslam.topo.command import build_config
+    from colonslam.topo.models import Models
+
+    if not args.out:
+        raise ConfigError("--out", "the sweep needs --out DIR for its PNG and CSV")
+    out = Path(args.out)
+    modes = [m.strip() for m in args.sweep_modes.split(",") if m.strip()]
+    base = build_config(args.config, args.set)
+    models = Models(base)
+    sequences = [read_sequence(path) for path in args.sweep]
+    curves, marks, table = {}, {}, []
+    for mode in modes:
+        config = build_config(args.config, args.set, mode=mode)
+        scorer, matcher = models.for_config(config)
+        per_sequence = {}
+        for sequence in sequences:
+            points = sweep_sequence(sequence, dataclasses.replace(config, th_sim=None), scorer, matcher)
+            per_sequence[sequence.name] = points
+            table += [[config.label(), sequence.name, p.threshold, p.evaluation.tp, p.evaluation.fp,
+                       p.evaluation.fn, p.precision, p.recall] for p in points]
+        points = pooled(per_sequence) if len(sequences) > 1 else next(iter(per_sequence.values()))
+        label = f"{config.label()} ({'all sequences' if len(sequences) > 1 else sequences[0].name})"
+        curves[label] = [(p.threshold, p.precision, p.recall) for p in points]
+        marks[label] = config.th_sim if config.th_sim is not None else scorer.threshold
+    plot_pr_curves(curves, out / "pr_sweep.png", marks)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["method", "sequence", "th_sim", "TP", "FP", "FN", "precision", "recall"])
+    writer.writerows(table)
+    atomic_write_text(out / "pr_sweep.csv", buffer.getvalue())
+    print(f"PR sweep over th_sim written to {out / 'pr_sweep.png'} and {out / 'pr_sweep.csv'}")
+    return 0
+
+
+def evaluate_command(args) -> int:
+    if args.ablation:
+        return ablation(args)
+    if getattr(args, "sweep", None):
+        return sweep(args)
+    if not args.maps:
+        raise ConfigError(None, "nothing to evaluate: give MAP folder(s), --ablation SEQUENCE... "
+                                "or --sweep SEQUENCE...")
+    return evaluate_maps(args)

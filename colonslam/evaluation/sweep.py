@@ -1,0 +1,74 @@
+"""Precision/recall as th_sim varies: the whole loop re-run per threshold (decisions feed back
+into later windows, so a threshold cannot be applied after the fact). Similarity blocks and
+match counts are shared between the runs of one sequence, which makes a sweep cheap.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from colonslam.errors import SequenceError
+from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+from colonslam.io.model import Sequence
+from colonslam.topo.config import SLAMConfig
+from colonslam.topo.slam import ColonSLAM, MatchMemo
+from colonslam.topo.store import SimilarityMemo
+
+
+@dataclass
+class SweepPoint:
+    threshold: float
+    evaluation: Evaluation
+
+    @property
+    def precision(self) -> float:
+        return self.evaluation.precision
+
+    @property
+    def recall(self) -> float:
+        return self.evaluation.recall
+
+
+def default_thresholds(calibrated: float | None = None) -> list[float]:
+    """Coarse over [0.05, 0.9], fine near 1 where a calibrated network's threshold usually sits."""
+    grid = list(np.round(np.linspace(0.05, 0.9, 18), 4)) + [0.925, 0.95, 0.97, 0.98, 0.99, 0.995, 0.999]
+    if calibrated is not None:
+        grid.append(round(float(calibrated), 6))
+    return sorted(set(float(t) for t in grid))
+
+
+def sweep_sequence(sequence: Sequence, base: SLAMConfig, scorer, matcher=None,
+                   thresholds: list[float] | None = None,
+                   on_point: Callable[[SweepPoint], None] | None = None) -> list[SweepPoint]:
+    if sequence.labels is None:
+        raise SequenceError(sequence.root / "labels.txt", "a precision/recall sweep needs ground-truth labels")
+    if base.mode == "lightglue":
+        raise SequenceError(None, "th_sim sweeps need a mode that uses a place scorer (not 'lightglue')")
+    thresholds = thresholds or default_thresholds(getattr(scorer, "threshold", None))
+    memo, match_memo = SimilarityMemo(), MatchMemo()
+    points = []
+    for threshold in thresholds:
+        config = dataclasses.replace(base, th_sim=float(threshold))
+        slam = ColonSLAM(config, scorer, matcher, memo=memo, match_memo=match_memo)
+        for submap in sequence.submaps:
+            slam.process(submap)
+        point = SweepPoint(float(threshold), evaluate_nodes(slam.map.nodes, sequence.labels))
+        points.append(point)
+        if on_point is not None:
+            on_point(point)
+    return points
+
+
+def pooled(curves: dict[str, list[SweepPoint]]) -> list[SweepPoint]:
+    """Counts summed over sequences at each threshold (micro-average)."""
+    by_threshold: dict[float, Evaluation] = {}
+    for name, points in curves.items():
+        for point in points:
+            merged = by_threshold.setdefault(point.threshold, Evaluation())
+            for submap, outcome in point.evaluation.outcome.items():
+                merged.outcome[(name, submap)] = outcome
+    return [SweepPoint(t, e) for t, e in sorted(by_threshold.items())]
