@@ -258,3 +258,21 @@ def test_missing_models_are_config_errors():
         ColonSLAM(SLAMConfig(mode="network"), None, None)
     with pytest.raises(ConfigError):
         SLAMConfig(mode="nope")
+
+
+def test_lightglue_pairs_most_similar_first_and_budgets():
+    # Submap 2 vs node 0: its keyframe 4 is most similar to keyframe 2 of submap 0 (the middle one).
+    def sim(q, r):
+        if q[0] == 2 and r[0] == 0:
+            return 0.9 if (q[1], r[1]) == (4, 2) else 0.5
+        return 0.1
+    matcher = TableMatcher(lambda a, b: 0)
+    run(SLAMConfig(mode="full"), TableScorer(sim), matcher, n=3)
+    tried = [p for p in matcher.pairs if p[0][0] == 2]
+    assert tried[0] == ((2, 4), (0, 2)) and len(tried) == 2 * 9  # every sampled pair of both nodes
+    matcher.pairs.clear()
+    run(SLAMConfig(mode="full", lg_max_pairs=4), TableScorer(sim), matcher, n=3)
+    assert len([p for p in matcher.pairs if p[0][0] == 2]) == 4
+    matcher.pairs.clear()
+    run(SLAMConfig(mode="full", lg_max_nodes=1), TableScorer(sim), matcher, n=3)
+    assert {p[1][0] for p in matcher.pairs if p[0][0] == 2} == {0}  # only the best-ranked node

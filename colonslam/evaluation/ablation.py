@@ -103,10 +103,40 @@ def warm_up(sequence: Sequence, scorers: list, matcher, lg_images: str) -> float
         scorer.describe(keyframes)
     if matcher is not None:
         sampled = [s.keyframes[i] for s in sequence.submaps for i in sample_indices(len(s.keyframes), lg_images)]
-        extract = getattr(matcher, "extract", None)
-        if callable(extract):
-            extract(sampled)
+        features = getattr(matcher, "features", None)
+        if callable(features):
+            features(sampled)
     return time.perf_counter() - start
+
+
+class FreshPairs:
+    """A matcher whose pair-count memo is bypassed (features stay cached), so that each ablation
+    row pays for its own LightGlue calls instead of reusing the pairs an earlier row matched."""
+
+    def __init__(self, matcher):
+        self.inner = matcher
+        self.name = matcher.name
+        self.threshold = matcher.threshold
+
+    def count_matches(self, a, b) -> int:
+        fa, fb = self.inner.features([a, b])
+        return len(self.inner.match_features(fa, fb))
+
+    def first_match_above(self, queries, candidates, threshold=None):
+        threshold = self.threshold if threshold is None else threshold
+        for i, query in enumerate(queries):
+            for j, candidate in enumerate(candidates):
+                count = self.count_matches(query, candidate)
+                if count > threshold:
+                    return (i, j), count
+        return None
+
+
+def fresh_pairs(matcher):
+    if matcher is not None and callable(getattr(matcher, "features", None)) and \
+            callable(getattr(matcher, "match_features", None)):
+        return FreshPairs(matcher)
+    return matcher
 
 
 def run_variant(sequence: Sequence, config: SLAMConfig, scorer, matcher) -> tuple[TopologicalMap, list[float], float]:
@@ -134,7 +164,7 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
                                         base.lg_images)
         for variant, config in zip(variants, needed):
             scorer, matcher = models.for_config(config)
-            tmap, latencies, runtime = run_variant(sequence, config, scorer, matcher)
+            tmap, latencies, runtime = run_variant(sequence, config, scorer, fresh_pairs(matcher))
             row = Row(variant, sequence.name, len(sequence), evaluate_nodes(tmap.nodes, sequence.labels),
                       runtime, latencies, len(tmap.nodes))
             rows.append(row)

@@ -28,6 +28,8 @@ class SLAMConfig:
     # At most this many nodes (best network candidates first) are verified by LightGlue per
     # submap in full/voting modes; None verifies the whole window as the paper does.
     lg_max_nodes: int | None = None
+    # At most this many LightGlue image pairs per submap (full/voting), most similar pairs first.
+    lg_max_pairs: int | None = None
     # voting (the public code's default rule): a node's votes = mean over query keyframes of the
     # fraction of the node's keyframes whose similarity exceeds th_sim.
     vote_threshold: float = 0.5
@@ -78,6 +80,8 @@ def validate(config: SLAMConfig, source: str = "config") -> None:
         raise ConfigError(source, f"th_sim must be in [0, 1], got {config.th_sim}")
     if config.lg_max_nodes is not None and config.lg_max_nodes < 1:
         raise ConfigError(source, f"lg_max_nodes must be >= 1 or unset, got {config.lg_max_nodes}")
+    if config.lg_max_pairs is not None and config.lg_max_pairs < 1:
+        raise ConfigError(source, f"lg_max_pairs must be >= 1 or unset, got {config.lg_max_pairs}")
     if config.vote_candidates < 1:
         raise ConfigError(source, f"vote_candidates must be >= 1, got {config.vote_candidates}")
     if config.lost_after < 0:

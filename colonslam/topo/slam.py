@@ -22,7 +22,7 @@ from colonslam.io.model import Keyframe, Submap
 from colonslam.topo.config import SLAMConfig, validate
 from colonslam.topo.map import Decision, TopologicalMap
 from colonslam.topo.scoring import (Candidate, largest_covisible_set, max_per_node, sample_indices,
-                                    topk_mean_per_submap, vote, voting_ranking, voting_scores)
+                                    segment_offsets, topk_mean_per_submap, vote, voting_ranking, voting_scores)
 from colonslam.topo.store import DescriptorStore, SimilarityMemo, window_similarity
 
 NUM_CANDIDATES_RECORDED = 5
@@ -65,7 +65,8 @@ class ColonSLAM:
         self.store = DescriptorStore()
         self.memo = memo
         self.match_memo = match_memo
-        self._samples: dict[int, list[Keyframe]] = {}  # per map submap: the images LightGlue tries
+        self._keyframes: dict[int, list[Keyframe]] = {}  # per map submap: its kept keyframes
+        self._sampled: dict[int, list[int]] = {}  # per map submap: which of them LightGlue tries
 
     def recorded_config(self) -> dict:
         """Every parameter of the run, with the thresholds actually used (what map.json keeps)."""
@@ -128,7 +129,8 @@ class ColonSLAM:
         if descriptors is not None:
             self.store.add(submap_id, descriptors)
         if self.matcher is not None:
-            self._samples[submap_id] = [keyframes[i] for i in sample_indices(len(keyframes), self.config.lg_images)]
+            self._keyframes[submap_id] = keyframes
+            self._sampled[submap_id] = sample_indices(len(keyframes), self.config.lg_images)
 
     def search_window(self, center: int, hops: int | None) -> tuple[list[int], list[int]]:
         """The window (sorted node ids) and the order LightGlue alone would try it in.
@@ -150,9 +152,11 @@ class ColonSLAM:
         members = [self.map.nodes[n] for n in window]
         submaps = [s for group in members for s in group]
         sim = window_similarity(self.scorer, submap_id, descriptors, self.store, submaps, self.memo)
+        lengths = np.array([self.store.length(s) for s in submaps], dtype=np.int64)
+        columns = dict(zip(submaps, segment_offsets(lengths).tolist())) if submaps else {}
+        budget = _Budget(self.config.lg_max_pairs)
         if mode == "voting":
-            return self._voting(keyframes, sim, window, members)
-        lengths = np.array([self.store.length(s) for s in submaps])
+            return self._voting(keyframes, sim, window, members, columns, budget)
         node_scores = max_per_node(topk_mean_per_submap(sim, lengths, self.config.top_k),
                                    np.array([len(g) for g in members]))
         verdict = vote(node_scores)
@@ -165,7 +169,7 @@ class ColonSLAM:
             if self.config.lg_max_nodes is not None:
                 order = order[: self.config.lg_max_nodes]
             for node in order:
-                count = self.verify(keyframes, node)
+                count = self.verify(keyframes, node, sim, columns, budget)
                 if count is not None:  # trigger a; preferred over trigger b when both fire
                     return Localization(node, "lightglue", verdict.score_l, count, candidates)
         if network_node is not None:
@@ -179,8 +183,8 @@ class ColonSLAM:
                 return Localization(node, "lightglue", None, count)
         return Localization(None, "none")
 
-    def _voting(self, keyframes: list[Keyframe], sim: np.ndarray, window: list[int],
-                members: list[list[int]]) -> Localization:
+    def _voting(self, keyframes: list[Keyframe], sim: np.ndarray, window: list[int], members: list[list[int]],
+                columns: dict[int, int], budget: "_Budget") -> Localization:
         per_node = np.array([sum(self.store.length(s) for s in group) for group in members])
         ranking: list[Candidate] = voting_ranking(voting_scores(sim, per_node, self.th_sim))
         candidates = [c.to_dict(window) for c in ranking[:NUM_CANDIDATES_RECORDED]]
@@ -191,27 +195,58 @@ class ColonSLAM:
             node = window[candidate.node]
             if self.matcher is None:
                 return Localization(node, "network", best, None, candidates)
-            count = self.verify(keyframes, node)
+            count = self.verify(keyframes, node, sim, columns, budget)
             if count is not None:
                 return Localization(node, "network", best, count, candidates)
         return Localization(None, "none", best, None, candidates)
 
-    def verify(self, keyframes: list[Keyframe], node: int) -> int | None:
-        """LightGlue trigger against one node: the first pair above th_LG, or None."""
-        queries = [keyframes[i] for i in sample_indices(len(keyframes), self.config.lg_images)]
-        references = [kf for s in self.map.nodes[node] for kf in self._samples.get(s, [])]
-        if not references:
+    def verify(self, keyframes: list[Keyframe], node: int, sim: np.ndarray | None = None,
+               columns: dict[int, int] | None = None, budget: "_Budget | None" = None) -> int | None:
+        """LightGlue trigger against one node: the first image pair above th_LG, or None.
+
+        With the window's similarities, pairs are tried most-similar first (same outcome when
+        every pair is tried, fewer LightGlue calls before a success); ``budget`` caps the pairs
+        tried for one submap across all its candidate nodes.
+        """
+        query_idx = sample_indices(len(keyframes), self.config.lg_images)
+        pairs = [(q, s, j) for q in query_idx for s in self.map.nodes[node] for j in self._sampled.get(s, [])]
+        if not pairs:
             return None
-        if self.match_memo is None:
+        if sim is not None and columns is not None:
+            pairs.sort(key=lambda p: -float(sim[p[0], columns[p[1]] + p[2]]))
+        if self.match_memo is None and sim is None and (budget is None or budget.left is None):
+            queries = [keyframes[q] for q in query_idx]
+            references = [self._keyframes[s][j] for s in self.map.nodes[node] for j in self._sampled.get(s, [])]
             found = self.matcher.first_match_above(queries, references, self.th_lg)
             return None if found is None else int(found[1])
-        for query in queries:
-            for reference in references:
-                key = (str(query.image_path), str(reference.image_path))
-                count = self.match_memo.counts.get(key)
-                if count is None:
-                    count = int(self.matcher.count_matches(query, reference))
-                    self.match_memo.counts[key] = count
-                if count > self.th_lg:
-                    return count
+        for q, s, j in pairs:
+            if budget is not None and not budget.take():
+                return None
+            count = self._count(keyframes[q], self._keyframes[s][j])
+            if count > self.th_lg:
+                return count
         return None
+
+    def _count(self, a: Keyframe, b: Keyframe) -> int:
+        if self.match_memo is None:
+            return int(self.matcher.count_matches(a, b))
+        key = (str(a.image_path), str(b.image_path))
+        count = self.match_memo.counts.get(key)
+        if count is None:
+            count = self.match_memo.counts[key] = int(self.matcher.count_matches(a, b))
+        return count
+
+
+class _Budget:
+    """LightGlue pairs left for the current submap (None: unlimited)."""
+
+    def __init__(self, pairs: int | None):
+        self.left = pairs
+
+    def take(self) -> bool:
+        if self.left is None:
+            return True
+        if self.left <= 0:
+            return False
+        self.left -= 1
+        return True
