@@ -1,0 +1,108 @@
+"""``colonslam explore`` and ``colonslam export``: parse nothing, decide nothing, call the explorer."""
+
+from __future__ import annotations
+
+import ipaddress
+import socket
+import sys
+import threading
+from pathlib import Path
+
+from colonslam.errors import ConfigError, MapError
+from explorer.data import load_explorer_data
+from explorer.export import check_node, export_filename, node_cloud
+from colonslam.io.ply import write_points_ply
+
+LOOPBACK_NAMES = {"localhost"}
+
+
+def is_loopback(host: str) -> bool:
+    if host in LOOPBACK_NAMES:
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_bindable(host: str, port: int) -> None:
+    """Fail clearly before viser does: it retries 1000 ports and then hangs on a bad host."""
+    if not 0 <= port <= 65535:
+        raise ConfigError(None, f"--port must be between 0 and 65535, got {port}")
+    try:
+        infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
+        with socket.socket(infos[0][0], socket.SOCK_STREAM) as probe:
+            probe.bind((host, 0))
+    except OSError as exc:
+        raise ConfigError(None, f"cannot listen on host {host!r} ({exc.strerror or exc})") from None
+
+
+def safety_notice(host: str, port: int) -> tuple[str, bool]:
+    """(message, is_warning): what the user must know about who can open the page."""
+    if is_loopback(host):
+        return (f"listening on {host} only: just this machine can open it "
+                f"(--host 0.0.0.0 would expose it to the network)"), False
+    return (f"WARNING: listening on {host}:{port}: anyone who can reach this machine can open the explorer "
+            f"and see this patient's images. Use it only on a trusted network."), True
+
+
+def explore_command(args) -> int:
+    data = load_explorer_data(args.map, args.labels)
+    check_bindable(args.host, args.port)
+    import viser  # only now: loading the map must fail fast, and viser prints a banner
+
+    from explorer.app import Explorer
+
+    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    try:
+        Explorer(server, data)
+        port = server.get_port()
+        url_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
+        tmap = data.tmap
+        print(f"colonslam explore: {len(tmap.nodes)} nodes, {tmap.num_submaps} submaps, "
+              f"{len(tmap.edges)} edges from {data.sequence.root}")
+        print("colonslam explore: " + (f"correctness from {data.labels_source}" if data.labels is not None
+                                       else "no ground truth (pass --labels FILE to colour by correctness)"))
+        notice, warning = safety_notice(args.host, port)
+        print(f"colonslam explore: {notice}", file=sys.stderr if warning else sys.stdout)
+        if port != args.port and args.port != 0:
+            print(f"colonslam explore: port {args.port} was busy, using {port}")
+        print(f"colonslam explore: open http://{url_host}:{port}  (Ctrl+C to stop)", flush=True)
+        threading.Event().wait()
+    finally:
+        server.stop()
+    return 0
+
+
+def export_command(args) -> int:
+    if (args.node is None) == (args.all is None):
+        raise ConfigError(None, "give either --node N --out FILE.ply or --all DIR")
+    if args.node is not None and not args.out:
+        raise ConfigError(None, "--node needs --out FILE.ply")
+    data = load_explorer_data(args.map)
+    tmap, sequence = data.tmap, data.sequence
+    where = Path(args.map)
+    if args.node is not None:
+        members = check_node(tmap, args.node, where)
+        points, colors, ids = node_cloud(sequence, members, args.colors)
+        if not len(points):
+            raise MapError(where, f"node {args.node} has no 3D points (its submaps have no points.ply)")
+        write_points_ply(args.out, points, colors, {"submap": ids})
+        print(f"colonslam export: node {args.node}: {len(points)} points from {len(members)} submaps -> {args.out}")
+        return 0
+    folder = Path(args.all)
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(folder, "--all needs a folder, and this is a file")
+    written, empty = 0, []
+    for node, members in enumerate(tmap.nodes):
+        points, colors, ids = node_cloud(sequence, members, args.colors)
+        if not len(points):
+            empty.append(node)
+            continue
+        write_points_ply(folder / export_filename(node), points, colors, {"submap": ids})
+        written += 1
+    print(f"colonslam export: {written} node PLY files -> {folder}")
+    if empty:
+        print(f"colonslam export: skipped {len(empty)} node(s) without 3D points: "
+              f"{', '.join(map(str, empty[:20]))}{' ...' if len(empty) > 20 else ''}")
+    return 0

@@ -1,0 +1,65 @@
+"""Open what the explorer shows: a map, the sequence it was built from, and optional labels."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from colonslam.errors import MapError, SequenceError
+from colonslam.evaluation.metrics import Evaluation
+from colonslam.io.labels import read_labels
+from colonslam.io.model import CovisibilityLabels, Sequence
+from colonslam.io.sequence import read_sequence
+from colonslam.topo.map import Decision, TopologicalMap, load_map
+from explorer.state import evaluate
+
+
+@dataclass
+class ExplorerData:
+    tmap: TopologicalMap
+    sequence: Sequence
+    labels: CovisibilityLabels | None = None
+    labels_source: Path | None = None
+    evaluation: Evaluation | None = field(init=False, default=None)
+    decision_of: dict[int, Decision] = field(init=False, default_factory=dict)
+
+    def __post_init__(self) -> None:
+        check_compatible(self.tmap, self.sequence)
+        self.evaluation = evaluate(self.tmap, self.labels)
+        self.decision_of = {d.submap: d for d in self.tmap.decisions}
+
+    @property
+    def outcome(self) -> dict[int, str] | None:
+        return None if self.evaluation is None else self.evaluation.outcome
+
+
+def check_compatible(tmap: TopologicalMap, sequence: Sequence) -> None:
+    used = [s for members in tmap.nodes for s in members]
+    bad = [s for s in used if not 0 <= s < len(sequence)]
+    if bad:
+        raise MapError(sequence.root, f"the map uses submap {bad[0]}, but this sequence has only "
+                                      f"{len(sequence)} submaps (is it the sequence the map was built from?)")
+
+
+def load_explorer_data(map_dir: str | Path, labels: str | Path | None = None) -> ExplorerData:
+    """Load everything up front so that a moved sequence or bad labels fail before serving."""
+    map_dir = Path(map_dir)
+    tmap = load_map(map_dir)
+    root = tmap.sequence_root
+    map_file = map_dir / "map.json" if map_dir.is_dir() else map_dir
+    if root is None:
+        raise MapError(map_file, "the map does not name its sequence folder ('sequence' is empty)")
+    if not Path(root).is_dir():
+        raise MapError(map_file, f"its sequence folder {root} does not exist (moved or deleted?); "
+                                 f"put it back or edit 'sequence' in map.json")
+    sequence = read_sequence(root)
+    if labels is not None:
+        labels_path = Path(labels)
+        if not labels_path.is_file():
+            raise SequenceError(labels_path, "labels file does not exist")
+        chosen, source = read_labels(labels_path, num_submaps=len(sequence)), labels_path
+    elif sequence.labels is not None:
+        chosen, source = sequence.labels, Path(root) / "labels.txt"
+    else:
+        chosen, source = None, None
+    return ExplorerData(tmap=tmap, sequence=sequence, labels=chosen, labels_source=source)

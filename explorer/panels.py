@@ -1,0 +1,87 @@
+"""The control panel: widgets only. What they do is wired in ``app``; what they say comes from ``state``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import viser
+
+from explorer.export import COLOR_MODES
+from explorer.scene import POINT_COLOR_MODES
+from explorer.state import NO_SELECTION
+
+PREVIOUS, NEXT = "◀ previous", "next ▶"
+
+
+@dataclass
+class Panel:
+    map_facts: viser.GuiMarkdownHandle
+    legend: viser.GuiHtmlHandle
+    node: viser.GuiDropdownHandle
+    only_false: viser.GuiCheckboxHandle
+    step: viser.GuiButtonGroupHandle
+    filter_status: viser.GuiMarkdownHandle
+    facts: viser.GuiMarkdownHandle
+    export: viser.GuiButtonHandle
+    export_colors: viser.GuiDropdownHandle
+    gallery: viser.GuiFolderHandle
+    gallery_note: viser.GuiMarkdownHandle
+    replay: viser.GuiSliderHandle
+    replay_caption: viser.GuiMarkdownHandle
+    show_edges: viser.GuiCheckboxHandle
+    show_labels: viser.GuiCheckboxHandle
+    show_chain: viser.GuiCheckboxHandle
+    show_frustums: viser.GuiCheckboxHandle
+    show_points: viser.GuiCheckboxHandle
+    point_colors: viser.GuiDropdownHandle
+    gallery_images: list = field(default_factory=list)
+
+
+def build_panel(gui: viser.GuiApi, title: str, num_submaps: int, has_labels: bool, legend_html: str) -> Panel:
+    gui.configure_theme(control_width="large", show_share_button=False, brand_color=(190, 70, 90))
+    gui.set_panel_label(title)
+    map_facts = gui.add_markdown("")
+    legend = gui.add_html(legend_html)
+    with gui.add_folder("Node"):
+        node = gui.add_dropdown("Node", [NO_SELECTION], hint="or click a sphere")
+        only_false = gui.add_checkbox("Only false loc.", False, disabled=not has_labels,
+                                      hint="show only nodes holding a false localization (needs labels)")
+        step = gui.add_button_group("False loc.", [PREVIOUS, NEXT], disabled=not has_labels)
+        filter_status = gui.add_markdown("")
+        facts = gui.add_markdown("_select a node: click a sphere or use the list above_")
+        export = gui.add_button("Export point cloud", icon=viser.Icon.DOWNLOAD, disabled=True,
+                                hint="the node's submaps merged into one PLY, with a 'submap' attribute")
+        export_colors = gui.add_dropdown("PLY colours", list(COLOR_MODES))
+    with gui.add_folder("Keyframes", expand_by_default=True) as gallery:
+        gallery_note = gui.add_markdown("")
+    with gui.add_folder("Replay"):
+        replay = gui.add_slider("After submaps", min=0, max=num_submaps, step=1, initial_value=num_submaps,
+                                hint="the map as it stood after k submaps, rebuilt from the decisions")
+        replay_caption = gui.add_markdown("")
+    with gui.add_folder("Layers", expand_by_default=False):
+        show_edges = gui.add_checkbox("Edges", True)
+        show_labels = gui.add_checkbox("Node labels", True)
+        show_chain = gui.add_checkbox("Linear chain", False, hint="the metric SLAM's submaps in time order")
+        show_frustums = gui.add_checkbox("Keyframes", True, hint="camera frustums with thumbnails")
+        show_points = gui.add_checkbox("Point clouds", True)
+        point_colors = gui.add_dropdown("Point colours", list(POINT_COLOR_MODES))
+    return Panel(map_facts=map_facts, legend=legend, node=node, only_false=only_false, step=step,
+                 filter_status=filter_status, facts=facts, export=export, export_colors=export_colors,
+                 gallery=gallery, gallery_note=gallery_note, replay=replay, replay_caption=replay_caption,
+                 show_edges=show_edges, show_labels=show_labels, show_chain=show_chain,
+                 show_frustums=show_frustums, show_points=show_points, point_colors=point_colors)
+
+
+def set_gallery(gui: viser.GuiApi, panel: Panel, sheets: list[tuple[str, np.ndarray]]) -> None:
+    """Replace the gallery: one contact sheet per submap, sent as JPEG."""
+    clear_gallery(panel)
+    with panel.gallery:
+        for label, sheet in sheets:
+            panel.gallery_images.append(gui.add_image(sheet, label=label, format="jpeg", jpeg_quality=80))
+
+
+def clear_gallery(panel: Panel) -> None:
+    for image in panel.gallery_images:
+        image.remove()
+    panel.gallery_images.clear()

@@ -1,0 +1,315 @@
+"""The 3D scene: the graph (always there, light) and the selected node's detail (heavy, lazy).
+
+Only drawing happens here; what to draw comes from ``state`` and ``layout``. The graph is sent
+once and then updated by small property diffs (replay, filter); a node's point clouds and
+thumbnails are sent when it is selected and removed when another one is.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import viser
+import viser.transforms as vtf
+
+from colonslam.io.model import Camera, Submap
+from explorer.layout import SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
+from explorer.state import STATUS_COLORS, palette_color
+from explorer.thumbs import ThumbnailCache, sample_keyframes
+
+EDGE_COLOR = (120, 120, 130)
+CHAIN_COLOR = (150, 150, 160)
+POSITION_COLOR = (250, 204, 21)
+SELECTED_COLOR = (30, 30, 30)
+POINT_COLOR_MODES = ("image colours", "correctness", "one colour per submap")
+MAX_FRUSTUMS_PER_SUBMAP = 24
+DIMMED_OPACITY = 0.3
+
+
+@dataclass(frozen=True)
+class NodeLook:
+    visible: bool
+    radius: float
+    color: tuple[int, int, int]
+    text: str
+
+
+def _rgb(color: tuple[int, int, int]) -> np.ndarray:
+    return np.array(color, np.uint8)  # viser wants arrays for colours assigned after creation
+
+
+def _segments(positions: np.ndarray, pairs: list[tuple[int, int]]) -> np.ndarray:
+    return np.stack([positions[[a for a, _ in pairs]], positions[[b for _, b in pairs]]], axis=1)
+
+
+class GraphScene:
+    """Node spheres with labels, all edges in one line object, markers for position and selection."""
+
+    def __init__(self, scene: viser.SceneApi, positions: np.ndarray,
+                 on_click: Callable[[int, viser.ClientHandle | None], None]):
+        self.scene, self.positions = scene, positions
+        self.spheres: dict[int, viser.IcosphereHandle] = {}
+        self.labels: dict[int, viser.LabelHandle] = {}
+        self.looks: dict[int, NodeLook] = {}
+        self.edges: viser.LineSegmentsHandle | None = None
+        self.edges_visible = True
+        self.labels_visible = True
+        self.dimmed: set[int] = set()
+        for node, position in enumerate(positions):
+            sphere = scene.add_icosphere(f"/graph/node_{node}", radius=1.0, subdivisions=2,
+                                         color=STATUS_COLORS["unlabelled"], position=position, scale=0.2)
+            sphere.on_click(lambda event, node=node: on_click(node, event.client))
+            self.spheres[node] = sphere
+            self.labels[node] = scene.add_label(f"/graph/label_{node}", str(node), position=position,
+                                                anchor="bottom-center", font_screen_scale=0.8)
+        self.position_marker = scene.add_icosphere("/graph/position", radius=1.0, subdivisions=1,
+                                                   color=POSITION_COLOR, wireframe=True, visible=False)
+        self.selected_marker = scene.add_icosphere("/graph/selected", radius=1.0, subdivisions=1,
+                                                   color=SELECTED_COLOR, wireframe=True, visible=False)
+
+    def apply(self, looks: dict[int, NodeLook], edges: list[tuple[int, int]]) -> None:
+        """Send only what changed since the last call."""
+        for node, look in looks.items():
+            old = self.looks.get(node)
+            sphere, label = self.spheres[node], self.labels[node]
+            if old is None or old.visible != look.visible:
+                sphere.visible = look.visible
+                label.visible = look.visible and self.labels_visible
+            if old is None or old.radius != look.radius:
+                sphere.scale = look.radius
+                label.position = self.positions[node] + SCREEN_UP * (look.radius + 0.03)
+            if old is None or old.color != look.color:
+                sphere.color = _rgb(look.color)
+            if old is None or old.text != look.text:
+                label.text = look.text
+            self.looks[node] = look
+        self.set_edges(edges)
+
+    def set_edges(self, edges: list[tuple[int, int]]) -> None:
+        if self.edges is not None:
+            self.edges.remove()
+            self.edges = None
+        if edges:
+            self.edges = self.scene.add_line_segments("/graph/edges", _segments(self.positions, edges),
+                                                      EDGE_COLOR, thickness=2.0, thickness_units="screen",
+                                                      visible=self.edges_visible)
+
+    def show_edges(self, visible: bool) -> None:
+        self.edges_visible = visible
+        if self.edges is not None:
+            self.edges.visible = visible
+
+    def show_labels(self, visible: bool) -> None:
+        self.labels_visible = visible
+        for node, label in self.labels.items():
+            look = self.looks.get(node)
+            label.visible = visible and (look is None or look.visible)
+
+    def dim_except(self, node: int | None) -> None:
+        """With a node selected, the others turn translucent so its submaps stand out."""
+        target = set() if node is None else set(self.spheres) - {node}
+        for n in self.dimmed - target:
+            self.spheres[n].opacity = None
+        for n in target - self.dimmed:
+            self.spheres[n].opacity = DIMMED_OPACITY
+        self.dimmed = target
+
+    def mark(self, marker: viser.IcosphereHandle, node: int | None) -> None:
+        if node is None or not self.looks.get(node, NodeLook(False, 0, (0, 0, 0), "")).visible:
+            marker.visible = False
+            return
+        marker.position = self.positions[node]
+        marker.scale = self.looks[node].radius * 1.45
+        marker.visible = True
+
+
+class ChainScene:
+    """The metric SLAM's linear chain: submaps in processing order, coloured by the node they joined."""
+
+    def __init__(self, scene: viser.SceneApi, chain: np.ndarray, order: list[int], node_of: dict[int, int],
+                 visible: bool = False):
+        self.scene, self.chain, self.order, self.node_of = scene, chain, order, node_of
+        self.index_of = {s: i for i, s in enumerate(order)}
+        self.visible = visible
+        self.handles: list = []
+        self.links = None
+        self.k = len(order)
+        self._draw()
+
+    def _draw(self) -> None:
+        for handle in self.handles:
+            handle.remove()
+        self.handles = []
+        k = self.k
+        if k == 0:
+            return
+        colors = np.array([palette_color(self.node_of.get(s, 0)) for s in self.order[:k]], np.uint8)
+        self.handles.append(self.scene.add_point_cloud(
+            "/chain/submaps", self.chain[:k].astype(np.float32), colors, point_size=0.3,
+            point_shape="circle", precision="float32", visible=self.visible))
+        if k > 1:
+            pairs = [(i, i + 1) for i in range(k - 1)]
+            self.handles.append(self.scene.add_line_segments(
+                "/chain/links", _segments(self.chain, pairs), CHAIN_COLOR, thickness=1.5,
+                thickness_units="screen", visible=self.visible))
+        self.handles.append(self.scene.add_label(
+            "/chain/title", f"metric SLAM: {k} submaps in time order", position=self.chain[0] + [0, 0, 0.4],
+            anchor="bottom-left", visible=self.visible))
+
+    def set_k(self, k: int) -> None:
+        if k != self.k:
+            self.k = k
+            self._draw()
+
+    def show(self, visible: bool) -> None:
+        self.visible = visible
+        for handle in self.handles:
+            handle.visible = visible
+        if self.links is not None:
+            self.links.visible = visible
+
+    def link(self, submaps: list[int], node_position: np.ndarray | None) -> None:
+        """Lines from the selected node's submaps in the chain to the node (the Fig. 3 view)."""
+        if self.links is not None:
+            self.links.remove()
+            self.links = None
+        shown = [self.index_of[s] for s in submaps if self.index_of.get(s, self.k) < self.k]
+        if node_position is None or not shown:
+            return
+        segments = np.stack([self.chain[shown], np.repeat(node_position[None], len(shown), 0)], axis=1)
+        self.links = self.scene.add_line_segments("/chain/selected_links", segments, SELECTED_COLOR,
+                                                  thickness=1.0, thickness_units="screen",
+                                                  visible=self.visible)
+
+
+@dataclass
+class DetailLayers:
+    points: bool = True
+    frustums: bool = True
+    point_colors: str = POINT_COLOR_MODES[0]
+
+
+@dataclass
+class SubmapView:
+    """What the detail drawing needs for one submap of the selected node."""
+
+    submap: Submap
+    status: str
+    placement: Placement
+
+
+@dataclass
+class NodeDetail:
+    """Heavy scene data of the selected node, grouped so one removal clears each layer."""
+
+    scene: viser.SceneApi
+    views: list[SubmapView]
+    camera: Camera | None
+    thumbs: ThumbnailCache
+    layers: DetailLayers
+    anchor: np.ndarray  # the node's sphere: spokes run from it to each submap
+    root: str = "/detail"
+    groups: dict[str, viser.FrameHandle] = field(default_factory=dict)
+    clouds: dict[int, viser.PointCloudHandle] = field(default_factory=dict)
+
+    def draw(self) -> None:
+        self._group("base", self._draw_base)
+        if self.layers.points:
+            self._group("points", self._draw_points)
+        if self.layers.frustums:
+            self._group("frustums", self._draw_frustums)
+
+    def remove(self) -> None:
+        for group in self.groups.values():
+            group.remove()
+        self.groups.clear()
+        self.clouds.clear()
+
+    def set_layer(self, layer: str, on: bool) -> None:
+        setattr(self.layers, layer, on)
+        if layer in self.groups and not on:
+            self.groups.pop(layer).remove()
+            if layer == "points":
+                self.clouds.clear()
+        elif on and layer not in self.groups:
+            self._group(layer, self._draw_points if layer == "points" else self._draw_frustums)
+
+    def recolor(self, mode: str) -> None:
+        self.layers.point_colors = mode
+        for view in self.views:
+            handle = self.clouds.get(view.submap.id)
+            if handle is not None:
+                handle.colors = self._point_colors(view)
+
+    def _group(self, name: str, draw: Callable[[str], None]) -> None:
+        path = f"{self.root}/{name}"
+        self.groups[name] = self.scene.add_frame(path, show_axes=False)
+        draw(path)
+
+    def _draw_base(self, path: str) -> None:
+        """Spokes from the node to each submap, a label per submap, an image card where no poses."""
+        offsets = np.stack([v.placement.offset for v in self.views])
+        up = SCREEN_UP
+        for v in self.views:
+            s = v.submap
+            self.scene.add_label(f"{path}/label_{s.id}", f"submap {s.id}",
+                                 position=v.placement.offset + 0.5 * up, anchor="bottom-center",
+                                 font_screen_scale=0.7)
+            if not s.has_poses:  # real keyframe folders: show the middle image as a card
+                kf = s.keyframes[len(s.keyframes) // 2]
+                image = self.thumbs.get(kf)
+                width = 0.8
+                self.scene.add_image(f"{path}/card_{s.id}", image, render_width=width,
+                                     render_height=width * image.shape[0] / image.shape[1], format="jpeg",
+                                     jpeg_quality=80, wxyz=_facing_viewer(), position=v.placement.offset)
+        spokes = np.stack([np.repeat(self.anchor[None], len(offsets), 0), offsets], axis=1)
+        self.scene.add_line_segments(f"{path}/spokes", spokes, (150, 150, 160), thickness=1.0,
+                                     thickness_units="screen")
+
+    def _point_colors(self, view: SubmapView) -> np.ndarray:
+        n = len(view.submap.points)
+        mode = self.layers.point_colors
+        if mode == "image colours" and view.submap.colors is not None:
+            return np.asarray(view.submap.colors, np.uint8)
+        if mode == "correctness" and view.status != "unlabelled":
+            return np.tile(_rgb(STATUS_COLORS[view.status]), (n, 1))
+        return np.tile(_rgb(palette_color(view.submap.id)), (n, 1))
+
+    def _draw_points(self, path: str) -> None:
+        for v in self.views:
+            if not v.submap.has_points:
+                continue
+            local = v.placement.local(v.submap.points)  # within ~0.5 of the slot: float16 is exact enough
+            self.clouds[v.submap.id] = self.scene.add_point_cloud(
+                f"{path}/submap_{v.submap.id}", local.astype(np.float32), self._point_colors(v),
+                point_size=0.014, point_shape="circle", position=v.placement.offset)
+
+    def _draw_frustums(self, path: str) -> None:
+        fov, _ = _fov_aspect(self.camera)
+        for v in self.views:
+            s = v.submap
+            if not s.has_poses:
+                continue
+            color = STATUS_COLORS[v.status] if v.status != "unlabelled" else palette_color(s.id)
+            for kf in sample_keyframes(s, MAX_FRUSTUMS_PER_SUBMAP):
+                rotation, position = v.placement.pose(kf.pose)
+                image = self.thumbs.get(kf)
+                self.scene.add_camera_frustum(
+                    f"{path}/s{s.id}_f{kf.frame}", fov=fov, aspect=image.shape[1] / image.shape[0],
+                    scale=0.07, thickness=1.5, thickness_units="screen", color=color, image=image,
+                    format="jpeg", jpeg_quality=75, wxyz=vtf.SO3.from_matrix(rotation).wxyz,
+                    position=v.placement.offset + position)
+
+
+def _fov_aspect(camera: Camera | None) -> tuple[float, float]:
+    if camera is None:
+        return np.radians(110.0), 1.0
+    return 2 * np.arctan(camera.height / (2 * camera.fy)), camera.width / camera.height
+
+
+def _facing_viewer() -> np.ndarray:
+    """Orientation of an image card whose front faces the viewer, top edge up (viser images
+    lie in their local x-y plane, +x right, +y up, seen from +z)."""
+    return vtf.SO3.from_matrix(np.stack([SCREEN_RIGHT, SCREEN_UP, VIEW_DIR], axis=1)).wxyz

@@ -1,0 +1,120 @@
+"""The explorer in a real browser: Debian's chromium, headless, driven by playwright.
+
+One page session: connect, click a node's sphere, pick another node in the dropdown, check the
+panel lists that node's submaps, press Export and parse the PLY the browser downloaded.
+"""
+
+from __future__ import annotations
+
+import shutil
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import viser
+import viser.transforms as vtf
+
+from colonslam.io.ply import decode_points_ply
+from explorer.app import Explorer
+from explorer.data import load_explorer_data
+from explorer.synthetic import write_synthetic_dataset
+
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--enable-unsafe-swiftshader"]
+VIEWPORT = {"width": 1400, "height": 900}
+POINTS = 120
+
+pytestmark = pytest.mark.browser
+
+
+def launch(playwright, user_data_dir: Path):
+    return playwright.chromium.launch_persistent_context(
+        str(user_data_dir), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
+        viewport=VIEWPORT, accept_downloads=True)
+
+
+def project(camera: viser.CameraHandle, point: np.ndarray) -> tuple[float, float] | None:
+    """Pixel of a world point in the page, from the camera state the browser reported."""
+    rotation = vtf.SO3(camera.wxyz).as_matrix()
+    x, y, z = rotation.T @ (np.asarray(point) - camera.position)  # OpenCV: +z forward, +y down
+    if z <= 0:
+        return None
+    focal = camera.image_height / 2 / np.tan(camera.fov / 2)
+    u, v = focal * x / z + camera.image_width / 2, focal * y / z + camera.image_height / 2
+    return u * VIEWPORT["width"] / camera.image_width, v * VIEWPORT["height"] / camera.image_height
+
+
+def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out waiting for {what}")
+
+
+def test_explorer_in_chromium(tmp_path, artifacts):
+    if not CHROMIUM.exists():
+        pytest.skip(f"Debian's chromium is not installed at {CHROMIUM} "
+                    "(apt-get install -y chromium chromium-driver)")
+    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
+    data = load_explorer_data(write_synthetic_dataset(tmp_path / "data", 12, seed=31, points=POINTS))
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        ex = Explorer(server, data)
+        with sync_playwright() as p:
+            context = launch(p, tmp_path / "chromium-profile")
+            try:
+                page = context.new_page()
+                page.goto(f"http://127.0.0.1:{server.get_port()}/")
+                page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
+                client = wait_for(lambda: next(iter(server.get_clients().values()), None), what="client")
+                camera = client.camera
+                wait_for(lambda: camera.update_timestamp > 0 and camera.image_width > 0, what="camera state")
+                close = page.locator(".mantine-Notification-closeButton")
+                if close.count():  # the "software WebGL" notice would cover the scene
+                    close.first.click()
+
+                # 1. click a sphere: the node nearest the middle of the free part of the canvas
+                free = (VIEWPORT["width"] * 0.35, VIEWPORT["height"] * 0.5)
+                pixels = {n: project(camera, ex.positions[n]) for n in range(len(ex.positions))}
+                clicked = min((n for n, px in pixels.items() if px and px[0] < VIEWPORT["width"] * 0.6),
+                              key=lambda n: np.hypot(pixels[n][0] - free[0], pixels[n][1] - free[1]))
+                page.mouse.click(*pixels[clicked])
+                wait_for(lambda: ex.selected == clicked, what=f"node {clicked} selected by a click")
+                page.wait_for_function(f"() => document.body.innerText.includes('Node {clicked} —')",
+                                       timeout=20000)
+
+                # 2. pick the largest other node in the dropdown
+                node = max((n for n in range(len(data.tmap.nodes)) if n != clicked),
+                           key=lambda n: len(data.tmap.nodes[n]))
+                members = data.tmap.nodes[node]
+                page.get_by_role("combobox", name="Node").click()
+                page.get_by_role("option", name=f"Node {node} ·").click()
+                page.wait_for_function(f"() => document.body.innerText.includes('Node {node} —')", timeout=20000)
+                text = page.inner_text("body")
+                for s in members:  # the facts table lists every submap of the node
+                    assert f"{s} ({data.sequence[s].name})" in text
+                    assert f"submap {s} · frames" in text  # and the gallery a strip for each
+                assert ex.selected == node
+
+                # 3. export: the browser receives the merged PLY
+                with page.expect_download(timeout=30000) as download_info:
+                    page.get_by_role("button", name="Export point cloud").click()
+                download = download_info.value
+                assert download.suggested_filename == f"colonslam_node_{node:03d}.ply"
+                points, colors, extra = decode_points_ply(Path(download.path()).read_bytes())
+                assert len(points) == POINTS * len(members)
+                assert sorted(np.unique(extra["submap"]).tolist()) == sorted(members)
+
+                page.wait_for_timeout(1500)  # let the frustum thumbnails decode before the shot
+                page.screenshot(path=str(artifacts / "explorer_browser.png"))
+            finally:
+                context.close()
+    finally:
+        server.stop()
+    shutil.rmtree(tmp_path / "chromium-profile", ignore_errors=True)

@@ -1,0 +1,124 @@
+"""``colonslam explore`` and ``colonslam export`` from the command line."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+import pytest
+
+from colonslam.cli import main
+from colonslam.io.ply import read_points_ply
+from explorer.command import is_loopback, safety_notice
+from explorer.export import export_filename
+from explorer.synthetic import write_synthetic_dataset
+
+REPO = Path(__file__).resolve().parents[1]
+COLONSLAM = [sys.executable, "-m", "colonslam.cli"]
+
+
+@pytest.fixture(scope="module")
+def tiny_map(tmp_path_factory):
+    return write_synthetic_dataset(tmp_path_factory.mktemp("explorer_cli"), 8, seed=21, points=40)
+
+
+def test_explore_with_moved_sequence_exits_2_naming_the_folder(tmp_path, capsys):
+    map_dir = write_synthetic_dataset(tmp_path, 3, seed=22, points=5)
+    (tmp_path / "sequence").rename(tmp_path / "moved")
+    assert main(["explore", str(map_dir), "--port", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err
+    assert str(tmp_path / "sequence") in err and "does not exist" in err
+
+
+def test_explore_rejects_bad_host_port_and_labels(tiny_map, tmp_path, capsys):
+    assert main(["explore", str(tiny_map), "--host", "203.0.113.7", "--port", "0"]) == 2
+    assert "cannot listen on host" in capsys.readouterr().err
+    assert main(["explore", str(tiny_map), "--port", "70000"]) == 2
+    assert "--port must be" in capsys.readouterr().err
+    assert main(["explore", str(tiny_map), "--labels", str(tmp_path / "none.txt")]) == 2
+    assert "labels file does not exist" in capsys.readouterr().err
+
+
+def test_safety_notice():
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.5")
+    text, warning = safety_notice("127.0.0.1", 8080)
+    assert not warning and "only" in text
+    text, warning = safety_notice("0.0.0.0", 8080)
+    assert warning and "patient" in text and "WARNING" in text
+
+
+def _serve(args: list[str], timeout: float = 60.0) -> tuple[subprocess.Popen, str, int]:
+    proc = subprocess.Popen([*COLONSLAM, "explore", *args], cwd=REPO, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    out, deadline = [], time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        out.append(line)
+        match = re.search(r"open http://127\.0\.0\.1:(\d+)", line)
+        if match:
+            return proc, "".join(out), int(match.group(1))
+    proc.kill()
+    raise AssertionError(f"explorer did not print its URL: {''.join(out)} {proc.stderr.read()}")
+
+
+def test_explore_serves_and_says_where_and_to_whom(tiny_map):
+    proc, out, port = _serve([str(tiny_map), "--port", "0"])
+    try:
+        assert port > 0 and "127.0.0.1 only" in out and "correctness from" in out
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
+            assert response.status == 200 and b"<html" in response.read().lower()
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    assert proc.returncode == 130
+
+
+def test_explore_on_all_interfaces_warns(tiny_map):
+    proc, _, port = _serve([str(tiny_map), "--host", "0.0.0.0", "--port", "0"])
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
+            assert response.status == 200
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.wait(timeout=20)
+    err = proc.stderr.read()
+    assert "WARNING" in err and "patient" in err
+
+
+def test_export_one_node_and_all_nodes(tiny_map, tmp_path, capsys):
+    from colonslam.topo.map import load_map
+
+    tmap = load_map(tiny_map)
+    node = max(range(len(tmap.nodes)), key=lambda n: len(tmap.nodes[n]))
+    out = tmp_path / "node.ply"
+    assert main(["export", str(tiny_map), "--node", str(node), "--out", str(out)]) == 0
+    points, colors, extra = read_points_ply(out)
+    assert len(points) == 40 * len(tmap.nodes[node]) and colors is not None
+    assert sorted(set(extra["submap"].tolist())) == sorted(tmap.nodes[node])
+    assert f"{len(points)} points" in capsys.readouterr().out
+
+    folder = tmp_path / "all"
+    assert main(["export", str(tiny_map), "--all", str(folder), "--colors", "submap"]) == 0
+    assert sorted(p.name for p in folder.iterdir()) == [export_filename(n) for n in range(len(tmap.nodes))]
+    total = sum(len(read_points_ply(p)[0]) for p in folder.iterdir())
+    assert total == 40 * tmap.num_submaps
+
+
+def test_export_errors_exit_2(tiny_map, tmp_path, capsys):
+    assert main(["export", str(tiny_map), "--node", "999", "--out", str(tmp_path / "x.ply")]) == 2
+    assert "node 999 does not exist" in capsys.readouterr().err
+    assert not (tmp_path / "x.ply").exists()
+    assert main(["export", str(tiny_map)]) == 2
+    assert "--node N --out FILE.ply or --all DIR" in capsys.readouterr().err
+    assert main(["export", str(tiny_map), "--node", "0"]) == 2
+    assert "--node needs --out" in capsys.readouterr().err
