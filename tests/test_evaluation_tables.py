@@ -16,7 +16,7 @@ from colonslam.evaluation.figures import plot_chain_and_graph, plot_pr_curves
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.sweep import pooled, sweep_sequence
 from colonslam.io.labels import parse_labels
-from colonslam.io.model import Sequence, Submap
+from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.map import save_map

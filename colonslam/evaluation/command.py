@@ -65,7 +65,7 @@ def evaluate_maps(args) -> int:
     from colonslam.evaluation.figures import plot_chain_and_graph
 
     out = Path(args.out) if args.out else None
-    rows, reports = [], {}
+    rows, reports, notes = [], {}, []
     for map_dir in args.maps:
         tmap = load_map(map_dir)
         evaluation = evaluate_nodes(tmap.nodes, map_labels(tmap, map_dir, args.labels))
@@ -75,19 +75,15 @@ def evaluate_maps(args) -> int:
                      str(s["FN"]), _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f05"])])
         reports[name] = evaluation_report(tmap, evaluation)
         false = evaluation.false_localizations(tmap.nodes)
+        notes.append(f"{name}: false localizations per node" if false else f"{name}: no false localizations")
+        notes += [f"  node {n}: submap(s) {', '.join(map(str, wrong))} wrongly merged (node holds {tmap.nodes[n]})"
+                  for n, wrong in false.items()]
         if out is not None:
             suffix = f"_{name}" if len(args.maps) > 1 else ""
             plot_chain_and_graph(tmap, out / f"fig3{suffix}.png", evaluation, title=name)
-        rows_false = [f"  node {n}: submap(s) {', '.join(map(str, s_))} wrongly merged (node holds {tmap.nodes[n]})"
-                      for n, s_ in false.items()]
-        reports[name]["lines"] = rows_false
     _print_table("Precision / recall (DESIGN.md §5 protocol)",
                  ["Map", "Submaps", "Nodes", "TP", "FP", "TN", "FN", "P", "R", "F0.5"], rows)
-    for name, report in reports.items():
-        lines = report.pop("lines")
-        print(f"{name}: false localizations per node" if lines else f"{name}: no false localizations")
-        for line in lines:
-            print(line)
+    print("\n".join(notes))
     if out is not None:
         atomic_write_text(out / "evaluation.json", json.dumps(reports, indent=1) + "\n")
         print(f"written to {out}")
