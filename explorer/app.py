@@ -62,11 +62,11 @@ class Explorer:
             # server-side assignments fire on_update too (client None): those are our own echoes
             return lambda event: handler(event) if event.client is not None else None
 
-        p.node.on_update(from_browser(lambda e: self.select_option(e.target.value, e.client)))
+        p.node.on_update(from_browser(lambda e: self._picker_changed(e.client)))
         p.only_false.on_update(from_browser(lambda e: self.set_only_false(e.target.value)))
         p.step.on_click(lambda e: self.step(+1 if e.target.value == NEXT else -1, e.client))
         p.export.on_click(lambda e: self.export(e.client))
-        p.replay.on_update(from_browser(lambda e: self.set_replay(int(e.target.value))))
+        p.replay.on_update(from_browser(lambda e: self._slider_changed()))
         p.show_edges.on_update(lambda e: self.graph.show_edges(e.target.value))
         p.show_labels.on_update(lambda e: self.graph.show_labels(e.target.value))
         p.show_chain.on_update(lambda e: self.show_chain(e.target.value))
@@ -76,6 +76,17 @@ class Explorer:
 
     def _on_sphere_click(self, node: int, client: viser.ClientHandle | None) -> None:
         self.select(node, client)
+
+    # Callbacks of one widget can run out of order in the thread pool (a dragged slider sends
+    # many values): acting on the widget's value read under the lock, not on the event's, makes
+    # the last value win.
+    def _picker_changed(self, client: viser.ClientHandle | None) -> None:
+        with self._lock:
+            self.select_option(self.panel.node.value, client)
+
+    def _slider_changed(self) -> None:
+        with self._lock:
+            self.set_replay(int(self.panel.replay.value))
 
     # ------------------------------------------------------------------------- selection
     def select_option(self, option: str, client: viser.ClientHandle | None = None) -> None:

@@ -209,7 +209,10 @@ def _seconds(t: float) -> str:
 
 
 def facts_markdown(node: int, facts: list[SubmapFact], status: str) -> str:
-    lines = [f"**Node {node}** — {len(facts)} submap{'s' if len(facts) != 1 else ''}, {STATUS_TEXT[status]}", "",
+    spans = [f.time_span for f in facts if f.time_span]
+    seen = (f"seen {_seconds(min(s[0] for s in spans))}–{_seconds(max(s[1] for s in spans))}, "
+            if spans and len(spans) == len(facts) else "")
+    lines = [f"**Node {node}** — {len(facts)} submap{'s' if len(facts) != 1 else ''}, {seen}{STATUS_TEXT[status]}", "",
              "| submap | frames | time | placed by | result |", "|---|---|---|---|---|"]
     for f in facts:
         time = f"{_seconds(f.time_span[0])}–{_seconds(f.time_span[1])}" if f.time_span else "–"
@@ -248,7 +251,8 @@ def legend_html(has_labels: bool) -> str:
                 f"background:rgb{rgb};margin-right:0.4em'></span>")
 
     items = [f"<div>{swatch(STATUS_COLORS[s])}{STATUS_TEXT[s]}</div>" for s in rows]
-    items.append("<div style='opacity:0.75'>sphere size: number of submaps · lines: traversability</div>")
+    items.append("<div style='opacity:0.75'>size: number of submaps · lines: traversability · "
+                 "yellow cage: position after the last submap (replay)</div>")
     return "<div style='font-size:0.8em;line-height:1.5em;padding:0 0.5em'>" + "".join(items) + "</div>"
 
 

@@ -80,6 +80,9 @@ def test_replay_filter_and_stepping_drive_the_graph(explorer):
     assert set(ex._options.values()) == set(range(len(view.nodes)))
     ex.select(len(view.nodes))  # a node that does not exist yet
     assert ex.selected is None
+    ex.panel.replay.value = 7  # a late callback acts on the slider's current value, not its own
+    ex._slider_changed()
+    assert ex.view.k == 7 and ex.chain.k == 7
 
     ex.set_replay(total)
     false_nodes = state.nodes_with_false_localizations(ex.data.tmap.nodes, ex.data.outcome)
