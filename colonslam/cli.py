@@ -79,8 +79,10 @@ def _add_train(sub) -> None:
     p.add_argument("--sequences", nargs="+", required=True, help="labelled training sequences")
     p.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
     p.add_argument("--out", required=True, help="checkpoint file to write")
-    p.add_argument("--config", help="TOML file overriding training defaults")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    p.add_argument("--cache-dir", help="folder keeping the frozen trunk's activations across runs")
+    p.add_argument("--config", help="TOML file overriding training defaults ([train] table)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one option, e.g. max_epochs=4 or backbone.pooling=\"avg\"")
     p.set_defaults(entry="colonslam.training.command:train_command")
 
 

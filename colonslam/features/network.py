@@ -1,0 +1,154 @@
+"""The localization network L (backbone + MLP head) and the cosine retrieval baseline, as PlaceScorers.
+
+The head sees the signed difference g = d_query - d_map through a 5-layer MLP
+(D -> 512 -> 256 -> 128 -> 64 -> 2, ReLU) and a softmax; sim = P(same place). It is not symmetric,
+by design: the map side is always the second argument. Scoring one query against a whole map is
+one batched call: the first layer is linear, so W(q - r) = Wq - Wr is computed once per
+descriptor, never once per pair.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence as Seq
+
+import numpy as np
+import torch
+from torch import nn
+
+from colonslam.errors import ConfigError, WeightsError
+from colonslam.features.descriptors import DescriptorExtractor
+from colonslam.io.model import Keyframe
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+DEFAULT_CHECKPOINT = ASSETS / "colonslam-L-efficientnet-lite0.pt"
+HIDDEN = (512, 256, 128, 64)
+PAIR_BLOCK = 1 << 15  # (query, map) pairs per chunk of the batched head: bounds memory to ~64 MB
+
+
+class PlaceMLP(nn.Module):
+    def __init__(self, dims: tuple[int, ...] = (1280, *HIDDEN, 2)):
+        super().__init__()
+        if len(dims) < 2 or dims[-1] != 2:
+            raise ValueError("dims must end with 2 logits")
+        self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
+        # Unit descriptors have entries ~1/sqrt(D): scaling g by sqrt(D) makes them O(1), so the
+        # freshly initialised layers pass a signal instead of a constant (a fixed reparametrisation).
+        self.register_buffer("scale", torch.tensor(float(dims[0]) ** 0.5))
+
+    def forward(self, g: torch.Tensor) -> torch.Tensor:
+        """Logits (..., 2) [different, same] for differences g (..., D)."""
+        g = g * self.scale
+        for layer in self.layers[:-1]:
+            g = torch.relu(layer(g))
+        return self.layers[-1](g)
+
+    def pair_logits(self, query: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """(Q, R, 2) logits for every (query, reference) difference, without forming (Q, R, D)."""
+        first, rest = self.layers[0], self.layers[1:]
+        a = (query * self.scale) @ first.weight.T + first.bias
+        b = (reference * self.scale) @ first.weight.T
+        x = torch.relu(a[:, None, :] - b[None, :, :])
+        for layer in rest[:-1]:
+            x = torch.relu(layer(x))
+        return rest[-1](x)
+
+    @torch.no_grad()
+    def same_probability(self, query: torch.Tensor, reference: torch.Tensor) -> torch.Tensor:
+        """(Q, R) P(same place); chunked over the references so memory stays bounded."""
+        q, r = query.shape[0], reference.shape[0]
+        out = query.new_empty(q, r)
+        step = max(1, PAIR_BLOCK // max(q, 1))
+        for start in range(0, r, step):
+            logits = self.pair_logits(query, reference[start:start + step])
+            out[:, start:start + step] = torch.softmax(logits, dim=-1)[..., 1]
+        return out
+
+
+def head_dims(head: PlaceMLP) -> tuple[int, ...]:
+    return (head.layers[0].in_features, *(layer.out_features for layer in head.layers))
+
+
+def _as_tensor(x: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
+
+
+class NetworkScorer:
+    """L as the SLAM loop uses it: ``describe`` keyframes once, ``similarity`` many times."""
+
+    name = "network"
+
+    def __init__(self, extractor: DescriptorExtractor, head: PlaceMLP, threshold: float):
+        self.extractor = extractor
+        self.head = head.eval()
+        self.threshold = float(threshold)
+
+    def describe(self, keyframes: Seq[Keyframe]) -> np.ndarray:
+        return self.extractor.describe(keyframes)
+
+    def similarity(self, query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        query, reference = np.atleast_2d(query), np.atleast_2d(reference)
+        if len(query) == 0 or len(reference) == 0:
+            return np.zeros((len(query), len(reference)), np.float32)
+        return self.head.same_probability(_as_tensor(query), _as_tensor(reference)).numpy()
+
+
+def cosine_similarity(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Cosine of L2-normalised descriptors, clipped to [0, 1] (anti-correlated is simply 'different')."""
+    query, reference = np.atleast_2d(query), np.atleast_2d(reference)
+    return np.clip(query.astype(np.float32) @ reference.astype(np.float32).T, 0.0, 1.0)
+
+
+class CosineScorer:
+    """The retrieval baseline: cosine of backbone descriptors, no MLP (symmetric)."""
+
+    name = "retrieval"
+
+    def __init__(self, extractor: DescriptorExtractor, threshold: float):
+        self.extractor = extractor
+        self.threshold = float(threshold)
+
+    def describe(self, keyframes: Seq[Keyframe]) -> np.ndarray:
+        return self.extractor.describe(keyframes)
+
+    def similarity(self, query: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        return cosine_similarity(query, reference)
+
+
+def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cache_dir: str | Path | None = None,
+                threshold: float | None = None, pretrained_backbone: bool = False,
+                endofm_weights: str | None = None, batch_size: int = 8):
+    """A ready PlaceScorer. With no ``checkpoint`` the shipped one in assets/ is used.
+
+    ``mode="retrieval"`` scores by cosine with the checkpoint's fine-tuned backbone; with
+    ``pretrained_backbone`` the untouched ImageNet (or Endo-FM) backbone is used instead: the
+    untrained baseline. Each uses its own threshold calibrated on validation sequences and stored
+    in the checkpoint, unless ``threshold`` is given.
+    """
+    from colonslam.training.checkpoint import load_checkpoint
+
+    if mode not in ("network", "retrieval"):
+        raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
+                "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")
+        raise WeightsError(path, hint)
+    network = load_checkpoint(path, endofm_weights=endofm_weights)
+    if mode == "network" and pretrained_backbone:
+        raise ConfigError(None, "pretrained_backbone applies to mode='retrieval' only (the MLP was trained "
+                                "with the fine-tuned backbone)")
+    key = "retrieval-pretrained" if pretrained_backbone else mode
+    if threshold is None:
+        if key not in network.thresholds:
+            raise WeightsError(path, f"checkpoint holds no calibrated threshold for {key!r}; pass one explicitly")
+        threshold = network.thresholds[key]
+    backbone, model_id = network.backbone, network.model_id
+    if pretrained_backbone:
+        from colonslam.features.backbones import build_backbone
+
+        backbone, model_id = build_backbone(backbone.config), "pretrained"
+    extractor = DescriptorExtractor(backbone, model_id, disk_dir=cache_dir, batch_size=batch_size)
+    if mode == "network":
+        return NetworkScorer(extractor, network.head, threshold)
+    return CosineScorer(extractor, threshold)

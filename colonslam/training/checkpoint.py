@@ -1,0 +1,103 @@
+"""The localization network's checkpoint: only what training changed, plus how to rebuild the rest.
+
+A checkpoint names its backbone and base weights (ImageNet from the wheel, or an Endo-FM file by
+digest), and stores the fine-tuned tail and the MLP (float16 by default: the shipped file stays a
+few MB), the calibrated thresholds of each scoring mode, the training configuration and its log.
+It is a plain ``torch.save`` dict of tensors, numbers and strings, read with ``weights_only=True``.
+"""
+
+from __future__ import annotations
+
+import datetime
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import torch
+
+from colonslam import __version__
+from colonslam.errors import WeightsError
+from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone, file_digest
+from colonslam.io.atomic import atomic_path
+
+CHECKPOINT_FORMAT = "colonslam-place-network"
+CHECKPOINT_VERSION = 1
+
+
+@dataclass
+class PlaceNetwork:
+    """A backbone with its fine-tuned tail, the MLP head and the calibrated thresholds."""
+
+    backbone: Backbone
+    head: torch.nn.Module
+    thresholds: dict[str, float] = field(default_factory=dict)
+    info: dict = field(default_factory=dict)  # training config, log, calibration details, metrics
+    model_id: str = "untrained"
+
+
+def _pack(state: dict[str, torch.Tensor], half: bool) -> dict[str, torch.Tensor]:
+    return {k: (v.half() if half and v.is_floating_point() else v).detach().cpu().contiguous()
+            for k, v in state.items()}
+
+
+def save_checkpoint(path: str | Path, network: PlaceNetwork, half: bool = True) -> None:
+    from colonslam.features.network import head_dims
+
+    payload = {
+        "format": CHECKPOINT_FORMAT,
+        "version": CHECKPOINT_VERSION,
+        "backbone": asdict(network.backbone.config) | {"weights_id": network.backbone.weights_id},
+        "head_dims": list(head_dims(network.head)),
+        "tail": _pack(network.backbone.tail_state(), half),
+        "head": _pack(network.head.state_dict(), half),
+        "thresholds": {k: float(v) for k, v in network.thresholds.items()},
+        "info": network.info,
+        "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "colonslam_version": __version__,
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def read_checkpoint(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise WeightsError(path, "checkpoint file does not exist")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as exc:
+        raise WeightsError(path, f"not a readable checkpoint ({exc.__class__.__name__})") from None
+    if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+        raise WeightsError(path, f"not a ColonSLAM localization-network checkpoint (format must be "
+                                 f"{CHECKPOINT_FORMAT!r})")
+    if payload.get("version") != CHECKPOINT_VERSION:
+        raise WeightsError(path, f"checkpoint version {payload.get('version')!r} is not supported "
+                                 f"(this ColonSLAM reads version {CHECKPOINT_VERSION})")
+    return payload
+
+
+def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> PlaceNetwork:
+    """Rebuild the network: base weights from their source, then the stored tail and head."""
+    from colonslam.features.network import PlaceMLP
+
+    path = Path(path)
+    payload = read_checkpoint(path)
+    stored = dict(payload["backbone"])
+    weights_id = stored.pop("weights_id", None)
+    if endofm_weights is not None:
+        stored["endofm_weights"] = endofm_weights
+    try:
+        config = BackboneConfig(**stored)
+    except TypeError as exc:
+        raise WeightsError(path, f"unknown backbone settings ({exc})") from None
+    backbone = build_backbone(config)
+    if weights_id is not None and backbone.weights_id != weights_id:
+        raise WeightsError(path, f"trained on base weights {weights_id}, but {backbone.weights_id} is installed")
+    head = PlaceMLP(tuple(payload["head_dims"]))
+    try:
+        backbone.load_tail_state(payload["tail"])
+        head.load_state_dict({k: v.float() for k, v in payload["head"].items()})
+    except (ValueError, RuntimeError) as exc:
+        raise WeightsError(path, f"checkpoint does not fit its own architecture ({str(exc)[:200]})") from None
+    model_id = f"checkpoint:{file_digest(path)}"
+    return PlaceNetwork(backbone, head.eval(), dict(payload.get("thresholds", {})), dict(payload.get("info", {})),
+                        model_id)

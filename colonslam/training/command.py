@@ -1,0 +1,163 @@
+"""``colonslam train``: labelled sequences -> a calibrated localization-network checkpoint.
+
+Steps: cache the frozen trunk's activations of every keyframe (the only slow part, done once:
+``--cache-dir`` keeps them across runs), train with hard-negative mining and early stopping,
+calibrate each scoring mode's threshold on the validation sequences, write the checkpoint and a
+JSON-lines log of the losses beside it (``<out>.log.jsonl``).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from colonslam.config import apply_overrides, load_toml, parse_assignment
+from colonslam.features.backbones import Backbone, build_backbone
+from colonslam.features.cache import ArrayCache
+from colonslam.features.network import cosine_similarity
+from colonslam.io.atomic import atomic_write_text
+from colonslam.training.checkpoint import PlaceNetwork, save_checkpoint
+from colonslam.training.data import TrainingSequence, find_sequences, load_training_sequence
+from colonslam.training.evaluate import calibrate, metrics, score_split
+from colonslam.training.loop import PairSet, TrainConfig, Trainer, describe
+
+Log = Callable[[dict], None]
+
+
+def load_split(paths, backbone: Backbone, cache: ArrayCache, batch: int, progress=None) -> list[TrainingSequence]:
+    return [load_training_sequence(p, backbone, cache, batch, progress) for p in paths]
+
+
+def split_descriptors(backbone: Backbone, pairs: PairSet) -> list[np.ndarray]:
+    d = describe(backbone, pairs).numpy()
+    return [d[a:b] for a, b in zip(pairs.offsets[:-1], pairs.offsets[1:])]
+
+
+def mlp_similarity(head) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    def sim(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return head.same_probability(torch.from_numpy(q), torch.from_numpy(r)).numpy()
+    return sim
+
+
+def evaluate_modes(network_head, backbone: Backbone, pretrained: Backbone, pairs: PairSet, config: TrainConfig,
+                   seed: int) -> dict[str, object]:
+    """SplitScores of the three scoring modes on one split (same pairs for all)."""
+    tuned = split_descriptors(backbone, pairs)
+    base = split_descriptors(pretrained, pairs)
+    seqs, w, k = pairs.sequences, config.same_submap_window, config.top_k
+    return {"network": score_split(seqs, tuned, mlp_similarity(network_head), w, seed, k),
+            "retrieval": score_split(seqs, tuned, cosine_similarity, w, seed, k),
+            "retrieval-pretrained": score_split(seqs, base, cosine_similarity, w, seed, k)}
+
+
+def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainConfig,
+                  cache_dir: str | Path | None = None, log: Log = lambda e: None, progress=None) -> PlaceNetwork:
+    """The whole of ``colonslam train`` without the CLI: returns the calibrated network."""
+    torch.manual_seed(config.seed)
+    backbone = build_backbone(config.backbone)
+    cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
+    total = None
+    if progress is not None:
+        from colonslam.io.sequence import read_sequence
+
+        total = sum(read_sequence(p).num_keyframes for p in train_paths + val_paths)
+        task = progress.add_task("trunk activations", total=total)
+        step = lambda n: progress.advance(task, n)  # noqa: E731
+    else:
+        step = None
+    t0 = time.perf_counter()
+    train = PairSet.build(load_split(train_paths, backbone, cache, config.trunk_batch, step), config.same_submap_window)
+    val = PairSet.build(load_split(val_paths, backbone, cache, config.trunk_batch, step), config.same_submap_window)
+    log({"event": "data", "train_sequences": len(train_paths), "train_keyframes": int(len(train.features)),
+         "train_queries": int(len(train.queries)), "val_sequences": len(val_paths),
+         "val_keyframes": int(len(val.features)), "seconds": time.perf_counter() - t0})
+    if len(train.queries) == 0 or len(val.queries) == 0:
+        from colonslam.errors import SequenceError
+
+        where = train_paths[0] if len(train.queries) == 0 else val_paths[0]
+        raise SequenceError(where, "no keyframe has both a positive and a negative (labels.txt names no "
+                                   "revisited place, or the sequence has a single submap)")
+
+    if progress is not None:
+        task = progress.add_task("training (queries)", total=config.queries_per_epoch * config.max_epochs)
+        on_queries = lambda n: progress.advance(task, n)  # noqa: E731
+    else:
+        on_queries = lambda n: None  # noqa: E731
+    result = Trainer(backbone, train, val, config, log, on_queries).run()
+
+    scores = evaluate_modes(result.head, result.backbone, result.pretrained, val, config, config.seed)
+    calibration = {mode: calibrate(s, config.calibration_beta) for mode, s in scores.items()}
+    validation = {mode: metrics(s, calibration[mode]["threshold"], calibration[mode]["pair_threshold"],
+                                config.calibration_beta) for mode, s in scores.items()}
+    log({"event": "calibration", **{m: c["threshold"] for m, c in calibration.items()}})
+    info = {
+        "config": asdict(config),
+        "train_sequences": [str(p) for p in train_paths],
+        "val_sequences": [str(p) for p in val_paths],
+        "history": result.history,
+        "best_epoch": result.best_epoch,
+        "train_seconds": result.seconds,
+        "calibration": calibration,
+        "validation": validation,
+        "data": {"train_keyframes": int(len(train.features)), "val_keyframes": int(len(val.features))},
+    }
+    return PlaceNetwork(result.backbone, result.head, {m: c["threshold"] for m, c in calibration.items()}, info)
+
+
+def read_config(args) -> TrainConfig:
+    config = TrainConfig()
+    if getattr(args, "config", None):
+        data = load_toml(args.config)
+        config = apply_overrides(config, data.get("train", data), args.config)
+    for assignment in getattr(args, "set", []) or []:
+        overrides = parse_assignment(assignment)
+        config = apply_overrides(config, overrides.get("train", overrides), "--set")
+    return config
+
+
+def train_command(args) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+        TimeRemainingColumn
+
+    config = read_config(args)
+    train_paths = find_sequences(args.sequences)
+    val_paths = find_sequences(args.val)
+    overlap = {p.resolve() for p in train_paths} & {p.resolve() for p in val_paths}
+    if overlap:
+        from colonslam.errors import ConfigError
+
+        raise ConfigError(sorted(overlap)[0], "a sequence is in both --sequences and --val")
+    out = Path(args.out)
+    log_path = out.with_name(out.name + ".log.jsonl")
+    console = Console(stderr=True)
+    events: list[str] = []
+
+    def log(event: dict) -> None:
+        events.append(json.dumps(event, default=float))
+        atomic_write_text(log_path, "\n".join(events) + "\n")
+        if event["event"] == "epoch":
+            console.print(f"epoch {event['epoch']}: val loss {event['val_loss']:.4f}, hard-pair AUC "
+                          f"{event['val_auc_hard']:.3f}" + (f", train loss {event['train_loss']:.4f} "
+                                                            f"({event['epoch_seconds']:.0f} s)"
+                                                            if "train_loss" in event else ""))
+        elif event["event"] == "data":
+            console.print(f"{event['train_keyframes']} training keyframes in {event['train_sequences']} sequences, "
+                          f"{event['val_keyframes']} validation keyframes ({event['seconds']:.0f} s)")
+
+    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+               TimeRemainingColumn())
+    with Progress(*columns, console=console, transient=False) as progress:
+        network = train_network(train_paths, val_paths, config, getattr(args, "cache_dir", None), log, progress)
+    save_checkpoint(out, network, half=config.half)
+    for mode, m in network.info["validation"].items():
+        console.print(f"{mode:>21}: threshold {m['threshold']:.3f}  validation keyframe AUC {m['keyframe_auc']:.3f}"
+                      f"  submap AUC {m['submap_auc']:.3f}  loop P {m['loop_precision']:.2f} R {m['loop_recall']:.2f}")
+    console.print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and {log_path}")
+    return 0

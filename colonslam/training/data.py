@@ -1,0 +1,130 @@
+"""Labelled sequences as training data: cached trunk activations and the positive / negative rule.
+
+Which keyframe pairs show the same place (DESIGN.md §4.1) comes from two sources:
+- ``labels.txt``: every keyframe of a submap is a positive of every keyframe of the submaps on its
+  line. A label says two submaps image a common stretch of wall, so most, not all, of these pairs
+  overlap; the random positive per query averages over that noise.
+- the same submap: a metric submap is one tracked stretch (~5 s, ~15 keyframes) but its first and
+  last keyframes need not see the same wall, so only keyframes at most ``same_submap_window``
+  keyframes apart count as positives; the farther ones of the same submap are neither positive nor
+  negative (ignored).
+Negatives are keyframes of the same sequence in any other submap not labelled covisible. Pairs
+across sequences are never used: two sequences may come from one patient.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Sequence as Seq
+
+import numpy as np
+import torch
+
+from colonslam.errors import SequenceError
+from colonslam.features.backbones import Backbone
+from colonslam.features.cache import ArrayCache, config_key, image_digest
+from colonslam.features.descriptors import PREPROCESS_VERSION, batched, preprocess
+from colonslam.io.model import CovisibilityLabels, Keyframe, Sequence
+from colonslam.io.sequence import KEYFRAME_DIR, read_sequence
+
+
+@dataclass
+class TrainingSequence:
+    name: str
+    submap: np.ndarray  # (N,) submap id of each keyframe
+    index: np.ndarray  # (N,) position of the keyframe inside its submap
+    labels: CovisibilityLabels
+    features: torch.Tensor  # (N, ...) float16 trunk activations
+    masks: torch.Tensor | None  # (N, h, w) float16 field-of-view weights at feature resolution (CNN)
+    keyframes: list[Keyframe]
+
+    def __len__(self) -> int:
+        return len(self.submap)
+
+
+def find_sequences(paths: Seq[str | Path]) -> list[Path]:
+    """Each path is a sequence folder, or a folder whose sub-folders are sequences."""
+    found: list[Path] = []
+    for path in map(Path, paths):
+        if not path.is_dir():
+            raise SequenceError(path, "sequence folder does not exist")
+        if any((d / KEYFRAME_DIR).is_dir() for d in path.iterdir() if d.is_dir()):
+            found.append(path)
+            continue
+        children = sorted(d for d in path.iterdir() if d.is_dir() and any(
+            (s / KEYFRAME_DIR).is_dir() for s in d.iterdir() if s.is_dir()))
+        if not children:
+            raise SequenceError(path, "neither a sequence nor a folder of sequences")
+        found.extend(children)
+    return found
+
+
+def pair_masks(submap: np.ndarray, index: np.ndarray, labels: CovisibilityLabels, same_submap_window: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """(N, N) boolean positives and negatives by the rule in the module docstring."""
+    submap, index = np.asarray(submap), np.asarray(index)
+    ids = np.unique(submap)
+    place = np.array([labels.place_of(int(s)) if labels.place_of(int(s)) is not None else -1 - int(s)
+                      for s in ids])
+    place_of_kf = place[np.searchsorted(ids, submap)]
+    same_place = place_of_kf[:, None] == place_of_kf[None, :]
+    same_submap = submap[:, None] == submap[None, :]
+    near = np.abs(index[:, None] - index[None, :]) <= same_submap_window
+    positives = (same_place & ~same_submap) | (same_submap & near)
+    np.fill_diagonal(positives, False)
+    negatives = ~same_place & ~same_submap
+    return positives, negatives
+
+
+def _trunk_key(backbone: Backbone) -> str:
+    cfg = backbone.config
+    return config_key("trunk", PREPROCESS_VERSION, cfg.name, cfg.input_size, backbone.weights_id)
+
+
+@torch.no_grad()
+def trunk_features(backbone: Backbone, keyframes: Seq[Keyframe], cache: ArrayCache, batch_size: int = 8,
+                   progress: Callable[[int], None] | None = None) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """Frozen-trunk activations (float16) and pooled view masks of keyframes, via the cache."""
+    key = _trunk_key(backbone)
+    keys = [f"{image_digest(kf.image_path)}-{key}" for kf in keyframes]
+    arrays: list[dict | None] = [cache.get(k) for k in keys]
+    todo = [i for i, a in enumerate(arrays) if a is None]
+    for chunk in batched(todo, batch_size):
+        prepared = [preprocess(keyframes[i].load_image(), backbone.config.input_size, backbone.mean,
+                               backbone.std) for i in chunk]
+        x = torch.from_numpy(np.stack([p[0] for p in prepared]))
+        feats = backbone.trunk(x)
+        for j, i in enumerate(chunk):
+            entry = {"f": feats[j].half().numpy()}
+            if feats.ndim == 4:
+                mask = torch.from_numpy(prepared[j][1])[None, None]
+                entry["m"] = torch.nn.functional.adaptive_avg_pool2d(mask, feats.shape[-2:])[0, 0].half().numpy()
+            cache.put(keys[i], entry)
+            arrays[i] = entry
+        if progress:
+            progress(len(chunk))
+    skipped = len(keyframes) - len(todo)
+    if progress and skipped:
+        progress(skipped)
+    features = torch.from_numpy(np.stack([a["f"] for a in arrays]))
+    masks = torch.from_numpy(np.stack([a["m"] for a in arrays])) if "m" in arrays[0] else None
+    return features, masks
+
+
+def load_training_sequence(path: str | Path, backbone: Backbone, cache: ArrayCache, batch_size: int = 8,
+                           progress: Callable[[int], None] | None = None) -> TrainingSequence:
+    sequence = read_sequence(path)
+    if sequence.labels is None:
+        raise SequenceError(Path(path) / "labels.txt", "training needs ground-truth labels (labels.txt)")
+    return from_sequence(sequence, backbone, cache, batch_size, progress)
+
+
+def from_sequence(sequence: Sequence, backbone: Backbone, cache: ArrayCache, batch_size: int = 8,
+                  progress: Callable[[int], None] | None = None) -> TrainingSequence:
+    keyframes = [kf for s in sequence.submaps for kf in s.keyframes]
+    submap = np.array([s.id for s in sequence.submaps for _ in s.keyframes], np.int64)
+    index = np.array([i for s in sequence.submaps for i in range(len(s.keyframes))], np.int64)
+    features, masks = trunk_features(backbone, keyframes, cache, batch_size, progress)
+    return TrainingSequence(sequence.name, submap, index, sequence.labels or CovisibilityLabels([]),
+                            features, masks, keyframes)

@@ -1,0 +1,87 @@
+"""How well a scoring mode separates same-place from different-place, at three levels.
+
+- keyframe pairs: every query keyframe with a positive and a negative contributes one random
+  positive pair and one random negative pair (same sequence), drawn with a fixed seed and
+  independently of any model, so every method is scored on the same pairs;
+- submap pairs: every (later, earlier) submap pair scored like the loop's score_L;
+- loop decisions: ``calibration.emulate_localization`` at the method's threshold (P, R, F0.5).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from colonslam.training.calibration import (LoopDecisions, SimilarityFn, accuracy_threshold, best_loop_threshold,
+                                            emulate_localization, roc_auc, sequence_similarity, submap_pair_scores)
+from colonslam.training.data import pair_masks
+from colonslam.training.mining import random_negatives, random_positives, valid_queries
+
+
+@dataclass
+class LabelledKeyframes:
+    """What evaluation needs of a sequence: submap id and in-submap index per keyframe, and labels."""
+
+    submap: np.ndarray
+    index: np.ndarray
+    labels: object  # CovisibilityLabels
+
+    @property
+    def submap_lengths(self) -> np.ndarray:
+        return np.bincount(self.submap)
+
+
+@dataclass
+class SplitScores:
+    keyframe_pos: np.ndarray
+    keyframe_neg: np.ndarray
+    submap_pos: np.ndarray
+    submap_neg: np.ndarray
+    decisions: LoopDecisions
+
+
+def score_split(sequences: list, descriptors: list[np.ndarray], similarity: SimilarityFn,
+                window: int = 2, seed: int = 0, k: int = 3) -> SplitScores:
+    """Scores of one method on labelled sequences (``descriptors[i]`` for ``sequences[i]``)."""
+    kp, kn, sp, sn, decisions = [], [], [], [], None
+    for number, (seq, d) in enumerate(zip(sequences, descriptors)):
+        positives, negatives = pair_masks(seq.submap, seq.index, seq.labels, window)
+        queries = valid_queries(positives, negatives)
+        rng = np.random.default_rng([seed, number])
+        pos = random_positives(positives, queries, rng)
+        neg = random_negatives(negatives, queries, rng)
+        sim = sequence_similarity(similarity, d)
+        kp.append(sim[queries, pos])
+        kn.append(sim[queries, neg])
+        lengths = np.bincount(seq.submap)
+        p, n = submap_pair_scores(sim, lengths, seq.labels, k)
+        sp.append(p)
+        sn.append(n)
+        this = emulate_localization(sim, lengths, seq.labels, k)
+        decisions = this if decisions is None else decisions.concat(this)
+    cat = lambda parts: np.concatenate(parts) if parts else np.zeros(0)  # noqa: E731
+    return SplitScores(cat(kp), cat(kn), cat(sp), cat(sn), decisions)
+
+
+def calibrate(scores: SplitScores, beta: float = 0.5) -> dict:
+    """Thresholds from validation scores: the loop's (F_beta) and a keyframe-pair one (accuracy)."""
+    loop_threshold, loop_stats = best_loop_threshold(scores.decisions, beta)
+    pair_threshold, pair_acc = accuracy_threshold(scores.keyframe_pos, scores.keyframe_neg)
+    return {"threshold": loop_threshold, "loop": loop_stats, "pair_threshold": pair_threshold,
+            "pair_accuracy": pair_acc}
+
+
+def metrics(scores: SplitScores, threshold: float, pair_threshold: float, beta: float = 0.5) -> dict:
+    p, r, f = scores.decisions.precision_recall(threshold, beta)
+    kp, kn = scores.keyframe_pos, scores.keyframe_neg
+    return {
+        "keyframe_pairs": int(len(kp) + len(kn)),
+        "keyframe_auc": roc_auc(kp, kn),
+        "keyframe_accuracy": float(0.5 * ((kp > pair_threshold).mean() + (kn <= pair_threshold).mean()))
+        if len(kp) else float("nan"),
+        "submap_pairs": int(len(scores.submap_pos) + len(scores.submap_neg)),
+        "submap_auc": roc_auc(scores.submap_pos, scores.submap_neg),
+        "loop_precision": p, "loop_recall": r, "loop_f05": f, "threshold": threshold,
+        "pair_threshold": pair_threshold,
+    }

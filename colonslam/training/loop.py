@@ -1,0 +1,218 @@
+"""Training L (DESIGN.md §4.1): cross-entropy on (query, positive) and (query, hardest negative) pairs.
+
+Each epoch draws ``queries_per_epoch`` query keyframes; each gets one random positive from its pool
+and the hardest negative of its own sequence, re-mined from the current descriptors every
+``remine_every`` queries. Only the backbone's tail (the last two stages) and the MLP learn; the
+trunk's activations were computed once (``data.trunk_features``). Training stops when the
+validation loss has not improved for ``patience`` epochs and keeps the best epoch.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from colonslam.features.backbones import Backbone, BackboneConfig
+from colonslam.features.network import HIDDEN, PlaceMLP
+from colonslam.training.calibration import roc_auc
+from colonslam.training.data import TrainingSequence, pair_masks
+from colonslam.training.mining import hardest_negatives, random_positives, valid_queries
+
+
+@dataclass
+class TrainConfig:
+    backbone: BackboneConfig = field(default_factory=BackboneConfig)
+    queries_per_epoch: int = 10_000
+    remine_every: int = 2_500
+    batch_size: int = 32  # queries per step (each gives one positive and one negative pair)
+    max_epochs: int = 6
+    patience: int = 1  # epochs without a better validation loss before stopping
+    lr_head: float = 1e-3
+    lr_backbone: float = 1e-4
+    weight_decay: float = 1e-4
+    same_submap_window: int = 2  # same-submap keyframes at most this many apart are positives
+    top_k: int = 3  # the loop's top-k mean per submap, used by calibration
+    calibration_beta: float = 0.5  # thresholds maximise F_beta of the emulated loop decisions
+    seed: int = 0
+    half: bool = True  # store the checkpoint's tensors in float16
+    trunk_batch: int = 8
+
+
+@dataclass
+class PairSet:
+    """All sequences of one split in one index space, with their positive / negative masks."""
+
+    sequences: list[TrainingSequence]
+    features: torch.Tensor
+    masks: torch.Tensor | None
+    offsets: np.ndarray
+    positives: list[np.ndarray]
+    negatives: list[np.ndarray]
+    queries: np.ndarray  # global indices of keyframes with a positive and a negative
+
+    @classmethod
+    def build(cls, sequences: list[TrainingSequence], window: int) -> "PairSet":
+        offsets = np.concatenate([[0], np.cumsum([len(s) for s in sequences])]).astype(np.int64)
+        positives, negatives, queries = [], [], []
+        for s, off in zip(sequences, offsets):
+            pos, neg = pair_masks(s.submap, s.index, s.labels, window)
+            positives.append(pos)
+            negatives.append(neg)
+            queries.append(valid_queries(pos, neg) + off)
+        features = torch.cat([s.features for s in sequences])
+        masks = torch.cat([s.masks for s in sequences]) if sequences[0].masks is not None else None
+        return cls(sequences, features, masks, offsets, positives, negatives,
+                   np.concatenate(queries) if queries else np.zeros(0, np.int64))
+
+    def sequence_of(self, index: np.ndarray) -> np.ndarray:
+        return np.searchsorted(self.offsets, index, side="right") - 1
+
+
+def describe(backbone: Backbone, pairs: PairSet, indices: np.ndarray | None = None, batch: int = 256,
+             grad: bool = False) -> torch.Tensor:
+    """Descriptors from the cached trunk activations (all keyframes, or ``indices``)."""
+    idx = np.arange(len(pairs.features)) if indices is None else indices
+    out = []
+    with torch.set_grad_enabled(grad):
+        for start in range(0, len(idx), batch):
+            sel = torch.from_numpy(idx[start:start + batch])
+            masks = pairs.masks[sel].float() if pairs.masks is not None else None
+            out.append(backbone.describe_features(pairs.features[sel].float(), masks))
+    return torch.cat(out) if out else torch.zeros(0, backbone.dim)
+
+
+def draw_positives(pairs: PairSet, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One random positive (global index) per global query index."""
+    out = np.full(len(queries), -1, np.int64)
+    seq = pairs.sequence_of(queries)
+    for k in np.unique(seq):
+        sel = np.flatnonzero(seq == k)
+        out[sel] = random_positives(pairs.positives[k], queries[sel] - pairs.offsets[k], rng) + pairs.offsets[k]
+    return out
+
+
+def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray) -> np.ndarray:
+    """The hardest negative (global index) of each global query, within its own sequence."""
+    out = np.full(len(queries), -1, np.int64)
+    seq = pairs.sequence_of(queries)
+    for k in np.unique(seq):
+        sel = np.flatnonzero(seq == k)
+        off, end = pairs.offsets[k], pairs.offsets[k + 1]
+        out[sel] = hardest_negatives(descriptors[off:end], pairs.negatives[k], queries[sel] - off) + off
+    return out
+
+
+def pair_loss(backbone: Backbone, head: PlaceMLP, pairs: PairSet, q: np.ndarray, p: np.ndarray, n: np.ndarray,
+              grad: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Mean cross-entropy of the (q, p) -> same and (q, n) -> different pairs; also the two P(same)."""
+    unique, inverse = np.unique(np.concatenate([q, p, n]), return_inverse=True)
+    with torch.set_grad_enabled(grad):
+        d = describe(backbone, pairs, unique, batch=len(unique) or 1, grad=grad)
+        iq, ip, inn = np.split(inverse, 3)
+        logits = head(torch.cat([d[iq] - d[ip], d[iq] - d[inn]]))
+        target = torch.cat([torch.ones(len(q)), torch.zeros(len(q))]).long()
+        loss = F.cross_entropy(logits, target)
+    prob = torch.softmax(logits.detach(), dim=-1)[:, 1]
+    return loss, prob[:len(q)], prob[len(q):]
+
+
+@dataclass
+class TrainResult:
+    backbone: Backbone
+    head: PlaceMLP
+    pretrained: Backbone  # the backbone before fine-tuning: the untrained cosine baseline
+    history: list[dict]
+    best_epoch: int
+    seconds: float
+
+
+class Trainer:
+    def __init__(self, backbone: Backbone, train: PairSet, val: PairSet, config: TrainConfig,
+                 log: Callable[[dict], None] = lambda event: None,
+                 on_queries: Callable[[int], None] = lambda n: None):
+        self.backbone, self.train_set, self.val_set, self.config = backbone, train, val, config
+        self.log, self.on_queries = log, on_queries
+        self.pretrained = copy.deepcopy(backbone).eval()
+        torch.manual_seed(config.seed)
+        self.head = PlaceMLP((backbone.dim, *HIDDEN, 2))
+        self.rng = np.random.default_rng(config.seed)
+        self.optimizer = torch.optim.AdamW(
+            [{"params": backbone.tail_parameters(), "lr": config.lr_backbone},
+             {"params": self.head.parameters(), "lr": config.lr_head}], weight_decay=config.weight_decay)
+        # fixed validation positives: the validation loss changes only through the model
+        self.val_queries = val.queries
+        self.val_pos = draw_positives(val, val.queries, np.random.default_rng(config.seed + 1))
+
+    def validation(self) -> dict:
+        self.backbone.eval()
+        self.head.eval()
+        d = describe(self.backbone, self.val_set).numpy()
+        neg = mine_negatives(d, self.val_set, self.val_queries)
+        losses, pos_p, neg_p = [], [], []
+        for start in range(0, len(self.val_queries), 256):
+            s = slice(start, start + 256)
+            loss, pp, pn = pair_loss(self.backbone, self.head, self.val_set, self.val_queries[s], self.val_pos[s],
+                                     neg[s], grad=False)
+            losses.append(float(loss) * len(pp))
+            pos_p.append(pp.numpy())
+            neg_p.append(pn.numpy())
+        pos_p, neg_p = np.concatenate(pos_p), np.concatenate(neg_p)
+        return {"val_loss": sum(losses) / max(len(pos_p), 1), "val_auc_hard": roc_auc(pos_p, neg_p),
+                "val_acc_hard": float(0.5 * ((pos_p > 0.5).mean() + (neg_p <= 0.5).mean()))}
+
+    def epoch(self, epoch: int) -> dict:
+        cfg = self.config
+        queries = self.rng.choice(self.train_set.queries, size=cfg.queries_per_epoch,
+                                  replace=len(self.train_set.queries) < cfg.queries_per_epoch)
+        losses = []
+        start_time = time.perf_counter()
+        for block_start in range(0, len(queries), cfg.remine_every):
+            block = queries[block_start:block_start + cfg.remine_every]
+            self.backbone.eval()
+            d = describe(self.backbone, self.train_set).numpy()
+            pos = draw_positives(self.train_set, block, self.rng)
+            neg = mine_negatives(d, self.train_set, block)
+            self.backbone.train()
+            self.head.train()
+            for s in range(0, len(block), cfg.batch_size):
+                sl = slice(s, s + cfg.batch_size)
+                loss, _, _ = pair_loss(self.backbone, self.head, self.train_set, block[sl], pos[sl], neg[sl], grad=True)
+                self.optimizer.zero_grad()
+                loss.backward()
+                self.optimizer.step()
+                losses.append(loss.item())
+                self.on_queries(len(block[sl]))
+            self.log({"event": "block", "epoch": epoch, "queries": int(block_start + len(block)),
+                      "train_loss": float(np.mean(losses[-max(1, len(block) // cfg.batch_size):]))})
+        return {"train_loss": float(np.mean(losses)), "epoch_seconds": time.perf_counter() - start_time}
+
+    def run(self) -> TrainResult:
+        t0 = time.perf_counter()
+        history = [{"epoch": 0, **self.validation()}]
+        self.log({"event": "epoch", **history[0]})
+        best = (history[0]["val_loss"], 0, self._state())
+        for epoch in range(1, self.config.max_epochs + 1):
+            stats = {"epoch": epoch, **self.epoch(epoch), **self.validation()}
+            history.append(stats)
+            self.log({"event": "epoch", **stats})
+            if stats["val_loss"] < best[0]:
+                best = (stats["val_loss"], epoch, self._state())
+            elif epoch - best[1] >= self.config.patience:
+                break
+        self._restore(best[2])
+        self.backbone.eval()
+        self.head.eval()
+        return TrainResult(self.backbone, self.head, self.pretrained, history, best[1], time.perf_counter() - t0)
+
+    def _state(self) -> tuple[dict, dict]:
+        return self.backbone.tail_state(), copy.deepcopy(self.head.state_dict())
+
+    def _restore(self, state: tuple[dict, dict]) -> None:
+        self.backbone.load_tail_state(state[0])
+        self.head.load_state_dict(state[1])

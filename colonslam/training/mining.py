@@ -1,0 +1,43 @@
+"""Pair mining: one random positive per query, the hardest negative by descriptor distance."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def hardest_negatives(descriptors: np.ndarray, negatives: np.ndarray, queries: np.ndarray | None = None
+                      ) -> np.ndarray:
+    """For each query keyframe, the index of the closest negative (L2 on unit descriptors); -1 if none.
+
+    Descriptors are L2-normalised, so the smallest distance is the largest dot product.
+    """
+    d = np.asarray(descriptors, np.float32)
+    rows = np.arange(len(d)) if queries is None else np.asarray(queries)
+    out = np.full(len(rows), -1, np.int64)
+    for start in range(0, len(rows), 1024):
+        chunk = rows[start:start + 1024]
+        sims = d[chunk] @ d.T
+        allowed = negatives[chunk]
+        sims = np.where(allowed, sims, -np.inf)
+        best = np.argmax(sims, axis=1)
+        out[start:start + len(chunk)] = np.where(allowed.any(axis=1), best, -1)
+    return out
+
+
+def random_positives(positives: np.ndarray, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One uniformly drawn positive per query (-1 where the pool is empty)."""
+    out = np.full(len(queries), -1, np.int64)
+    for i, q in enumerate(queries):
+        pool = np.flatnonzero(positives[q])
+        if len(pool):
+            out[i] = pool[rng.integers(len(pool))]
+    return out
+
+
+def random_negatives(negatives: np.ndarray, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    return random_positives(negatives, queries, rng)
+
+
+def valid_queries(positives: np.ndarray, negatives: np.ndarray) -> np.ndarray:
+    """Keyframes that have at least one positive and one negative."""
+    return np.flatnonzero(positives.any(axis=1) & negatives.any(axis=1))
