@@ -310,6 +310,6 @@ def _fov_aspect(camera: Camera | None) -> tuple[float, float]:
 
 
 def _facing_viewer() -> np.ndarray:
-    """Orientation of an image card whose front faces the viewer, top edge up (viser images
-    lie in their local x-y plane, +x right, +y up, seen from +z)."""
-    return vtf.SO3.from_matrix(np.stack([SCREEN_RIGHT, SCREEN_UP, VIEW_DIR], axis=1)).wxyz
+    """Orientation of an image card facing the viewer, top edge up. viser images follow OpenCV:
+    rows run along local +y, columns along +x, and they are seen looking along +z."""
+    return vtf.SO3.from_matrix(np.stack([SCREEN_RIGHT, -SCREEN_UP, -VIEW_DIR], axis=1)).wxyz
