@@ -16,7 +16,6 @@ Ratios against the 40-submap map show how each figure scales.
 from __future__ import annotations
 
 import argparse
-import asyncio
 import platform
 import statistics
 import sys

@@ -9,15 +9,15 @@ from __future__ import annotations
 
 import threading
 
-import numpy as np
 import viser
 
 from explorer import state
 from explorer.data import ExplorerData
-from explorer.export import export_filename, node_ply_bytes
+from explorer.export import COLOR_MODES, export_filename, node_ply_bytes
 from explorer.layout import chain_positions, detail_camera, node_layout, overview_camera, placements
 from explorer.panels import NEXT, Panel, build_panel, clear_gallery, set_gallery
-from explorer.scene import ChainScene, DetailLayers, GraphScene, NodeDetail, NodeLook, SubmapView
+from explorer.scene import (POINT_COLOR_MODES, ChainScene, DetailLayers, GraphScene, NodeDetail, NodeLook,
+                            SubmapView)
 from explorer.thumbs import ThumbnailCache, contact_sheet, sample_keyframes
 
 GALLERY_PER_SUBMAP = 6
@@ -67,8 +67,8 @@ class Explorer:
         p.step.on_click(lambda e: self.step(+1 if e.target.value == NEXT else -1, e.client))
         p.export.on_click(lambda e: self.export(e.client))
         p.replay.on_update(from_browser(lambda e: self._slider_changed()))
-        p.show_edges.on_update(lambda e: self.graph.show_edges(e.target.value))
-        p.show_labels.on_update(lambda e: self.graph.show_labels(e.target.value))
+        p.show_edges.on_update(lambda e: self.show_edges(e.target.value))
+        p.show_labels.on_update(lambda e: self.show_labels(e.target.value))
         p.show_chain.on_update(lambda e: self.show_chain(e.target.value))
         p.show_frustums.on_update(lambda e: self.set_layer("frustums", e.target.value))
         p.show_points.on_update(lambda e: self.set_layer("points", e.target.value))
@@ -108,6 +108,8 @@ class Explorer:
             if self.selected is not None:
                 self._draw_detail(self.selected)
                 self._move_camera(self.selected, client)
+            else:
+                self.graph.dim_except(None)
             self._sync_picker()
 
     def _clear_detail(self) -> None:
@@ -116,7 +118,6 @@ class Explorer:
             self.detail = None
         clear_gallery(self.panel)
         self.graph.mark(self.graph.selected_marker, None)
-        self.graph.dim_except(None)
         self.chain.link([], None)
         self.panel.facts.content = "_select a node: click a sphere or use the list above_"
         self.panel.gallery_note.content = ""
@@ -232,6 +233,14 @@ class Explorer:
             picker.value = value
 
     # ----------------------------------------------------------------------------- layers
+    def show_edges(self, visible: bool) -> None:
+        with self._lock:
+            self.graph.show_edges(bool(visible))
+
+    def show_labels(self, visible: bool) -> None:
+        with self._lock:
+            self.graph.show_labels(bool(visible))
+
     def show_chain(self, visible: bool) -> None:
         with self._lock:
             self.chain.show(bool(visible))
@@ -244,7 +253,7 @@ class Explorer:
 
     def set_point_colors(self, mode: str) -> None:
         with self._lock:
-            if mode not in ("image colours", "correctness", "one colour per submap"):
+            if mode not in POINT_COLOR_MODES:
                 return
             self.layers.point_colors = mode
             if self.detail is not None:
@@ -258,7 +267,7 @@ class Explorer:
                 return None
             node, members = self.selected, list(self._members(self.selected))
             colors = self.panel.export_colors.value
-        colors = colors if colors in ("image", "submap") else "image"
+        colors = colors if colors in COLOR_MODES else COLOR_MODES[0]
         count = sum(len(self.data.sequence[s].points) for s in members if self.data.sequence[s].has_points)
         return export_filename(node), node_ply_bytes(self.data.sequence, members, colors), count
 
