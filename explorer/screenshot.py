@@ -1,0 +1,97 @@
+"""A real screenshot of the explorer, taken with headless Chromium (how docs/images/explorer.png is made).
+
+    .venv/bin/python -m explorer.screenshot demo_data/map docs/images/explorer.png [--node N] [--chain]
+
+Serves the map on a free local port, opens it in Debian's chromium through playwright, selects a
+node (by default the largest one holding a false localization, else the largest), waits for the
+thumbnails to render and saves the page. Needs ``apt-get install chromium`` and the ``test``
+extra (playwright); nothing is downloaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from colonslam.errors import ColonSLAMError
+from explorer import state
+from explorer.data import ExplorerData, load_explorer_data
+
+CHROMIUM = Path("/usr/bin/chromium")
+FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+         "--disable-background-networking", "--disable-component-update", "--disable-sync",
+         "--enable-unsafe-swiftshader"]
+
+
+def default_node(data: ExplorerData) -> int:
+    nodes = data.tmap.nodes
+    false = state.nodes_with_false_localizations(nodes, data.outcome)
+    return max(false or range(len(nodes)), key=lambda n: (len(nodes[n]), -n))
+
+
+def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chain: bool = False,
+                    size: tuple[int, int] = (1400, 900), settle_s: float = 3.0) -> int:
+    """Save a PNG of the page with ``node`` selected; returns the node shown."""
+    import viser
+    from playwright.sync_api import sync_playwright
+
+    from explorer.app import Explorer
+
+    if not CHROMIUM.exists():
+        raise ColonSLAMError(CHROMIUM, "Debian's chromium is needed: apt-get install -y chromium")
+    node = default_node(data) if node is None else node
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        explorer = Explorer(server, data)
+        with sync_playwright() as p, tempfile.TemporaryDirectory(prefix="colonslam-chromium-") as profile:
+            context = p.chromium.launch_persistent_context(
+                profile, executable_path=str(CHROMIUM), headless=True, args=FLAGS,
+                viewport={"width": size[0], "height": size[1]})
+            try:
+                page = context.new_page()
+                page.goto(f"http://127.0.0.1:{server.get_port()}/")
+                page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
+                deadline = time.monotonic() + 30
+                while not server.get_clients() and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                close = page.locator(".mantine-Notification-closeButton")
+                if close.count():
+                    close.first.click()
+                if chain:
+                    explorer.show_chain(True)
+                    explorer.panel.show_chain.value = True
+                explorer.select(node)
+                page.wait_for_function(f"() => document.body.innerText.includes('Node {node} —')", timeout=30000)
+                page.wait_for_timeout(int(settle_s * 1000))
+                out.parent.mkdir(parents=True, exist_ok=True)
+                page.screenshot(path=str(out))
+            finally:
+                context.close()
+    finally:
+        server.stop()
+    return node
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description="screenshot of the explorer in headless Chromium")
+    parser.add_argument("map")
+    parser.add_argument("out")
+    parser.add_argument("--node", type=int)
+    parser.add_argument("--labels")
+    parser.add_argument("--chain", action="store_true", help="show the metric SLAM's linear chain too")
+    args = parser.parse_args(argv)
+    try:
+        data = load_explorer_data(args.map, args.labels)
+        node = take_screenshot(data, Path(args.out), args.node, args.chain)
+    except ColonSLAMError as exc:
+        print(f"screenshot: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"screenshot of node {node} -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
