@@ -26,6 +26,10 @@ def _add_simulate(sub) -> None:
     p.add_argument("--mesh", nargs="+", help="CT-derived colon surface(s): VTK or PLY")
     p.add_argument("--centerline", help="midline path JSON matching --mesh")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument("--config", help="TOML file overriding simulation defaults (a [sim] table or top level)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one option, e.g. render.width=640 or trajectory.num_submaps=20")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(entry="colonslam.sim.command:simulate_command")
 
 

@@ -35,6 +35,16 @@ def artifacts() -> Path:
     return ARTIFACTS
 
 
+@pytest.fixture(scope="session")
+def tiny_sequence(tmp_path_factory) -> Path:
+    """The simulator's ``tiny`` profile (seed 0: 10 submaps, labels, ground truth), built once per session."""
+    from colonslam.sim.command import simulate_profile
+
+    out = tmp_path_factory.mktemp("simulated") / "tiny"
+    simulate_profile(out, "tiny", seed=0)
+    return out
+
+
 def random_rigid(rng: np.random.Generator) -> np.ndarray:
     q = rng.normal(size=4)
     q /= np.linalg.norm(q)

@@ -1,0 +1,81 @@
+"""``colonslam simulate``: profile + overrides -> one sequence folder, or a folder of sequences."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from pathlib import Path
+
+from colonslam.config import apply_overrides, load_toml, parse_assignment
+from colonslam.errors import ConfigError, SequenceError
+from colonslam.io.atomic import atomic_directory
+from colonslam.sim.config import SimulationConfig
+from colonslam.sim.profiles import profile_config
+from colonslam.sim.simulate import SimulationResult, World, _simulate_into, simulate_sequence
+
+
+def build_config(profile: str, config_file: str | None = None, assignments: list[str] = ()) -> SimulationConfig:
+    config = profile_config(profile)
+    if config_file:
+        data = load_toml(config_file)
+        config = apply_overrides(config, data.get("sim", data), config_file)
+    for text in assignments:
+        override = parse_assignment(text)
+        config = apply_overrides(config, override.get("sim", override), "--set")
+    return config
+
+
+def simulate_profile(out: str | Path, profile: str = "tiny", seed: int = 0, overwrite: bool = False,
+                     config: SimulationConfig | None = None) -> SimulationResult:
+    """Library entry for one-sequence profiles (tiny, demo): what tests and examples call."""
+    config = config or build_config(profile)
+    return simulate_sequence(out, with_submaps(config, config.sequences[0]), seed, overwrite=overwrite)
+
+
+def with_submaps(config: SimulationConfig, submaps: int) -> SimulationConfig:
+    return dataclasses.replace(config, trajectory=dataclasses.replace(config.trajectory, num_submaps=submaps))
+
+
+def load_world(config: SimulationConfig, seed: int, mesh: list[str] | None, centerline: str | None) -> World | None:
+    if not mesh and not centerline:
+        return None
+    if not mesh or not centerline:
+        raise ConfigError("--mesh" if not mesh else "--centerline", "--mesh and --centerline go together")
+    from colonslam.sim.gca import load_ct_world
+
+    return load_ct_world([Path(m) for m in mesh], Path(centerline), config, seed)
+
+
+def simulate_command(args) -> int:
+    config = build_config(args.profile, getattr(args, "config", None), getattr(args, "set", []) or [])
+    log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if not getattr(args, "quiet", False) else None
+    out = Path(args.out)
+    if len(config.sequences) == 1:
+        config = with_submaps(config, config.sequences[0])
+        world = load_world(config, args.seed, args.mesh, args.centerline)
+        result = simulate_sequence(out, config, args.seed, world, overwrite=args.overwrite, log=log)
+        _report(result)
+        return 0
+    try:
+        with atomic_directory(out, overwrite=args.overwrite) as tmp:
+            for i, submaps in enumerate(config.sequences):
+                seed = args.seed + i
+                one = with_submaps(config, submaps)
+                world = load_world(one, seed, args.mesh, args.centerline)
+                print(f"sequence seq_{i}: {submaps} submaps, seed {seed}", file=sys.stderr, flush=True)
+                folder = tmp / f"seq_{i}"
+                folder.mkdir()
+                result = _simulate_into(folder, one, seed, world, log or (lambda _: None))
+                result.root = out / folder.name
+                _report(result)
+    except FileExistsError:
+        raise SequenceError(out, "output folder already exists (choose another or pass --overwrite)") from None
+    return 0
+
+
+def _report(result: SimulationResult) -> None:
+    s = result.statistics
+    print(f"{result.root}: {result.num_submaps} submaps, {result.num_keyframes} keyframes in {result.seconds:.1f} s "
+          f"(rendering {result.render_seconds:.1f} s, {result.num_keyframes / max(result.render_seconds, 1e-9):.1f} "
+          f"frames/s)")
+    print(f"  labels: {s.format()}")

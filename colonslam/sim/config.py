@@ -1,0 +1,112 @@
+"""Every knob of the simulator in one dataclass tree, with the defaults of the ``demo`` profile.
+
+Units: millimetres, seconds, degrees, pixels. Profiles (``profiles.py``) change only a few fields;
+anything else can be overridden from a TOML table or ``--set sim.<group>.<field>=value``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class AnatomyConfig:
+    # The layout of the eight segments (rectum ... cecum) is fixed; its total length is scaled to this.
+    length_mm: float = 1400.0
+    length_jitter: float = 0.06  # per-seed relative variation of the length (and the layout)
+    fold_spacing_mm: tuple[float, float] = (18.0, 32.0)  # haustral fold spacing (uniform range)
+    fold_width_mm: float = 3.2  # Gaussian half-width of a fold ridge
+    triangular_lumen: float = 0.13  # 3-lobed radius modulation in the transverse colon
+    ring_step_mm: float = 1.0  # mesh resolution along the centreline
+    angular_steps: int = 192  # mesh vertices around the lumen
+    num_polyps: int = 3
+    num_diverticula: int = 5
+
+
+@dataclass
+class AppearanceConfig:
+    texel_mm: float = 0.12  # texture atlas resolution on the wall
+    vessel_contrast: float = 0.55
+    num_fluid_patches: int = 14  # fluid / stool / bubble patches along the colon (they move between passes)
+    illumination_gain_range: tuple[float, float] = (0.75, 1.3)  # slow per-pass gain of the light source
+    deformation_mm: float = 1.6  # std of the smooth radial wall displacement between passes
+    insufflation: float = 0.06  # relative slow global change of the lumen radius
+
+
+@dataclass
+class RenderConfig:
+    width: int = 320
+    height: int = 256
+    fov_deg: float = 140.0  # across the image diagonal inside the optics (equidistant fisheye)
+    octagon_cut: tuple[float, float] = (0.115, 0.185)  # corner cut as fractions of width, height (Olympus)
+    border_grey: int = 16
+    light_power: float = 1.0
+    ambient: float = 0.02
+    specular: float = 2.5
+    shininess: float = 120.0
+    bump: float = 0.9
+    vignetting: float = 1.6
+    blur_sigma_px: float = 0.6
+    noise_sigma: float = 1.8  # grey levels
+    max_motion_blur_px: float = 6.0
+    look_ahead_mm: float = 260.0  # mesh kept ahead of the camera (beyond it the lumen is dark anyway)
+    look_behind_mm: float = 45.0
+
+
+@dataclass
+class TrajectoryConfig:
+    fps: float = 25.0
+    num_submaps: int = 35
+    insertion_fraction: float = 0.22  # share of submaps tracked during the (fast) insertion
+    submap_seconds: tuple[float, float] = (3.5, 6.5)
+    insertion_speed_mm_s: tuple[float, float] = (25.0, 45.0)
+    withdrawal_speed_mm_s: tuple[float, float] = (3.0, 7.0)
+    withdrawal_gap_seconds: tuple[float, float] = (0.6, 3.0)
+    local_revisit_probability: float = 0.35  # after a tracking loss, the scope was pushed back in
+    local_revisit_mm: tuple[float, float] = (15.0, 45.0)
+    long_term_revisits: int = 1  # re-insertions to a place inspected minutes before
+    long_term_revisit_mm: tuple[float, float] = (180.0, 350.0)
+    wall_look_probability: float = 0.25  # chance per submap of turning to inspect the wall
+    explore_to_mm: float | None = None  # deepest point reached (None: the cecum)
+    start_mm: float = 35.0
+
+
+@dataclass
+class SlamConfig:
+    keyframes_per_submap: tuple[int, int] = (12, 18)
+    min_keyframes: int = 6  # shorter surviving stretches do not initialise a map: dropped
+    max_speed_mm_s: float = 60.0  # tracking is lost above these camera speeds
+    max_angular_speed_deg_s: float = 120.0
+    min_wall_distance_mm: float = 3.0
+    scale_range: tuple[float, float] = (0.05, 5.0)  # monocular scale per submap (log-uniform)
+    drift_rotation_deg: float = 0.15  # random-walk step per keyframe
+    drift_translation: float = 0.004  # relative to the distance travelled per keyframe
+    points_per_submap: int = 1500
+    min_views: int = 3  # a point must be seen by this many keyframes of its submap
+    point_noise: float = 0.01  # relative depth noise
+    outlier_fraction: float = 0.02
+    max_point_depth_mm: float = 70.0
+
+
+@dataclass
+class GroundTruthConfig:
+    cell_s_mm: float = 6.0  # surface cells: bins of arc length x angle
+    cell_angle_bins: int = 16
+    max_depth_mm: float = 60.0  # wall farther than this is too dark to count as observed
+    min_pixels_per_cell: int = 25
+    overlap_threshold: float = 0.3  # overlap coefficient |A n B| / min(|A|, |B|) for covisibility
+    local_revisit_seconds: float = 60.0  # a revisit is "local" when the place was last seen this recently
+    local_revisit_submaps: int = 3  # ... and at most this many submaps before
+    write_depth: bool = False
+
+
+@dataclass
+class SimulationConfig:
+    profile: str = "demo"
+    anatomy: AnatomyConfig = field(default_factory=AnatomyConfig)
+    appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
+    slam: SlamConfig = field(default_factory=SlamConfig)
+    ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
+    sequences: list[int] = field(default_factory=lambda: [35])  # submaps per sequence (paper: five)

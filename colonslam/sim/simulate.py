@@ -1,0 +1,252 @@
+"""The whole simulation: colon -> trajectory -> simulated SLAM -> rendered keyframes -> sequence folder.
+
+Every random choice draws from a named stream of the seed, so the same seed gives byte-identical
+images and labels, and changing one stage (say, the texture) does not reshuffle the others.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from colonslam import __version__
+from colonslam.config import to_dict
+from colonslam.errors import SequenceError
+from colonslam.io.atomic import atomic_directory, atomic_write_text
+from colonslam.io.images import write_image
+from colonslam.io.model import Camera, Keyframe, Sequence, Submap
+from colonslam.io.sequence import KEYFRAME_DIR, write_sequence_metadata
+from colonslam.sim.anatomy import Centreline, Landmark, build_procedural_colon
+from colonslam.sim.appearance import Appearance
+from colonslam.sim.config import SimulationConfig
+from colonslam.sim.geometry import FisheyeCamera
+from colonslam.sim.groundtruth import (GROUND_TRUTH_DIR, LabelStatistics, cell_set, label_statistics,
+                                       labels_from_places, observed_cells, overlap_matrix, places_from_overlap,
+                                       revisit_kinds)
+from colonslam.sim.mesh import Deformation, TubeSurface
+from colonslam.sim.render import ChunkScene, Renderer
+from colonslam.sim.slam import (cut_submaps, detect_tracking_losses, random_submap_frame, submap_points,
+                                submap_poses)
+from colonslam.sim.texture import TextureAtlas
+from colonslam.sim.trajectory import build_trajectory
+
+Log = Callable[[str], None]
+
+
+def stream(seed: int, name: str) -> np.random.Generator:
+    """An independent generator per (seed, stage name)."""
+    return np.random.default_rng([seed, zlib.crc32(name.encode())])
+
+
+@dataclass
+class World:
+    """The colon a sequence is simulated in: a surface to render and its centreline."""
+
+    surface: object  # TubeSurface | TriangleSurface: has .chunk(s_lo, s_hi, t, deformation)
+    centreline: Centreline
+    landmarks: list[Landmark]
+    deepest_mm: float  # deepest camera position (inside the cecum)
+    source: str
+
+
+@dataclass
+class SimulationResult:
+    root: Path
+    num_submaps: int
+    num_keyframes: int
+    statistics: LabelStatistics
+    seconds: float
+    render_seconds: float
+    timings: dict = field(default_factory=dict)
+
+
+def procedural_world(config: SimulationConfig, seed: int) -> World:
+    colon = build_procedural_colon(config.anatomy, stream(seed, "anatomy"))
+    return World(surface=TubeSurface(colon), centreline=colon.centreline, landmarks=colon.landmarks,
+                 deepest_mm=colon.centreline.length - 0.9 * colon.cap_mm, source="procedural colon")
+
+
+def plan_exploration(config: SimulationConfig, world: World, seed: int, attempts: int = 12):
+    """Trajectory, tracking losses and submaps, with exactly the configured number of submaps.
+
+    A plan whose gentle stretches happen to break tracking (a sharp flexure taken too fast) cuts
+    more submaps than planned; such plans are redrawn (deterministically), so that profiles
+    such as ``paper`` get their exact sizes. After ``attempts`` the closest plan is kept.
+    """
+    rng = stream(seed, "trajectory")
+    best = None
+    for _ in range(attempts):
+        trajectory = build_trajectory(config.trajectory, world.centreline, rng, world.deepest_mm)
+        lost, losses = detect_tracking_losses(trajectory, world.centreline, config.slam)
+        plans, dropped = cut_submaps(trajectory, lost, config.slam, stream(seed, "keyframes"))
+        miss = abs(len(plans) - config.trajectory.num_submaps)
+        if best is None or miss < best[0]:
+            best = (miss, trajectory, losses, plans, dropped)
+        if miss == 0:
+            break
+    return best[1:]
+
+
+def simulate_sequence(out: str | Path, config: SimulationConfig, seed: int, world: World | None = None,
+                      overwrite: bool = False, log: Log | None = None) -> SimulationResult:
+    """Simulate one sequence into ``out`` (atomically: a failed run leaves nothing behind)."""
+    out = Path(out)
+    try:
+        with atomic_directory(out, overwrite=overwrite) as tmp:
+            result = _simulate_into(tmp, config, seed, world, log or (lambda _: None), name=out.name)
+    except FileExistsError:
+        raise SequenceError(out, "output folder already exists (choose another or pass --overwrite)") from None
+    result.root = out
+    return result
+
+
+def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World | None, log: Log,
+                   name: str | None = None) -> SimulationResult:
+    start = time.perf_counter()
+    timings: dict[str, float] = {}
+    world = world or procedural_world(config, seed)
+    line = world.centreline
+    timings["anatomy"] = time.perf_counter() - start
+    trajectory, losses, plans, dropped = plan_exploration(config, world, seed)
+    if not plans:
+        raise SequenceError(root, "the simulated exploration produced no submap (check the trajectory settings)")
+    log(f"trajectory: {trajectory.num_frames / trajectory.fps:.0f} s of video, {len(losses)} tracking losses, "
+        f"{len(plans)} submaps")
+
+    atlas = TextureAtlas(line.length, config.appearance, stream(seed, "texture"), world.landmarks)
+    appearance = Appearance(line, config.appearance, stream(seed, "fluids"))
+    deformation = Deformation.random(stream(seed, "deformation"), config.appearance.deformation_mm,
+                                     config.appearance.insufflation)
+    camera = FisheyeCamera.from_fov(config.render.width, config.render.height, config.render.fov_deg)
+    renderer = Renderer(camera, config.render)
+    width = max(3, len(str(len(plans) - 1)))
+    submaps, gt_keyframes, gt_submaps, cells, spans = [], [], [], [], []
+    render_time = 0.0
+    slam_rng, point_rng, noise_rng = stream(seed, "submap_frames"), stream(seed, "points"), stream(seed, "sensor")
+    for sid, plan in enumerate(plans):
+        name = f"{sid:0{width}d}"
+        frames = plan.frames
+        s_cam = trajectory.s[frames]
+        t_mid = float(trajectory.t[frames].mean())
+        lo = max(float(s_cam.min()) - config.render.look_behind_mm, 0.0)
+        hi = min(float(s_cam.max()) + config.render.look_ahead_mm, line.length)
+        t0 = time.perf_counter()
+        chunk = world.surface.chunk(lo, hi, t_mid, deformation)
+        scene = ChunkScene(chunk)
+        atlas.ensure(lo, hi)
+        rendered = []
+        for f in frames:
+            motion = _image_motion(trajectory.poses, f, trajectory.fps, camera.f)
+            rendered.append(renderer.render(scene, trajectory.poses[f], atlas, appearance.state(float(trajectory.t[f])),
+                                            noise_rng, motion))
+        render_time += time.perf_counter() - t0
+        world_poses = trajectory.poses[frames]
+        frame = random_submap_frame(slam_rng, config.slam)
+        local = submap_poses(world_poses, frame, config.slam, slam_rng)
+        points, colors = submap_points([r.range_mm for r in rendered], [r.rgb for r in rendered], world_poses, local,
+                                       frame, camera, config.slam, point_rng)
+        folder = root / name / KEYFRAME_DIR
+        folder.mkdir(parents=True)
+        keyframes = []
+        for f, r, pose in zip(frames, rendered, local):
+            path = folder / f"f_{int(f):07d}.png"
+            write_image(path, r.rgb)
+            keyframes.append(Keyframe(image_path=path, frame=int(f), timestamp=round(float(trajectory.t[f]), 4),
+                                      pose=pose))
+            seg = r.segment[camera.height // 2, camera.width // 2]
+            gt_keyframes.append({"submap": sid, "submap_name": name, "image": path.name, "frame": int(f),
+                                 "t": round(float(trajectory.t[f]), 4), "T_world_cam": np.round(trajectory.poses[f], 6).tolist(),
+                                 "segment": line.segment_at(float(trajectory.s[f])),
+                                 "segment_seen": line.segments[seg][0] if seg >= 0 else None,
+                                 "centerline_s": round(float(trajectory.s[f]), 3),
+                                 "centerline_point": np.round(line.point(float(trajectory.s[f])), 3).tolist(),
+                                 "phase": trajectory.phase[f]})
+        submaps.append(Submap(id=sid, name=name, keyframes=keyframes, points=points, colors=colors))
+        counts = observed_cells([r.s for r in rendered], [r.theta for r in rendered], [r.range_mm for r in rendered],
+                                config.ground_truth)
+        cells.append(cell_set(counts, config.ground_truth))
+        spans.append((float(trajectory.t[frames[0]]), float(trajectory.t[frames[-1]])))
+        gt_submaps.append({"id": sid, "name": name, "submap_from_world": frame.to_dict(),
+                           "phase": trajectory.phase[frames[len(frames) // 2]],
+                           "first_frame": int(plan.run[0]), "last_frame": int(plan.run[1]),
+                           "t_start": spans[-1][0], "t_end": spans[-1][1],
+                           "centerline_s": [round(float(s_cam.min()), 3), round(float(s_cam.max()), 3)],
+                           "segments": sorted({line.segment_at(float(x)) for x in s_cam}),
+                           "observed_cells": len(cells[-1]), "num_points": int(len(points))})
+        if config.ground_truth.write_depth:
+            _write_depth(root / GROUND_TRUTH_DIR / "depth" / name, keyframes, rendered)
+        log(f"submap {sid + 1}/{len(plans)}: {len(frames)} keyframes, {len(points)} points")
+
+    overlap = overlap_matrix(cells)
+    places = places_from_overlap(overlap, config.ground_truth.overlap_threshold)
+    statistics = label_statistics(places, overlap, spans, config.ground_truth)
+    labels = labels_from_places(places)
+    sequence = Sequence(name=name or root.name, root=root, submaps=submaps, camera=Camera(**camera.to_dict()),
+                        fps=trajectory.fps, labels=labels,
+                        source=f"colonslam {__version__} simulate: profile {config.profile}, seed {seed}, {world.source}")
+    write_sequence_metadata(sequence, root)
+    _write_ground_truth(root / GROUND_TRUTH_DIR, config, seed, world, trajectory, losses, dropped, gt_keyframes,
+                        gt_submaps, overlap, places, spans, statistics)
+    seconds = time.perf_counter() - start
+    timings.update(render=render_time, total=seconds)
+    return SimulationResult(root=root, num_submaps=len(submaps), num_keyframes=len(gt_keyframes),
+                            statistics=statistics, seconds=seconds, render_seconds=render_time, timings=timings)
+
+
+def _image_motion(poses: np.ndarray, f: int, fps: float, focal: float, exposure: float = 1 / 50) -> np.ndarray:
+    """Pixel displacement at the image centre during the exposure (rotation dominates in an endoscope)."""
+    g = min(f + 1, len(poses) - 1)
+    a, b = poses[max(g - 1, 0)], poses[g]
+    rel = a[:3, :3].T @ b[:3, :3]
+    omega = np.array([rel[2, 1] - rel[1, 2], rel[0, 2] - rel[2, 0], rel[1, 0] - rel[0, 1]]) / 2 * fps
+    velocity = a[:3, :3].T @ (b[:3, 3] - a[:3, 3]) * fps
+    du = focal * exposure * (omega[1] + velocity[0] / 20.0)
+    dv = focal * exposure * (-omega[0] + velocity[1] / 20.0)
+    return np.array([du, dv])
+
+
+def _write_depth(folder: Path, keyframes: list[Keyframe], rendered: list) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    import cv2
+
+    for kf, r in zip(keyframes, rendered):
+        depth = np.where(np.isfinite(r.range_mm), np.clip(r.range_mm * 100.0, 0, 65535), 0).astype(np.uint16)
+        cv2.imwrite(str(folder / kf.image_path.name), depth)
+
+
+def _json(path: Path, data) -> None:
+    atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n")
+
+
+def _write_ground_truth(folder: Path, config: SimulationConfig, seed: int, world: World, trajectory, losses, dropped,
+                        keyframes, submaps, overlap, places, spans, statistics: LabelStatistics) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    centre = world.centreline.to_dict()
+    centre["landmarks"] = [lm.to_dict() for lm in world.landmarks]
+    centre["source"] = world.source
+    _json(folder / "centerline.json", centre)
+    _json(folder / "keyframes.json", keyframes)
+    _json(folder / "submaps.json", submaps)
+    gt = config.ground_truth
+    _json(folder / "covisibility.json", {
+        "measure": "overlap coefficient |A n B| / min(|A|, |B|) of observed wall cells",
+        "threshold": gt.overlap_threshold, "cell_s_mm": gt.cell_s_mm, "cell_angle_bins": gt.cell_angle_bins,
+        "max_depth_mm": gt.max_depth_mm, "min_pixels_per_cell": gt.min_pixels_per_cell,
+        "overlap": np.round(overlap, 4).tolist(), "places": places,
+        "revisits": [{"submap": a, "previous": b, "kind": k} for a, b, k in
+                     revisit_kinds(places, spans, gt)]})
+    _json(folder / "tracking.json", {
+        "fps": trajectory.fps, "num_frames": trajectory.num_frames,
+        "losses": [loss.to_dict() for loss in losses],
+        "dropped_short_runs": [{"first_frame": a, "last_frame": b} for a, b in dropped],
+        "camera_s": np.round(trajectory.s, 2).tolist(),
+        "camera_position": np.round(trajectory.poses[:, :3, 3], 2).tolist()})
+    _json(folder / "statistics.json", statistics.to_dict())
+    _json(folder / "simulation.json", {"seed": seed, "profile": config.profile, "colonslam_version": __version__,
+                                       "world": world.source, "config": to_dict(config)})
