@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -71,12 +72,24 @@ def _serve(args: list[str], timeout: float = 60.0) -> tuple[subprocess.Popen, st
     raise AssertionError(f"explorer did not print its URL: {''.join(out)} {proc.stderr.read()}")
 
 
+def _raw_get(port: int, path: str) -> bytes:
+    """An HTTP GET with the path sent as is (urllib would normalise the dots away)."""
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        sock.sendall(f"GET {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nConnection: close\r\n\r\n".encode())
+        chunks = []
+        while chunk := sock.recv(65536):
+            chunks.append(chunk)
+    return b"".join(chunks)
+
+
 def test_explore_serves_and_says_where_and_to_whom(tiny_map):
     proc, out, port = _serve([str(tiny_map), "--port", "0"])
     try:
         assert port > 0 and "127.0.0.1 only" in out and "correctness from" in out
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
             assert response.status == 200 and b"<html" in response.read().lower()
+        for path in ("/../../../../etc/passwd", "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/etc/passwd"):
+            assert b"root:" not in _raw_get(port, path)  # the page serves its own files only
     finally:
         proc.send_signal(signal.SIGINT)
         proc.wait(timeout=20)
