@@ -49,7 +49,7 @@ class Explorer:
             server.initial_camera.up = (0.0, 0.0, 1.0)
             self.panel: Panel = build_panel(server.gui, f"ColonSLAM · {sequence.name}", len(self.decisions),
                                             data.labels is not None, state.legend_html(data.labels is not None))
-            self.graph = GraphScene(server.scene, self.positions, self._on_sphere_click)
+            self.graph = GraphScene(server.scene, self.positions, self._looks(), self._edges(), self._on_sphere_click)
             self.chain = ChainScene(server.scene, self.chain_positions, order, self.node_of)
             self._wire()
             self._apply_view()
@@ -194,7 +194,7 @@ class Explorer:
     def _shown(self) -> list[int]:
         return state.visible_nodes(self.view, self.data.outcome, self.only_false)
 
-    def _apply_view(self) -> None:
+    def _looks(self) -> dict[int, NodeLook]:
         outcome, shown = self.data.outcome, set(self._shown())
         looks = {}
         for node in range(len(self.positions)):
@@ -202,7 +202,14 @@ class Explorer:
             members = self.view.nodes[node] if exists else []
             looks[node] = NodeLook(visible=exists and node in shown, radius=round(state.node_radius(len(members)), 4),
                                    color=state.STATUS_COLORS[state.node_status(members, outcome)], text=str(node))
-        self.graph.apply(looks, state.visible_edges(self.view, sorted(shown)))
+        return looks
+
+    def _edges(self) -> list[tuple[int, int]]:
+        return state.visible_edges(self.view, self._shown())
+
+    def _apply_view(self) -> None:
+        outcome = self.data.outcome
+        self.graph.apply(self._looks(), self._edges())
         self.graph.mark(self.graph.position_marker, self.view.position)
         self.graph.mark(self.graph.selected_marker, self.selected)
         self.chain.set_k(self.view.k)

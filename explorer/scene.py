@@ -47,47 +47,58 @@ def _segments(positions: np.ndarray, pairs: list[tuple[int, int]]) -> np.ndarray
 class GraphScene:
     """Node spheres with labels, all edges in one line object, markers for position and selection."""
 
-    def __init__(self, scene: viser.SceneApi, positions: np.ndarray,
-                 on_click: Callable[[int, viser.ClientHandle | None], None]):
+    def __init__(self, scene: viser.SceneApi, positions: np.ndarray, looks: dict[int, NodeLook],
+                 edges: list[tuple[int, int]], on_click: Callable[[int, viser.ClientHandle | None], None]):
         self.scene, self.positions = scene, positions
         self.spheres: dict[int, viser.IcosphereHandle] = {}
         self.labels: dict[int, viser.LabelHandle] = {}
-        self.looks: dict[int, NodeLook] = {}
+        self.looks: dict[int, NodeLook] = dict(looks)
         self.edges: viser.LineSegmentsHandle | None = None
+        self.drawn_edges: list[tuple[int, int]] | None = None
         self.edges_visible = True
         self.labels_visible = True
         self.dimmed: set[int] = set()
         for node, position in enumerate(positions):
-            sphere = scene.add_icosphere(f"/graph/node_{node}", radius=1.0, subdivisions=2,
-                                         color=STATUS_COLORS["unlabelled"], position=position, scale=0.2)
+            look = looks[node]
+            sphere = scene.add_icosphere(f"/graph/node_{node}", radius=1.0, subdivisions=2, color=look.color,
+                                         position=position, scale=look.radius, visible=look.visible)
             sphere.on_click(lambda event, node=node: on_click(node, event.client))
             self.spheres[node] = sphere
-            self.labels[node] = scene.add_label(f"/graph/label_{node}", str(node), position=position,
-                                                anchor="bottom-center", font_screen_scale=0.8)
+            self.labels[node] = scene.add_label(f"/graph/label_{node}", look.text,
+                                                position=self._label_position(node, look.radius),
+                                                anchor="bottom-center", font_screen_scale=0.8,
+                                                visible=look.visible)
         self.position_marker = scene.add_icosphere("/graph/position", radius=1.0, subdivisions=1,
                                                    color=POSITION_COLOR, wireframe=True, visible=False)
         self.selected_marker = scene.add_icosphere("/graph/selected", radius=1.0, subdivisions=1,
                                                    color=SELECTED_COLOR, wireframe=True, visible=False)
+        self.set_edges(edges)
+
+    def _label_position(self, node: int, radius: float) -> np.ndarray:
+        return self.positions[node] + SCREEN_UP * (radius + 0.03)
 
     def apply(self, looks: dict[int, NodeLook], edges: list[tuple[int, int]]) -> None:
         """Send only what changed since the last call."""
         for node, look in looks.items():
-            old = self.looks.get(node)
+            old = self.looks[node]
             sphere, label = self.spheres[node], self.labels[node]
-            if old is None or old.visible != look.visible:
+            if old.visible != look.visible:
                 sphere.visible = look.visible
                 label.visible = look.visible and self.labels_visible
-            if old is None or old.radius != look.radius:
+            if old.radius != look.radius:
                 sphere.scale = look.radius
-                label.position = self.positions[node] + SCREEN_UP * (look.radius + 0.03)
-            if old is None or old.color != look.color:
+                label.position = self._label_position(node, look.radius)
+            if old.color != look.color:
                 sphere.color = _rgb(look.color)
-            if old is None or old.text != look.text:
+            if old.text != look.text:
                 label.text = look.text
             self.looks[node] = look
         self.set_edges(edges)
 
     def set_edges(self, edges: list[tuple[int, int]]) -> None:
+        if edges == self.drawn_edges:
+            return
+        self.drawn_edges = list(edges)
         if self.edges is not None:
             self.edges.remove()
             self.edges = None
@@ -104,8 +115,7 @@ class GraphScene:
     def show_labels(self, visible: bool) -> None:
         self.labels_visible = visible
         for node, label in self.labels.items():
-            look = self.looks.get(node)
-            label.visible = visible and (look is None or look.visible)
+            label.visible = visible and self.looks[node].visible
 
     def dim_except(self, node: int | None) -> None:
         """With a node selected, the others turn translucent so its submaps stand out."""
@@ -117,7 +127,7 @@ class GraphScene:
         self.dimmed = target
 
     def mark(self, marker: viser.IcosphereHandle, node: int | None) -> None:
-        if node is None or not self.looks.get(node, NodeLook(False, 0, (0, 0, 0), "")).visible:
+        if node is None or node not in self.looks or not self.looks[node].visible:
             marker.visible = False
             return
         marker.position = self.positions[node]
@@ -304,9 +314,13 @@ class NodeDetail:
 
 
 def _fov_aspect(camera: Camera | None) -> tuple[float, float]:
+    """Vertical field of view and aspect for the frustums; a fisheye (Kannala-Brandt, r ~ f*theta)
+    sees far wider than a pinhole with the same focal length."""
     if camera is None:
         return np.radians(110.0), 1.0
-    return 2 * np.arctan(camera.height / (2 * camera.fy)), camera.width / camera.height
+    half_height = camera.height / (2 * camera.fy)
+    half_angle = half_height if camera.model == "kannala_brandt" else np.arctan(half_height)
+    return float(min(2 * half_angle, np.radians(170.0))), camera.width / camera.height
 
 
 def _facing_viewer() -> np.ndarray:
