@@ -26,7 +26,7 @@ class AnatomyConfig:
 @dataclass
 class AppearanceConfig:
     texel_mm: float = 0.12  # texture atlas resolution on the wall
-    vessel_contrast: float = 0.55
+    vessel_contrast: float = 0.8
     num_fluid_patches: int = 14  # fluid / stool / bubble patches along the colon (they move between passes)
     illumination_gain_range: tuple[float, float] = (0.75, 1.3)  # slow per-pass gain of the light source
     deformation_mm: float = 1.6  # std of the smooth radial wall displacement between passes
@@ -44,13 +44,14 @@ class RenderConfig:
     ambient: float = 0.02
     specular: float = 2.5
     shininess: float = 120.0
-    bump: float = 0.9
+    bump: float = 0.4
     vignetting: float = 1.6
     blur_sigma_px: float = 0.6
     noise_sigma: float = 1.8  # grey levels
     max_motion_blur_px: float = 6.0
     look_ahead_mm: float = 260.0  # mesh kept ahead of the camera (beyond it the lumen is dark anyway)
     look_behind_mm: float = 45.0
+    threads: int = 2  # frames (and texture strips) rendered in parallel threads; output does not depend on it
 
 
 @dataclass

@@ -36,6 +36,7 @@ class ChunkScene:
     def __init__(self, chunk: MeshChunk):
         self.chunk = chunk
         # everything the shader interpolates, packed for one gather: s, sin, cos, normal, t_s, t_theta
+        self.faces = chunk.faces.astype(np.int64)
         self.attributes = np.concatenate([chunk.s[:, None], np.sin(chunk.theta)[:, None], np.cos(chunk.theta)[:, None],
                                           chunk.normals, chunk.tangent_s, chunk.tangent_theta], axis=1).astype(np.float32)
         self.scene = o3d.t.geometry.RaycastingScene()
@@ -71,6 +72,7 @@ class Renderer:
         self.rays = camera.ray_directions().reshape(-1, 3).astype(np.float32)
         self.mask = octagon_mask(camera.width, camera.height, config.octagon_cut)
         self.inside = (self.mask > 0).ravel()
+        self.pixels = np.flatnonzero(self.inside)
         off_axis = np.arccos(np.clip(self.rays[:, 2], -1, 1))
         self.light_profile = (np.cos(np.minimum(off_axis, 1.45)) ** config.vignetting).astype(np.float32)
 
@@ -94,15 +96,19 @@ class Renderer:
 
     def _cast(self, scene: ChunkScene, pose: np.ndarray) -> dict:
         """Wall point behind every pixel: distance, surface parameters and tangent frame."""
-        idx = np.flatnonzero(self.inside)
-        dirs = self.rays[idx] @ pose[:3, :3].T.astype(np.float32)
+        idx = self.pixels
+        r = pose[:3, :3].astype(np.float32)
+        cam = self.rays[idx]
+        dirs = cam[:, :1] * r[:, 0] + cam[:, 1:2] * r[:, 1] + cam[:, 2:] * r[:, 2]  # no BLAS threads for 3x3
         t_hit, prim, uvs = scene.cast(np.broadcast_to(pose[:3, 3].astype(np.float32), dirs.shape), dirs)
         hit = np.isfinite(t_hit)
         idx, dirs, t_hit, prim, uvs = idx[hit], dirs[hit], t_hit[hit], prim[hit], uvs[hit]
-        tri = scene.chunk.faces[prim]
+        tri = np.take(scene.faces, prim, axis=0)
         u, v = uvs[:, :1], uvs[:, 1:]
         att = scene.attributes
-        values = att[tri[:, 0]] * (1 - u - v) + att[tri[:, 1]] * u + att[tri[:, 2]] * v
+        values = np.take(att, tri[:, 0], axis=0) * (1 - u - v)
+        values += np.take(att, tri[:, 1], axis=0) * u
+        values += np.take(att, tri[:, 2], axis=0) * v
         corner = np.where(u[:, 0] > 0.5, 1, np.where(v[:, 0] > 0.5, 2, 0))
         return {"pixel": idx, "dir": dirs, "t": t_hit, "s": values[:, 0],
                 "theta": np.arctan2(values[:, 1], values[:, 2]), "normal": _unit(values[:, 3:6]),

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import time
 import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -128,7 +129,11 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
     width = max(3, len(str(len(plans) - 1)))
     submaps, gt_keyframes, gt_submaps, cells, spans = [], [], [], [], []
     render_time = 0.0
-    slam_rng, point_rng, noise_rng = stream(seed, "submap_frames"), stream(seed, "points"), stream(seed, "sensor")
+    slam_rng, point_rng = stream(seed, "submap_frames"), stream(seed, "points")
+    threads = max(1, config.render.threads)
+    every = np.concatenate([trajectory.s[p.frames] for p in plans])
+    atlas.ensure(max(every.min() - config.render.look_behind_mm, 0.0), every.max() + config.render.look_ahead_mm, threads)
+    pool = ThreadPoolExecutor(threads) if threads > 1 else None
     for sid, plan in enumerate(plans):
         name = f"{sid:0{width}d}"
         frames = plan.frames
@@ -140,11 +145,12 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
         chunk = world.surface.chunk(lo, hi, t_mid, deformation)
         scene = ChunkScene(chunk)
         atlas.ensure(lo, hi)
-        rendered = []
-        for f in frames:
+        def render(f: int):
             motion = _image_motion(trajectory.poses, f, trajectory.fps, camera.f)
-            rendered.append(renderer.render(scene, trajectory.poses[f], atlas, appearance.state(float(trajectory.t[f])),
-                                            noise_rng, motion))
+            return renderer.render(scene, trajectory.poses[f], atlas, appearance.state(float(trajectory.t[f])),
+                                   stream(seed, f"sensor/{f}"), motion)
+
+        rendered = list(pool.map(render, frames)) if pool else [render(f) for f in frames]
         render_time += time.perf_counter() - t0
         world_poses = trajectory.poses[frames]
         frame = random_submap_frame(slam_rng, config.slam)
@@ -183,6 +189,8 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
             _write_depth(root / GROUND_TRUTH_DIR / "depth" / name, keyframes, rendered)
         log(f"submap {sid + 1}/{len(plans)}: {len(frames)} keyframes, {len(points)} points")
 
+    if pool:
+        pool.shutdown()
     overlap = overlap_matrix(cells)
     places = places_from_overlap(overlap, config.ground_truth.overlap_threshold)
     statistics = label_statistics(places, overlap, spans, config.ground_truth)

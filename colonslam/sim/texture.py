@@ -12,6 +12,7 @@ changes a texel. Mip levels keep distant wall from aliasing into flicker.
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -52,12 +53,60 @@ class _NoiseLayer:
         return rows[:, 3 * k - margin: 3 * k + cols * k + margin]
 
 
+class _CellLayer:
+    """Edges of a jittered Voronoi diagram: a polygonal network with Y-junctions, like mucosal vessels."""
+
+    def __init__(self, rng: np.random.Generator, rows: int, cols: int, cell: int):
+        if cols % cell:
+            raise ValueError("the cell size must divide the atlas width")
+        self.cell = cell
+        self.points = rng.random((rows // cell + 6, cols // cell, 2)).astype(np.float32)
+
+    def edge_distance(self, r0: int, r1: int, warp_r: np.ndarray, warp_c: np.ndarray, stride: int = 4) -> np.ndarray:
+        """Distance (texels) from each texel of rows [r0, r1) to the nearest cell edge.
+
+        The distance field is piecewise smooth, so it is computed every ``stride`` texels and
+        interpolated (16 times cheaper than per texel, the same lines).
+        """
+        f32 = np.float32
+        cell = f32(self.cell)
+        n_cols = self.points.shape[1]
+        half = f32((stride - 1) / 2)
+        warp_r = cv2.resize(warp_r, None, fx=1 / stride, fy=1 / stride, interpolation=cv2.INTER_AREA)
+        warp_c = cv2.resize(warp_c, None, fx=1 / stride, fy=1 / stride, interpolation=cv2.INTER_AREA)
+        y = (np.arange(r0, r1, stride, dtype=f32)[:, None] + half + warp_r) / cell + f32(3)
+        x = (np.arange(0, n_cols * self.cell, stride, dtype=f32)[None, :] + half + warp_c) / cell
+        iy, ix = np.floor(y).astype(np.int32), np.floor(x).astype(np.int32)
+        fy, fx = y - iy, x - ix
+        f1 = np.full(y.shape, np.inf, f32)
+        f2 = np.full(y.shape, np.inf, f32)
+        for dy in (-1, 0, 1):
+            rows = np.clip(iy + dy, 0, self.points.shape[0] - 1)
+            for dx in (-1, 0, 1):
+                p = self.points[rows, (ix + dx) % n_cols]
+                d = (f32(dx) + p[..., 1] - fx) ** 2 + (f32(dy) + p[..., 0] - fy) ** 2
+                np.minimum(f2, np.maximum(f1, d), out=f2)
+                np.minimum(f1, d, out=f1)
+        coarse = (np.sqrt(f2) - np.sqrt(f1)) * (cell / f32(2))
+        return cv2.resize(coarse, None, fx=stride, fy=stride, interpolation=cv2.INTER_LINEAR)
+
+
 def _lines(noise: np.ndarray, width: np.ndarray | float) -> np.ndarray:
     """Soft lines of about ``width`` texels along the zero-crossings of ``noise`` (with 1-texel margin)."""
-    gy, gx = np.gradient(noise)
-    slope = np.sqrt(gx * gx + gy * gy) + 1e-4
-    d = np.abs(noise) / slope
-    return np.exp(-(d / width) ** 2)[1:-1, 1:-1]
+    gx, gy = _gradient(noise)
+    d = np.abs(noise[1:-1, 1:-1]) / (cv2.magnitude(gx, gy) + np.float32(1e-4))
+    d /= width
+    return np.exp(-(d * d))
+
+
+_DIFF = np.array([[-0.5, 0.0, 0.5]], np.float32)
+
+
+def _gradient(field: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Central differences, dropping the 1-texel margin (fast cv2 filters)."""
+    gx = cv2.filter2D(field, -1, _DIFF)[1:-1, 1:-1]
+    gy = cv2.filter2D(field, -1, _DIFF.T)[1:-1, 1:-1]
+    return gx, gy
 
 
 class TextureAtlas:
@@ -76,10 +125,14 @@ class TextureAtlas:
         self.vessel_mid = (mk(4, 16), mk(5, 16))
         self.vessel_fine = (mk(6, 8), mk(7, 8))
         self.width_mod = mk(8, 64)
-        self.bump = (mk(9, 4), mk(10, 2))
+        self.bump = (mk(9, 8), mk(10, 4))
         self.gloss = mk(11, 32)
-        self.albedo = [np.zeros((self.rows >> l, self.cols >> l, 3), np.uint8) for l in range(LEVELS)]
-        self.surface = [np.zeros((self.rows >> l, self.cols >> l, 3), np.uint8) for l in range(LEVELS)]
+        self.warp = mk(12, 32, 2)
+        self.grain = mk(13, 2)
+        self.cells_mid = _CellLayer(np.random.default_rng(seeds[14]), self.rows, self.cols, 48)
+        self.cells_large = _CellLayer(np.random.default_rng(seeds[15]), self.rows, self.cols, 128)
+        # per mip level: albedo RGB and surface (bump gradient x, y, gloss) in one 6-channel image
+        self.levels = [np.zeros((self.rows >> l, self.cols >> l, 6), np.uint8) for l in range(LEVELS)]
         self.done = np.zeros(self.rows // STRIP_ROWS, bool)
 
     def row_of(self, s: np.ndarray) -> np.ndarray:
@@ -88,52 +141,62 @@ class TextureAtlas:
     def col_of(self, theta: np.ndarray) -> np.ndarray:
         return np.asarray(theta, np.float32) * np.float32(self.cols / (2 * math.pi))
 
-    def ensure(self, s_lo: float, s_hi: float) -> None:
+    def ensure(self, s_lo: float, s_hi: float, threads: int = 1) -> None:
+        """Build the strips covering [s_lo, s_hi] that are not built yet (in parallel threads)."""
         first = max(int(self.row_of(max(s_lo, 0.0)) // STRIP_ROWS), 0)
         last = min(int(self.row_of(max(s_hi, 0.0)) // STRIP_ROWS), len(self.done) - 1)
-        for i in range(first, last + 1):
-            if not self.done[i]:
+        todo = [i for i in range(first, last + 1) if not self.done[i]]
+        if threads > 1 and len(todo) > 1:
+            with ThreadPoolExecutor(threads) as pool:
+                list(pool.map(self._build_strip, todo))
+        else:
+            for i in todo:
                 self._build_strip(i)
-                self.done[i] = True
+        self.done[todo] = True
 
     def _build_strip(self, index: int) -> None:
         r0, r1 = index * STRIP_ROWS, (index + 1) * STRIP_ROWS
         albedo, surface = self._strip(r0, r1)
+        both = np.concatenate([albedo, surface], axis=2)
         for level in range(LEVELS):
             f = 1 << level
-            a = albedo if level == 0 else cv2.resize(albedo, None, fx=1 / f, fy=1 / f, interpolation=cv2.INTER_AREA)
-            b = surface if level == 0 else cv2.resize(surface, None, fx=1 / f, fy=1 / f, interpolation=cv2.INTER_AREA)
-            self.albedo[level][r0 // f: r1 // f] = np.clip(a * 255 + 0.5, 0, 255).astype(np.uint8)
-            self.surface[level][r0 // f: r1 // f] = np.clip(b * 255 + 0.5, 0, 255).astype(np.uint8)
+            image = both if level == 0 else cv2.resize(both, None, fx=1 / f, fy=1 / f, interpolation=cv2.INTER_AREA)
+            self.levels[level][r0 // f: r1 // f] = cv2.convertScaleAbs(image, alpha=255.0)
 
     def _strip(self, r0: int, r1: int) -> tuple[np.ndarray, np.ndarray]:
+        """Albedo (rows, cols, 3) and surface (bump gradient x, y, gloss), float32 in [0, 1]."""
         c = self.config
+        f32 = np.float32
         tone = self.tone.strip(r0, r1)
         patches = self.patches.strip(r0, r1)
-        width = 1.0 + 0.25 * self.width_mod.strip(r0, r1, 1)[..., 0]
-        mm = 1.0 / self.texel
-        large = np.maximum(_lines(self.vessel_large[0].strip(r0, r1, 1)[..., 0], 0.30 * mm * width),
-                           0.7 * _lines(self.vessel_large[1].strip(r0, r1, 1)[..., 0], 0.22 * mm * width))
-        mid = np.maximum(_lines(self.vessel_mid[0].strip(r0, r1, 1)[..., 0], 0.16 * mm * width),
-                         _lines(self.vessel_mid[1].strip(r0, r1, 1)[..., 0], 0.13 * mm * width))
-        fine = np.maximum(_lines(self.vessel_fine[0].strip(r0, r1, 1)[..., 0], 0.09 * mm * width),
-                          _lines(self.vessel_fine[1].strip(r0, r1, 1)[..., 0], 0.08 * mm * width))
-        visible = np.clip(0.65 + 0.35 * patches[..., 0], 0.15, 1.0)  # vessels show through in patches
-        strength = c.vessel_contrast * visible
-        pale = np.clip(patches[..., 1] - 0.6, 0, None) * 0.5
-        base = _MUCOSA * (1 + 0.05 * tone[..., :1]) + np.stack(
-            [0.02 * tone[..., 1], 0.025 * tone[..., 2], 0.02 * tone[..., 2]], axis=-1)
-        base = base * (1 - pale[..., None]) + _PALE * pale[..., None]
+        width = f32(1.0) + f32(0.25) * self.width_mod.strip(r0, r1)[..., 0]
+        mm = f32(1.0 / self.texel)
+        line = lambda layer, w: _lines(layer.strip(r0, r1, 1)[..., 0], f32(w) * mm * width)
+        warp = np.ascontiguousarray(self.warp.strip(r0, r1) * f32(14.0))
+        net = lambda cells, w: np.exp(-(cells.edge_distance(r0, r1, warp[..., 0].copy(), warp[..., 1].copy()) / (f32(w) * mm * width)) ** 2)
+        branches = np.clip(self.vessel_large[1].strip(r0, r1)[..., 0] + f32(0.3), 0, 1)  # only some edges carry a vessel
+        large = np.maximum(net(self.cells_large, 0.4) * branches, f32(0.6) * line(self.vessel_large[0], 0.3))
+        mid = np.maximum(net(self.cells_mid, 0.24), f32(0.35) * line(self.vessel_mid[0], 0.16))
+        fine = np.maximum(line(self.vessel_fine[0], 0.12), line(self.vessel_fine[1], 0.1))
+        strength = f32(c.vessel_contrast) * np.clip(f32(0.65) + f32(0.35) * patches[..., 0], 0.15, 1.0)
+        pale = np.clip(patches[..., 1] - f32(1.0), 0, None) * f32(0.6)  # rare whitish (lymphoid) patches
         deep = strength * large
-        red = strength * (0.75 * mid + 0.45 * fine)
-        albedo = base * (1 - deep[..., None] * np.array([0.38, 0.62, 0.45]))
-        albedo = albedo * (1 - red[..., None] * np.array([0.12, 0.7, 0.62]))
-        height = self.bump[0].strip(r0, r1, 1)[..., 0] + 0.6 * self.bump[1].strip(r0, r1, 1)[..., 0]
-        gy, gx = np.gradient(height)
-        gloss = np.clip(0.7 + 0.3 * self.gloss.strip(r0, r1)[..., 0], 0.2, 1.0)
-        surface = np.stack([0.5 + 0.25 * gx[1:-1, 1:-1], 0.5 + 0.25 * gy[1:-1, 1:-1], gloss], axis=-1)
+        red = strength * (f32(0.85) * mid + f32(0.3) * fine)
+        shade = f32(1) + f32(0.05) * tone[..., 0] + f32(0.035) * self.grain.strip(r0, r1)[..., 0]
+        tint = (tone[..., 1] * f32(0.02), tone[..., 2] * f32(0.025), tone[..., 2] * f32(0.02))
+        albedo = np.empty((r1 - r0, self.cols, 3), f32)
+        for ch, (m, p, d, r) in enumerate(zip(_MUCOSA, _PALE, (0.38, 0.62, 0.45), (0.12, 0.7, 0.62))):
+            base = f32(m) * shade + tint[ch]
+            base += (f32(p) - base) * pale
+            albedo[..., ch] = base * (f32(1) - f32(d) * deep) * (f32(1) - f32(r) * red)
+        height = self.bump[0].strip(r0, r1, 1)[..., 0] + f32(0.6) * self.bump[1].strip(r0, r1, 1)[..., 0]
+        gx, gy = _gradient(np.ascontiguousarray(height))
+        surface = np.empty((r1 - r0, self.cols, 3), f32)
+        surface[..., 0] = f32(0.5) + f32(0.25) * gx
+        surface[..., 1] = f32(0.5) + f32(0.25) * gy
+        surface[..., 2] = np.clip(f32(0.7) + f32(0.3) * self.gloss.strip(r0, r1)[..., 0], 0.2, 1.0)
         albedo = self._paint_landmarks(albedo, r0, r1)
-        return albedo.astype(np.float32), np.clip(surface, 0, 1).astype(np.float32)
+        return albedo, np.clip(surface, 0, 1, out=surface)
 
     def _paint_landmarks(self, albedo: np.ndarray, r0: int, r1: int) -> np.ndarray:
         for lm in self.landmarks:
@@ -167,24 +230,20 @@ class TextureAtlas:
         """Trilinear lookup: albedo (N, 3) and surface (N, 3: bump gx, gy, gloss) in [0, 1]."""
         row = self.row_of(s)
         col = self.col_of(np.mod(theta, 2 * math.pi))
-        level = np.clip(np.log2(np.maximum(footprint_mm / self.texel, 1e-6)), 0, LEVELS - 1).astype(np.float32)
-        lo = np.floor(level).astype(int)
-        frac = (level - lo)[:, None]
-        albedo = np.zeros((len(row), 3), np.float32)
-        surface = np.zeros((len(row), 3), np.float32)
+        level = np.clip(np.log2(np.maximum(footprint_mm / np.float32(self.texel), 1e-6)), 0, LEVELS - 1)
+        lo = np.minimum(level.astype(np.int32), LEVELS - 2)
+        frac = (level - lo).astype(np.float32)
+        out = np.zeros((len(row), 6), np.float32)
         for l in range(LEVELS):
-            w = np.where(lo == l, 1 - frac[:, 0], 0) + np.where(lo + 1 == l, frac[:, 0], 0)
-            use = w > 0
-            if not use.any():
+            use = np.flatnonzero((lo == l) | (lo == l - 1))
+            if len(use) == 0:
                 continue
             f = np.float32(1 << l)
-            mx = (col[use] + 0.5) / f - 0.5
-            my = (row[use] + 0.5) / f - 0.5
-            a = _remap(self.albedo[l], mx, my)
-            b = _remap(self.surface[l], mx, my)
-            albedo[use] += w[use, None] * a.astype(np.float32)
-            surface[use] += w[use, None] * b.astype(np.float32)
-        return albedo / 255.0, surface / 255.0
+            texels = _remap(self.levels[l], (col[use] + 0.5) / f - 0.5, (row[use] + 0.5) / f - 0.5)
+            weight = np.where(lo[use] == l, 1 - frac[use], frac[use])
+            out[use] += weight[:, None] * texels
+        out *= np.float32(1 / 255)
+        return out[:, :3], out[:, 3:]
 
 
 def _remap(src: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
