@@ -23,7 +23,7 @@ from colonslam.training.checkpoint import PlaceNetwork, load_checkpoint, save_ch
 from colonslam.training.data import from_sequence, pair_masks
 from colonslam.training.loop import (PairSet, TrainConfig, Trainer, describe, draw_positives, mine_negatives,
                                     pair_loss)
-from colonslam.training.mining import hardest_negatives, valid_queries
+from colonslam.training.mining import hardest_negatives, nearest_per_submap, valid_queries
 
 SMALL = BackboneConfig(input_size=128)
 
@@ -106,16 +106,41 @@ def sequences(tmp_path_factory, backbone):
 
 
 def test_pair_rule_positives_and_negatives():
-    submap = np.array([0, 0, 0, 0, 1, 1, 2, 2])
-    index = np.array([0, 1, 2, 3, 0, 1, 0, 1])
+    submap = np.array([0, 0, 0, 0, 1, 1, 2, 2, 3])
+    index = np.array([0, 1, 2, 3, 0, 1, 0, 1, 0])
     labels = CovisibilityLabels([[0, 2]])
-    pos, neg = pair_masks(submap, index, labels, same_submap_window=1)
-    assert pos[0, 1] and not pos[0, 2] and not neg[0, 2]  # same submap: near positive, far ignored
-    assert pos[0, 6] and pos[7, 3]  # labelled covisible submaps: every keyframe pair
-    assert neg[0, 4] and neg[4, 6] and not neg[0, 6]  # unlabelled other submaps: negatives
+    m = pair_masks(submap, index, labels, same_submap_window=1)
+    pos, neg = m.positives, m.negatives
+    assert m.near[0, 1] and not m.near[0, 2] and not pos[0, 2] and not neg[0, 2]  # same submap: near only
+    assert m.cross[0, 6] and m.cross[7, 3] and not m.cross[0, 1]  # labelled covisible submaps
+    assert neg[0, 4] and neg[4, 6] and neg[8, 0] and not neg[0, 6]  # unlabelled other submaps
     assert not pos.diagonal().any() and not neg.diagonal().any()
     assert (pos == pos.T).all() and not (pos & neg).any()
-    assert list(valid_queries(pos, neg)) == list(range(8))
+    assert list(valid_queries(pos, neg)) == list(range(8))  # a one-keyframe submap has no positive
+    # simulator ground truth: 1 and 3 overlap (a positive the partition lost), 1 and 2 a little
+    overlap = np.eye(4)
+    overlap[1, 3] = overlap[3, 1] = 0.6
+    overlap[1, 2] = overlap[2, 1] = 0.1
+    g = pair_masks(submap, index, labels, 1, overlap, overlap_threshold=0.3, negative_max_overlap=0.05)
+    assert g.cross[4, 8] and not g.negatives[4, 8]
+    assert not g.negatives[4, 6] and not g.cross[4, 6]  # some overlap: neither
+    assert g.negatives[0, 4] and g.cross[0, 6]
+
+
+def test_positives_are_the_nearest_keyframes_of_each_labelled_submap():
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(9, 8)).astype(np.float32)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    submap = np.array([0, 1, 1, 1, 1, 2, 2, 2, 2])
+    cross = np.zeros((9, 9), bool)
+    cross[0, 1:] = True
+    picked = nearest_per_submap(d, cross, submap, np.array([0]), k=2)[0]
+    sims = d[0] @ d.T
+    for s in (1, 2):
+        cols = np.flatnonzero(submap == s)
+        assert set(np.flatnonzero(picked & (submap == s))) == set(cols[np.argsort(-sims[cols])[:2]])
+    cross[0, 5:] = False  # only submap 1 is covisible: nothing from submap 2
+    assert not nearest_per_submap(d, cross, submap, np.array([0]), k=2)[0, 5:].any()
 
 
 def test_hardest_negative_is_the_closest_non_positive():
@@ -160,11 +185,12 @@ def test_training_steps_lower_the_loss_and_checkpoint_round_trip(sequences, back
     train, val = sequences
     config = TrainConfig(backbone=SMALL, queries_per_epoch=96, remine_every=48, batch_size=16, max_epochs=3,
                          patience=3, lr_head=2e-3, lr_backbone=2e-4, seed=3)
-    train_set, val_set = PairSet.build(train, 2), PairSet.build(val, 2)
+    train_set = PairSet.build(train, config)
     val_set = train_set  # the tiny validation textures are unseen places: early stopping would keep epoch 0
     rng = np.random.default_rng(0)
     q = rng.choice(train_set.queries, 48, replace=False)
-    p, n = draw_positives(train_set, q, rng), mine_negatives(describe(backbone, train_set).numpy(), train_set, q)
+    d = describe(backbone, train_set).numpy()
+    p, n = draw_positives(d, train_set, q, rng, 3), mine_negatives(d, train_set, q)
     events = []
     trainer = Trainer(backbone, train_set, val_set, config, log=events.append)
     before = pair_loss(backbone, trainer.head, train_set, q, p, n, grad=False)[0].item()
@@ -173,7 +199,7 @@ def test_training_steps_lower_the_loss_and_checkpoint_round_trip(sequences, back
     assert after < 0.8 * before, (before, after)
     assert [e["epoch"] for e in events if e["event"] == "epoch"] == [0, 1, 2, 3]
     losses = [h["val_loss"] for h in result.history]
-    assert result.best_epoch == int(np.argmin(losses)) >= 1  # the best epoch is the one kept
+    assert result.best_epoch == 1 + int(np.argmin(losses[1:]))  # the best trained epoch is the one kept
     # the tail moved, the trunk did not
     tuned, base = result.backbone.tail_state(), result.pretrained.tail_state()
     assert any(not torch.equal(tuned[k], base[k]) for k in tuned)

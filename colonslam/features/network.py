@@ -34,7 +34,7 @@ class PlaceMLP(nn.Module):
         self.layers = nn.ModuleList(nn.Linear(a, b) for a, b in zip(dims[:-1], dims[1:]))
         # Unit descriptors have entries ~1/sqrt(D): scaling g by sqrt(D) makes them O(1), so the
         # freshly initialised layers pass a signal instead of a constant (a fixed reparametrisation).
-        self.register_buffer("scale", torch.tensor(float(dims[0]) ** 0.5))
+        self.scale = float(dims[0]) ** 0.5
 
     def forward(self, g: torch.Tensor) -> torch.Tensor:
         """Logits (..., 2) [different, same] for differences g (..., D)."""

@@ -101,3 +101,13 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
     model_id = f"checkpoint:{file_digest(path)}"
     return PlaceNetwork(backbone, head.eval(), dict(payload.get("thresholds", {})), dict(payload.get("info", {})),
                         model_id)
+
+
+def convert_checkpoint(source: str | Path, target: str | Path, half: bool = True) -> None:
+    """Rewrite a checkpoint with float16 (or float32) tensors, everything else unchanged."""
+    payload = read_checkpoint(source)
+    for part in ("tail", "head"):
+        payload[part] = {k: (v.half() if half else v.float()) if v.is_floating_point() else v
+                         for k, v in payload[part].items()}
+    with atomic_path(target) as tmp:
+        torch.save(payload, tmp)

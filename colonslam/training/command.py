@@ -72,8 +72,8 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
     else:
         step = None
     t0 = time.perf_counter()
-    train = PairSet.build(load_split(train_paths, backbone, cache, config.trunk_batch, step), config.same_submap_window)
-    val = PairSet.build(load_split(val_paths, backbone, cache, config.trunk_batch, step), config.same_submap_window)
+    train = PairSet.build(load_split(train_paths, backbone, cache, config.trunk_batch, step), config)
+    val = PairSet.build(load_split(val_paths, backbone, cache, config.trunk_batch, step), config)
     log({"event": "data", "train_sequences": len(train_paths), "train_keyframes": int(len(train.features)),
          "train_queries": int(len(train.queries)), "val_sequences": len(val_paths),
          "val_keyframes": int(len(val.features)), "seconds": time.perf_counter() - t0})

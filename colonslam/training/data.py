@@ -1,19 +1,29 @@
 """Labelled sequences as training data: cached trunk activations and the positive / negative rule.
 
-Which keyframe pairs show the same place (DESIGN.md §4.1) comes from two sources:
-- ``labels.txt``: every keyframe of a submap is a positive of every keyframe of the submaps on its
-  line. A label says two submaps image a common stretch of wall, so most, not all, of these pairs
-  overlap; the random positive per query averages over that noise.
+Which keyframe pairs show the same place (DESIGN.md §4.1):
 - the same submap: a metric submap is one tracked stretch (~5 s, ~15 keyframes) but its first and
-  last keyframes need not see the same wall, so only keyframes at most ``same_submap_window``
-  keyframes apart count as positives; the farther ones of the same submap are neither positive nor
-  negative (ignored).
-Negatives are keyframes of the same sequence in any other submap not labelled covisible. Pairs
-across sequences are never used: two sequences may come from one patient.
+  last keyframes need not see the same wall; only keyframes at most ``same_submap_window`` apart
+  are positives, the farther ones of the same submap are neither positive nor negative. (On the
+  simulator, 3 keyframes apart the camera moved a median 13 mm along the colon, p90 22 mm, and
+  turned a median 18 degrees: still the same wall; 6 apart, 29 mm and 31 degrees.)
+- other submaps on the same ``labels.txt`` line: a label says two submaps image a common stretch
+  of wall, not that every pair of their keyframes does (on the simulator only 29% of such
+  keyframe pairs are within 20 mm of each other along the colon). Mining therefore keeps, per
+  labelled submap, only the ``positives_per_submap`` keyframes closest to the query in descriptor
+  space, the same top-3 the SLAM loop averages when it scores a submap.
+- negatives: keyframes of the same sequence in submaps not labelled covisible. Pairs across
+  sequences are never used (two sequences may come from one patient).
+Simulated sequences also carry the geometric overlap of every submap pair
+(``ground_truth/covisibility.json``). Labels are a partition (each submap on at most one line), so
+some truly overlapping pairs sit on different lines; with ``use_ground_truth`` such pairs (overlap
+>= the simulator's covisibility threshold) are positives too, and pairs with any overlap above
+``negative_max_overlap`` are never negatives: the hardest "negative" would otherwise often be the
+same wall.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence as Seq
@@ -38,9 +48,22 @@ class TrainingSequence:
     features: torch.Tensor  # (N, ...) float16 trunk activations
     masks: torch.Tensor | None  # (N, h, w) float16 field-of-view weights at feature resolution (CNN)
     keyframes: list[Keyframe]
+    overlap: np.ndarray | None = None  # (S, S) simulator ground truth: wall overlap of submap pairs
+    overlap_threshold: float = 0.3  # overlap at which the simulator calls two submaps covisible
 
     def __len__(self) -> int:
         return len(self.submap)
+
+
+@dataclass(frozen=True)
+class PairMasks:
+    near: np.ndarray  # (N, N) same submap, at most the window apart
+    cross: np.ndarray  # (N, N) other submaps that image the same place
+    negatives: np.ndarray  # (N, N)
+
+    @property
+    def positives(self) -> np.ndarray:
+        return self.near | self.cross
 
 
 def find_sequences(paths: Seq[str | Path]) -> list[Path]:
@@ -60,21 +83,37 @@ def find_sequences(paths: Seq[str | Path]) -> list[Path]:
     return found
 
 
-def pair_masks(submap: np.ndarray, index: np.ndarray, labels: CovisibilityLabels, same_submap_window: int
-               ) -> tuple[np.ndarray, np.ndarray]:
-    """(N, N) boolean positives and negatives by the rule in the module docstring."""
+def pair_masks(submap: np.ndarray, index: np.ndarray, labels: CovisibilityLabels, same_submap_window: int,
+               overlap: np.ndarray | None = None, overlap_threshold: float = 0.3,
+               negative_max_overlap: float = 0.05) -> PairMasks:
+    """Keyframe-pair masks by the rule in the module docstring (``overlap``: optional ground truth)."""
     submap, index = np.asarray(submap), np.asarray(index)
-    ids = np.unique(submap)
-    place = np.array([labels.place_of(int(s)) if labels.place_of(int(s)) is not None else -1 - int(s)
-                      for s in ids])
-    place_of_kf = place[np.searchsorted(ids, submap)]
-    same_place = place_of_kf[:, None] == place_of_kf[None, :]
+    ids = np.arange(int(submap.max()) + 1 if len(submap) else 0)
+    covisible = np.array([[labels.covisible(int(a), int(b)) for b in ids] for a in ids], bool).reshape(len(ids), -1)
+    allowed = np.ones_like(covisible)
+    if overlap is not None:
+        overlap = np.asarray(overlap)[:len(ids), :len(ids)]
+        covisible |= overlap >= overlap_threshold
+        allowed = overlap <= negative_max_overlap
+    np.fill_diagonal(covisible, False)
     same_submap = submap[:, None] == submap[None, :]
-    near = np.abs(index[:, None] - index[None, :]) <= same_submap_window
-    positives = (same_place & ~same_submap) | (same_submap & near)
-    np.fill_diagonal(positives, False)
-    negatives = ~same_place & ~same_submap
-    return positives, negatives
+    near = same_submap & (np.abs(index[:, None] - index[None, :]) <= same_submap_window)
+    np.fill_diagonal(near, False)
+    cross = covisible[submap][:, submap]
+    negatives = ~covisible[submap][:, submap] & allowed[submap][:, submap] & ~same_submap
+    return PairMasks(near, cross, negatives)
+
+
+def read_overlap(root: Path) -> tuple[np.ndarray | None, float]:
+    """The simulator's submap overlap matrix and threshold, when the sequence has them."""
+    path = Path(root) / "ground_truth" / "covisibility.json"
+    if not path.is_file():
+        return None, 0.3
+    try:
+        data = json.loads(path.read_text())
+        return np.asarray(data["overlap"], np.float64), float(data.get("threshold", 0.3))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise SequenceError(path, f"unreadable ground-truth covisibility ({exc})") from None
 
 
 def _trunk_key(backbone: Backbone) -> str:
@@ -126,5 +165,9 @@ def from_sequence(sequence: Sequence, backbone: Backbone, cache: ArrayCache, bat
     submap = np.array([s.id for s in sequence.submaps for _ in s.keyframes], np.int64)
     index = np.array([i for s in sequence.submaps for i in range(len(s.keyframes))], np.int64)
     features, masks = trunk_features(backbone, keyframes, cache, batch_size, progress)
+    overlap, threshold = read_overlap(sequence.root)
+    if overlap is not None and overlap.shape != (len(sequence), len(sequence)):
+        raise SequenceError(Path(sequence.root) / "ground_truth" / "covisibility.json",
+                            f"overlap matrix is {overlap.shape}, the sequence has {len(sequence)} submaps")
     return TrainingSequence(sequence.name, submap, index, sequence.labels or CovisibilityLabels([]),
-                            features, masks, keyframes)
+                            features, masks, keyframes, overlap, threshold)

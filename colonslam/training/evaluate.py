@@ -42,11 +42,12 @@ class SplitScores:
 
 
 def score_split(sequences: list, descriptors: list[np.ndarray], similarity: SimilarityFn,
-                window: int = 2, seed: int = 0, k: int = 3) -> SplitScores:
+                window: int = 3, seed: int = 0, k: int = 3) -> SplitScores:
     """Scores of one method on labelled sequences (``descriptors[i]`` for ``sequences[i]``)."""
     kp, kn, sp, sn, decisions = [], [], [], [], None
     for number, (seq, d) in enumerate(zip(sequences, descriptors)):
-        positives, negatives = pair_masks(seq.submap, seq.index, seq.labels, window)
+        masks = pair_masks(seq.submap, seq.index, seq.labels, window)  # labels only, as a user has them
+        positives, negatives = masks.positives, masks.negatives
         queries = valid_queries(positives, negatives)
         rng = np.random.default_rng([seed, number])
         pos = random_positives(positives, queries, rng)

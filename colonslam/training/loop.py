@@ -4,7 +4,7 @@ Each epoch draws ``queries_per_epoch`` query keyframes; each gets one random pos
 and the hardest negative of its own sequence, re-mined from the current descriptors every
 ``remine_every`` queries. Only the backbone's tail (the last two stages) and the MLP learn; the
 trunk's activations were computed once (``data.trunk_features``). Training stops when the
-validation loss has not improved for ``patience`` epochs and keeps the best epoch.
+validation loss has not improved for ``patience`` epochs and keeps the best trained epoch.
 """
 
 from __future__ import annotations
@@ -21,8 +21,8 @@ import torch.nn.functional as F
 from colonslam.features.backbones import Backbone, BackboneConfig
 from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.training.calibration import roc_auc
-from colonslam.training.data import TrainingSequence, pair_masks
-from colonslam.training.mining import hardest_negatives, random_positives, valid_queries
+from colonslam.training.data import PairMasks, TrainingSequence, pair_masks
+from colonslam.training.mining import hardest_negatives, nearest_per_submap, random_positives, valid_queries
 
 
 @dataclass
@@ -36,7 +36,10 @@ class TrainConfig:
     lr_head: float = 1e-3
     lr_backbone: float = 1e-4
     weight_decay: float = 1e-4
-    same_submap_window: int = 2  # same-submap keyframes at most this many apart are positives
+    same_submap_window: int = 3  # same-submap keyframes at most this many apart are positives
+    positives_per_submap: int = 3  # of a labelled covisible submap, its k keyframes nearest the query (0: all)
+    use_ground_truth: bool = True  # simulated sequences: use the wall overlap too (see data.py)
+    negative_max_overlap: float = 0.05  # ground truth: submap pairs overlapping more are never negatives
     top_k: int = 3  # the loop's top-k mean per submap, used by calibration
     calibration_beta: float = 0.5  # thresholds maximise F_beta of the emulated loop decisions
     seed: int = 0
@@ -52,22 +55,22 @@ class PairSet:
     features: torch.Tensor
     masks: torch.Tensor | None
     offsets: np.ndarray
-    positives: list[np.ndarray]
-    negatives: list[np.ndarray]
+    pair_masks: list[PairMasks]
     queries: np.ndarray  # global indices of keyframes with a positive and a negative
 
     @classmethod
-    def build(cls, sequences: list[TrainingSequence], window: int) -> "PairSet":
+    def build(cls, sequences: list[TrainingSequence], config: "TrainConfig") -> "PairSet":
         offsets = np.concatenate([[0], np.cumsum([len(s) for s in sequences])]).astype(np.int64)
-        positives, negatives, queries = [], [], []
+        masks_list, queries = [], []
         for s, off in zip(sequences, offsets):
-            pos, neg = pair_masks(s.submap, s.index, s.labels, window)
-            positives.append(pos)
-            negatives.append(neg)
-            queries.append(valid_queries(pos, neg) + off)
+            overlap = s.overlap if config.use_ground_truth else None
+            m = pair_masks(s.submap, s.index, s.labels, config.same_submap_window, overlap, s.overlap_threshold,
+                           config.negative_max_overlap)
+            masks_list.append(m)
+            queries.append(valid_queries(m.positives, m.negatives) + off)
         features = torch.cat([s.features for s in sequences])
         masks = torch.cat([s.masks for s in sequences]) if sequences[0].masks is not None else None
-        return cls(sequences, features, masks, offsets, positives, negatives,
+        return cls(sequences, features, masks, offsets, masks_list,
                    np.concatenate(queries) if queries else np.zeros(0, np.int64))
 
     def sequence_of(self, index: np.ndarray) -> np.ndarray:
@@ -87,13 +90,24 @@ def describe(backbone: Backbone, pairs: PairSet, indices: np.ndarray | None = No
     return torch.cat(out) if out else torch.zeros(0, backbone.dim)
 
 
-def draw_positives(pairs: PairSet, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """One random positive (global index) per global query index."""
+def draw_positives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray, rng: np.random.Generator,
+                   per_submap: int) -> np.ndarray:
+    """One random positive (global index) per global query: a near keyframe of its own submap or one
+    of the ``per_submap`` nearest keyframes of a covisible submap."""
     out = np.full(len(queries), -1, np.int64)
     seq = pairs.sequence_of(queries)
     for k in np.unique(seq):
         sel = np.flatnonzero(seq == k)
-        out[sel] = random_positives(pairs.positives[k], queries[sel] - pairs.offsets[k], rng) + pairs.offsets[k]
+        off, end = pairs.offsets[k], pairs.offsets[k + 1]
+        local = queries[sel] - off
+        m = pairs.pair_masks[k]
+        if per_submap > 0:
+            cross = nearest_per_submap(descriptors[off:end], m.cross, pairs.sequences[k].submap, local, per_submap)
+        else:
+            cross = m.cross[local]
+        pool = np.zeros_like(m.near)
+        pool[local] = m.near[local] | cross
+        out[sel] = random_positives(pool, local, rng) + off
     return out
 
 
@@ -104,7 +118,7 @@ def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray)
     for k in np.unique(seq):
         sel = np.flatnonzero(seq == k)
         off, end = pairs.offsets[k], pairs.offsets[k + 1]
-        out[sel] = hardest_negatives(descriptors[off:end], pairs.negatives[k], queries[sel] - off) + off
+        out[sel] = hardest_negatives(descriptors[off:end], pairs.pair_masks[k].negatives, queries[sel] - off) + off
     return out
 
 
@@ -147,7 +161,9 @@ class Trainer:
              {"params": self.head.parameters(), "lr": config.lr_head}], weight_decay=config.weight_decay)
         # fixed validation positives: the validation loss changes only through the model
         self.val_queries = val.queries
-        self.val_pos = draw_positives(val, val.queries, np.random.default_rng(config.seed + 1))
+        base = describe(self.pretrained, val).numpy()  # fixed validation positives, mined once
+        self.val_pos = draw_positives(base, val, val.queries, np.random.default_rng(config.seed + 1),
+                                      config.positives_per_submap)
 
     def validation(self) -> dict:
         self.backbone.eval()
@@ -176,7 +192,7 @@ class Trainer:
             block = queries[block_start:block_start + cfg.remine_every]
             self.backbone.eval()
             d = describe(self.backbone, self.train_set).numpy()
-            pos = draw_positives(self.train_set, block, self.rng)
+            pos = draw_positives(d, self.train_set, block, self.rng, cfg.positives_per_submap)
             neg = mine_negatives(d, self.train_set, block)
             self.backbone.train()
             self.head.train()
@@ -194,9 +210,9 @@ class Trainer:
 
     def run(self) -> TrainResult:
         t0 = time.perf_counter()
-        history = [{"epoch": 0, **self.validation()}]
+        history = [{"epoch": 0, **self.validation()}]  # the untrained head: a reference, never kept
         self.log({"event": "epoch", **history[0]})
-        best = (history[0]["val_loss"], 0, self._state())
+        best = (float("inf"), 0, self._state())
         for epoch in range(1, self.config.max_epochs + 1):
             stats = {"epoch": epoch, **self.epoch(epoch), **self.validation()}
             history.append(stats)

@@ -34,6 +34,31 @@ def random_positives(positives: np.ndarray, queries: np.ndarray, rng: np.random.
     return out
 
 
+def nearest_per_submap(descriptors: np.ndarray, candidates: np.ndarray, submap: np.ndarray, queries: np.ndarray,
+                       k: int) -> np.ndarray:
+    """(len(queries), N) mask: of each query's candidates, the k most similar in every submap.
+
+    This is how the loop looks at a submap (the mean of its top-3 similarities), so a label that
+    says "this submap shows the same place" is trusted for its best-matching keyframes only.
+    """
+    d = np.asarray(descriptors, np.float32)
+    sims = d[queries] @ d.T
+    cand = candidates[queries]
+    out = np.zeros_like(cand)
+    for s in np.unique(submap):
+        cols = np.flatnonzero(submap == s)
+        block = np.where(cand[:, cols], sims[:, cols], -np.inf)
+        if len(cols) > k:
+            top = np.argpartition(-block, k - 1, axis=1)[:, :k]
+        else:
+            top = np.broadcast_to(np.arange(len(cols)), (len(queries), len(cols)))
+        rows = np.arange(len(queries))[:, None]
+        picked = np.zeros((len(queries), len(cols)), bool)
+        picked[rows, top] = True
+        out[:, cols] = picked & cand[:, cols]
+    return out
+
+
 def random_negatives(negatives: np.ndarray, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return random_positives(negatives, queries, rng)
 
