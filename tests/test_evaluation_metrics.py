@@ -56,3 +56,19 @@ def test_node_started_by_a_revisit_is_fn_even_if_later_members_are_right():
     assert ev.precision == 1.0 and ev.recall == 0.5
     assert ev.summary() == {"TP": 1, "FP": 0, "TN": 5, "FN": 1, "precision": 1.0, "recall": 0.5,
                             "f05": pytest.approx(1.25 * 0.5 / (0.25 + 0.5))}
+
+
+def test_reuse_outcomes():
+    from colonslam.evaluation.reuse import evaluate_reuse
+    from colonslam.topo.map import Decision
+
+    nodes = [[0, 3], [1], [2, 4, 5]]
+    positives = {0: {0, 3}, 1: {2}, 2: {5}, 3: set(), 4: {1}}
+    decisions = [Decision(0, 0, False, "network"),  # both members covisible: TP
+                 Decision(1, 2, False, "network"),  # 1 of 3 members: FP
+                 Decision(2, None, False, "none"),  # sees mapped wall but not localized: FN
+                 Decision(3, None, False, "none"),  # sees nothing mapped: TN
+                 Decision(4, 1, False, "lightglue")]  # TP
+    ev = evaluate_reuse(decisions, nodes, positives)
+    assert ev.outcome == {0: "TP", 1: "FP", 2: "FN", 3: "TN", 4: "TP"}
+    assert ev.precision == pytest.approx(2 / 3) and ev.recall == pytest.approx(2 / 3)

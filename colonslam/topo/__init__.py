@@ -1,5 +1,9 @@
-"""Topological map, scoring, priors, the ColonSLAM loop, map reuse."""
+"""Topological map, scoring, priors, the ColonSLAM loop, map reuse (no torch imported here)."""
 
-from colonslam.topo.map import Decision, TopologicalMap, load_map, replay, save_map
+from colonslam.topo.config import SLAMConfig
+from colonslam.topo.map import Decision, TopologicalMap, export_graphml, load_map, replay, save_map
+from colonslam.topo.reuse import localize
+from colonslam.topo.slam import ColonSLAM
 
-__all__ = ["Decision", "TopologicalMap", "load_map", "replay", "save_map"]
+__all__ = ["ColonSLAM", "Decision", "SLAMConfig", "TopologicalMap", "export_graphml", "load_map", "localize",
+           "replay", "save_map"]
