@@ -136,6 +136,11 @@ def synthetic_decisions(places: list[int], seed: int, p_miss: float = 0.2, p_fal
     return decisions
 
 
+def places_from_labels(labels: CovisibilityLabels, num_submaps: int) -> list[int]:
+    """Place of each submap from ground truth (a submap on no line is a place of its own)."""
+    return [p if (p := labels.place_of(s)) is not None else len(labels.places) + s for s in range(num_submaps)]
+
+
 def write_synthetic_map(map_dir: str | Path, sequence_root: str | Path, places: list[int], seed: int) -> TopologicalMap:
     tmap = TopologicalMap(config={"source": "explorer synthetic decisions", "seed": seed},
                           sequence_root=Path(sequence_root))

@@ -14,8 +14,9 @@ from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import Decision, TopologicalMap, save_map
 from explorer import state
 from explorer.app import Explorer
+from explorer.layout import CLOUD_HALF_SIZE
 from explorer.data import load_explorer_data
-from explorer.synthetic import write_synthetic_dataset
+from explorer.synthetic import places_from_labels, write_synthetic_dataset, write_synthetic_map
 
 POINTS = 80
 
@@ -178,5 +179,29 @@ def test_real_keyframes_without_poses_or_points(endomapper, tmp_path):
         assert "unlabelled" not in ex.panel.legend.content or ex.data.labels is None
         name, data, count = ex.export_bytes()
         assert count == 0
+    finally:
+        server.stop()
+
+
+def test_simulated_sequence(tiny_sequence, tmp_path):
+    """The simulator's output (fisheye camera, hundreds of points per submap, ground truth),
+    with decisions made up from its labels: every node opens with clouds, frustums and thumbnails."""
+    sequence = read_sequence(tiny_sequence)
+    places = places_from_labels(sequence.labels, len(sequence))
+    write_synthetic_map(tmp_path / "map", tiny_sequence, places, seed=8)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        ex = Explorer(server, load_explorer_data(tmp_path / "map"))
+        assert ex.data.labels is not None and ex.data.labels_source == tiny_sequence.resolve() / "labels.txt"
+        for node, members in enumerate(ex.data.tmap.nodes):
+            ex.select(node)
+            assert sorted(ex.detail.clouds) == sorted(members)
+            assert len(ex.panel.gallery_images) == len(members)
+            for view in ex.detail.views:
+                local = view.placement.local(view.submap.points)
+                assert np.percentile(np.linalg.norm(local, axis=1), 85) == pytest.approx(CLOUD_HALF_SIZE)
+            _, data, count = ex.export_bytes()
+            assert len(decode_points_ply(data)[0]) == count == sum(len(sequence[s].points) for s in members)
+        assert ex.thumbs.failures == {}
     finally:
         server.stop()
