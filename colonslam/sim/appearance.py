@@ -98,7 +98,7 @@ def apply_fluids(state: AppearanceState, s: np.ndarray, theta: np.ndarray, albed
         ang = np.arctan2(da / p.width_mm, ds / p.length_mm)
         d = np.hypot(ds / p.length_mm, da / p.width_mm)
         d = d * (1 + p.shape[0] * np.sin(3 * ang + p.shape[2]) + p.shape[1] * np.sin(7 * ang + p.shape[3]))
-        cover = np.clip((1.0 - d) / 0.08, 0, 1)
+        cover = np.clip((1.0 - d) / (0.08 if p.kind == "clear" else 0.3), 0, 1)
         inside = cover > 0
         if not inside.any():
             continue
@@ -110,8 +110,9 @@ def apply_fluids(state: AppearanceState, s: np.ndarray, theta: np.ndarray, albed
             fluid_spec[near] += cover
             gloss[near] = np.maximum(gloss[near], cover)
         elif p.kind == "stool":
-            tone = 0.85 + 0.15 * _hash(np.floor(ds / 1.5), np.floor(da / 1.5), pid)
-            albedo[near] = albedo[near] * (1 - 0.85 * c) + 0.85 * c * (np.array([0.72, 0.52, 0.16]) * tone[:, None])
+            tone = 0.8 + 0.2 * _hash(np.floor(ds / 0.8), np.floor(da / 0.8), pid)
+            c = 0.9 * c * (0.6 + 0.4 * _hash(np.floor(ds / 2.5), np.floor(da / 2.5), pid + 0.1))[:, None]
+            albedo[near] = albedo[near] * (1 - c) + c * (np.array([0.66, 0.42, 0.1], np.float32) * tone[:, None])
             bump[near] *= 1 - 0.5 * cover
             gloss[near] *= 1 - 0.3 * cover
         else:

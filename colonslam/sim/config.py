@@ -45,6 +45,8 @@ class RenderConfig:
     specular: float = 2.5
     shininess: float = 120.0
     bump: float = 0.4
+    glint: float = 2.0  # strength of the small glints on the wet mucus film
+    glint_bump: float = 3.0  # how rough that film is (more: more, smaller glints)
     vignetting: float = 1.6
     blur_sigma_px: float = 0.6
     noise_sigma: float = 1.8  # grey levels

@@ -129,12 +129,16 @@ class Renderer:
         bump = np.full(len(t_hit), cfg.bump, np.float32)
         albedo, gloss, bump, fluid_spec = apply_fluids(state, hits["s"], hits["theta"], albedo, gloss, bump)
         gx, gy = (surface[:, 0] - 0.5) * (4.0 * bump), (surface[:, 1] - 0.5) * (4.0 * bump)
-        bumped = _unit(normal + gx[:, None] * hits["t_s"] + gy[:, None] * hits["t_theta"])
-        cos_b = np.clip(np.einsum("ij,ij->i", bumped, to_light), 0, 1)
+        tilt = gx[:, None] * hits["t_s"] + gy[:, None] * hits["t_theta"]
+        cos_b = np.clip(np.einsum("ij,ij->i", _unit(normal + tilt), to_light), 0, 1)
+        # the mucus film: small mirror-like facets give the scattered white glints of real frames
+        cos_m = np.clip(np.einsum("ij,ij->i", _unit(normal + np.float32(cfg.glint_bump) * tilt), to_light), 0, 1)
         falloff = self.light_profile[hits["pixel"]] * np.float32(cfg.light_power * 400.0) / (t_hit * t_hit + 4.0)
         diffuse = albedo * ((0.75 * cos_i + 0.25 * cos_b) * falloff)[:, None]
         bounce = albedo * albedo * (cfg.ambient * np.minimum(1.0, 35.0 / (t_hit + 5.0)))[:, None]
-        spec = cfg.specular * gloss * (cos_b ** cfg.shininess + fluid_spec * cos_b ** (cfg.shininess * 4)) * falloff
+        wet = np.clip(gloss * 1.6 - 0.7, 0, 1)
+        spec = cfg.specular * (gloss * cos_b ** cfg.shininess + wet * cfg.glint * cos_m ** (cfg.shininess * 6)
+                               + fluid_spec * gloss * cos_b ** (cfg.shininess * 4)) * falloff
         return diffuse + bounce, spec
 
     def _expose(self, linear: np.ndarray, spec: np.ndarray, pixel: np.ndarray, gain: float) -> np.ndarray:
@@ -176,4 +180,5 @@ def _motion_blur(image: np.ndarray, motion: np.ndarray, limit: float) -> np.ndar
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
-    return v / np.maximum(np.linalg.norm(v, axis=-1, keepdims=True), 1e-9)
+    norm = np.sqrt(v[..., 0] ** 2 + v[..., 1] ** 2 + v[..., 2] ** 2)[..., None]
+    return v / np.maximum(norm, np.float32(1e-9))

@@ -54,6 +54,7 @@ class World:
     landmarks: list[Landmark]
     deepest_mm: float  # deepest camera position (inside the cecum)
     source: str
+    pole: tuple[float, float] | None = None  # closed end (s, radius) whose texture needs a decal
 
 
 @dataclass
@@ -70,7 +71,8 @@ class SimulationResult:
 def procedural_world(config: SimulationConfig, seed: int) -> World:
     colon = build_procedural_colon(config.anatomy, stream(seed, "anatomy"))
     return World(surface=TubeSurface(colon), centreline=colon.centreline, landmarks=colon.landmarks,
-                 deepest_mm=colon.centreline.length - 0.9 * colon.cap_mm, source="procedural colon")
+                 deepest_mm=colon.centreline.length - 0.9 * colon.cap_mm, source="procedural colon",
+                 pole=(colon.centreline.length, colon.cap_mm))
 
 
 def plan_exploration(config: SimulationConfig, world: World, seed: int, attempts: int = 12):
@@ -114,13 +116,15 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
     world = world or procedural_world(config, seed)
     line = world.centreline
     timings["anatomy"] = time.perf_counter() - start
+    mark = time.perf_counter()
     trajectory, losses, plans, dropped = plan_exploration(config, world, seed)
+    timings["trajectory"] = time.perf_counter() - mark
     if not plans:
         raise SequenceError(root, "the simulated exploration produced no submap (check the trajectory settings)")
     log(f"trajectory: {trajectory.num_frames / trajectory.fps:.0f} s of video, {len(losses)} tracking losses, "
         f"{len(plans)} submaps")
 
-    atlas = TextureAtlas(line.length, config.appearance, stream(seed, "texture"), world.landmarks)
+    atlas = TextureAtlas(line.length, config.appearance, stream(seed, "texture"), world.landmarks, pole=world.pole)
     appearance = Appearance(line, config.appearance, stream(seed, "fluids"))
     deformation = Deformation.random(stream(seed, "deformation"), config.appearance.deformation_mm,
                                      config.appearance.insufflation)
@@ -132,7 +136,11 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
     slam_rng, point_rng = stream(seed, "submap_frames"), stream(seed, "points")
     threads = max(1, config.render.threads)
     every = np.concatenate([trajectory.s[p.frames] for p in plans])
+    mark = time.perf_counter()
     atlas.ensure(max(every.min() - config.render.look_behind_mm, 0.0), every.max() + config.render.look_ahead_mm, threads)
+    if world.pole and every.max() + config.render.look_ahead_mm > world.pole[0] - world.pole[1]:
+        atlas.ensure(atlas.decal_s - 1.6 * world.pole[1], atlas.decal_s + 1.6 * world.pole[1], threads)
+    timings["texture"] = time.perf_counter() - mark
     pool = ThreadPoolExecutor(threads) if threads > 1 else None
     for sid, plan in enumerate(plans):
         name = f"{sid:0{width}d}"
@@ -145,6 +153,7 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
         chunk = world.surface.chunk(lo, hi, t_mid, deformation)
         scene = ChunkScene(chunk)
         atlas.ensure(lo, hi)
+
         def render(f: int):
             motion = _image_motion(trajectory.poses, f, trajectory.fps, camera.f)
             return renderer.render(scene, trajectory.poses[f], atlas, appearance.state(float(trajectory.t[f])),
@@ -155,8 +164,11 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
         world_poses = trajectory.poses[frames]
         frame = random_submap_frame(slam_rng, config.slam)
         local = submap_poses(world_poses, frame, config.slam, slam_rng)
+        mark = time.perf_counter()
         points, colors = submap_points([r.range_mm for r in rendered], [r.rgb for r in rendered], world_poses, local,
                                        frame, camera, config.slam, point_rng)
+        timings["points"] = timings.get("points", 0.0) + time.perf_counter() - mark
+        mark = time.perf_counter()
         folder = root / name / KEYFRAME_DIR
         folder.mkdir(parents=True)
         keyframes = []
@@ -173,6 +185,7 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
                                  "centerline_s": round(float(trajectory.s[f]), 3),
                                  "centerline_point": np.round(line.point(float(trajectory.s[f])), 3).tolist(),
                                  "phase": trajectory.phase[f]})
+        timings["write"] = timings.get("write", 0.0) + time.perf_counter() - mark
         submaps.append(Submap(id=sid, name=name, keyframes=keyframes, points=points, colors=colors))
         counts = observed_cells([r.s for r in rendered], [r.theta for r in rendered], [r.range_mm for r in rendered],
                                 config.ground_truth)

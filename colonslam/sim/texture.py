@@ -111,10 +111,16 @@ def _gradient(field: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 class TextureAtlas:
     def __init__(self, length_mm: float, config: AppearanceConfig, rng: np.random.Generator,
-                 landmarks: list[Landmark] = (), reference_radius_mm: float = 22.0):
+                 landmarks: list[Landmark] = (), reference_radius_mm: float = 22.0,
+                 pole: tuple[float, float] | None = None):
+        """``pole`` = (s of the closed end, its radius): there (s, theta) pinch to a point, so the
+        texture comes from a flat decal of the same mucosa, stored past the end of the colon."""
         self.texel = config.texel_mm
         self.cols = int(round(2 * math.pi * reference_radius_mm / self.texel / 64)) * 64
-        self.rows = int(math.ceil((length_mm + 10.0) / self.texel / STRIP_ROWS)) * STRIP_ROWS
+        self.pole = pole
+        self.decal_s = length_mm + 10.0 + (1.6 * pole[1] if pole else 0.0)  # decal centre, as an s
+        extent = self.decal_s + (1.6 * pole[1] + 5.0 if pole else 0.0)
+        self.rows = int(math.ceil(max(length_mm + 10.0, extent) / self.texel / STRIP_ROWS)) * STRIP_ROWS
         self.config = config
         self.landmarks = list(landmarks)
         seeds = rng.integers(0, 2 ** 63, 16)
@@ -228,8 +234,23 @@ class TextureAtlas:
 
     def sample(self, s: np.ndarray, theta: np.ndarray, footprint_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Trilinear lookup: albedo (N, 3) and surface (N, 3: bump gx, gy, gloss) in [0, 1]."""
-        row = self.row_of(s)
-        col = self.col_of(np.mod(theta, 2 * math.pi))
+        out = self._sample(self.row_of(s), self.col_of(np.mod(theta, 2 * math.pi)), footprint_mm)
+        if self.pole is not None:
+            end, radius = self.pole
+            u = (np.asarray(s, np.float32) - np.float32(end - radius)) / np.float32(radius)
+            blend = np.clip((u - 0.83) / 0.1, 0, 1)
+            near = np.flatnonzero(blend > 0)
+            if len(near):
+                g = radius * np.arccos(np.clip(u[near], -1, 1))  # geodesic distance from the pole
+                row = self.row_of(self.decal_s + g * np.cos(theta[near]))
+                col = np.float32(self.cols / 2) + self.col_of(0) + (g * np.sin(theta[near])) / np.float32(self.texel)
+                decal = self._sample(row, col.astype(np.float32), footprint_mm[near])
+                w = blend[near, None]
+                out[near] = out[near] * (1 - w) + decal * w
+        out *= np.float32(1 / 255)
+        return out[:, :3], out[:, 3:]
+
+    def _sample(self, row: np.ndarray, col: np.ndarray, footprint_mm: np.ndarray) -> np.ndarray:
         level = np.clip(np.log2(np.maximum(footprint_mm / np.float32(self.texel), 1e-6)), 0, LEVELS - 1)
         lo = np.minimum(level.astype(np.int32), LEVELS - 2)
         frac = (level - lo).astype(np.float32)
@@ -242,8 +263,7 @@ class TextureAtlas:
             texels = _remap(self.levels[l], (col[use] + 0.5) / f - 0.5, (row[use] + 0.5) / f - 0.5)
             weight = np.where(lo[use] == l, 1 - frac[use], frac[use])
             out[use] += weight[:, None] * texels
-        out *= np.float32(1 / 255)
-        return out[:, :3], out[:, 3:]
+        return out
 
 
 def _remap(src: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
