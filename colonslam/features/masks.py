@@ -18,7 +18,7 @@ import numpy as np
 class MaskConfig:
     border_threshold: int = 40  # grey level; real Olympus borders sit near 16
     border_erode_px: int = 6  # stay away from the optics' rim (vignetting, blur)
-    lumen_threshold: int = 35  # blurred grey level below which the wall is too far to see
+    lumen_threshold: int = 50  # blurred grey level below which the wall is too far to see
     lumen_blur_sigma: float = 6.0  # relative to a 512-px long side, scaled with the image
     specular_threshold: int = 235  # value channel
     specular_max_saturation: int = 60

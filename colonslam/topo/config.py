@@ -42,6 +42,7 @@ class SLAMConfig:
     lost_after: int = 4
     # Scorer / matcher selection (the features package loads them).
     matcher: str = "aliked+lightglue"
+    max_keypoints: int | None = None  # per image for LightGlue; None: the matcher's default (2048, paper)
     checkpoint: str | None = None  # network weights; None: the shipped ones
     cache_dir: str | None = None  # persist descriptors / features across runs
 
@@ -84,5 +85,7 @@ def validate(config: SLAMConfig, source: str = "config") -> None:
         raise ConfigError(source, f"lg_max_pairs must be >= 1 or unset, got {config.lg_max_pairs}")
     if config.vote_candidates < 1:
         raise ConfigError(source, f"vote_candidates must be >= 1, got {config.vote_candidates}")
+    if config.max_keypoints is not None and config.max_keypoints < 1:
+        raise ConfigError(source, f"max_keypoints must be >= 1 or unset, got {config.max_keypoints}")
     if config.lost_after < 0:
         raise ConfigError(source, f"lost_after must be >= 0, got {config.lost_after}")

@@ -7,6 +7,8 @@ and shares their per-keyframe caches across all rows.
 
 from __future__ import annotations
 
+import dataclasses
+
 from colonslam.topo.config import SLAMConfig
 
 
@@ -15,6 +17,7 @@ class Models:
         self.checkpoint = config.checkpoint
         self.cache_dir = config.cache_dir
         self.matcher_name = config.matcher
+        self.max_keypoints = config.max_keypoints
         self._scorers: dict[str, object] = {}
         self._matcher = None
 
@@ -27,9 +30,13 @@ class Models:
 
     def matcher(self):
         if self._matcher is None:
-            from colonslam.features.matching import load_matcher
+            from colonslam.features.matching import MatcherConfig, load_matcher
 
-            self._matcher = load_matcher(self.matcher_name, cache_dir=self.cache_dir)
+            config = MatcherConfig()
+            if self.max_keypoints is not None:
+                config = dataclasses.replace(config, extractor=dataclasses.replace(
+                    config.extractor, max_keypoints=self.max_keypoints))
+            self._matcher = load_matcher(self.matcher_name, config, cache_dir=self.cache_dir)
         return self._matcher
 
     def for_config(self, config: SLAMConfig):
