@@ -57,6 +57,11 @@ def preprocess(image: np.ndarray, size: int, mean: Seq[float], std: Seq[float],
     return np.ascontiguousarray(x.transpose(2, 0, 1)), mask
 
 
+def preprocess_key(size: int, mask_config: MaskConfig) -> tuple:
+    """What the network input depends on: the version of this code, the size, the border settings."""
+    return (PREPROCESS_VERSION, size, mask_config.border_threshold, mask_config.border_erode_px)
+
+
 def batched(items: Seq, size: int):
     for start in range(0, len(items), size):
         yield items[start:start + size]
@@ -75,8 +80,8 @@ class DescriptorExtractor:
         self.batch_size = batch_size
         self.mask_config = mask_config
         cfg = backbone.config
-        self.key = config_key("descriptor", PREPROCESS_VERSION, cfg.name, cfg.input_size, cfg.pooling,
-                              cfg.gem_p, backbone.weights_id, model_id, mask_config)
+        self.key = config_key("descriptor", preprocess_key(cfg.input_size, mask_config), cfg.name, cfg.pooling,
+                              cfg.gem_p, backbone.weights_id, model_id)
         self.cache = ArrayCache("descriptors", max_items=20_000, disk_dir=disk_dir)
 
     @property

@@ -34,7 +34,8 @@ import torch
 from colonslam.errors import SequenceError
 from colonslam.features.backbones import Backbone
 from colonslam.features.cache import ArrayCache, config_key, image_digest
-from colonslam.features.descriptors import PREPROCESS_VERSION, batched, preprocess
+from colonslam.features.descriptors import batched, preprocess, preprocess_key
+from colonslam.features.masks import MaskConfig
 from colonslam.io.model import CovisibilityLabels, Keyframe, Sequence
 from colonslam.io.sequence import KEYFRAME_DIR, read_sequence
 
@@ -118,7 +119,7 @@ def read_overlap(root: Path) -> tuple[np.ndarray | None, float]:
 
 def _trunk_key(backbone: Backbone) -> str:
     cfg = backbone.config
-    return config_key("trunk", PREPROCESS_VERSION, cfg.name, cfg.input_size, backbone.weights_id)
+    return config_key("trunk", preprocess_key(cfg.input_size, MaskConfig()), cfg.name, backbone.weights_id)
 
 
 @torch.no_grad()
