@@ -16,7 +16,7 @@ from colonslam.sim.groundtruth import read_ground_truth
 
 def test_tiny_sequence_loads_and_validates(tiny_sequence):
     sequence = read_sequence(tiny_sequence, check_images=True)
-    assert len(sequence) == 10
+    assert len(sequence) == 10 and sequence.name == "tiny"
     assert sequence.camera is not None and sequence.camera.model == "kannala_brandt"
     assert sequence.fps == 25.0
     for submap in sequence.submaps:

@@ -65,7 +65,7 @@ def simulate_command(args) -> int:
                 print(f"sequence seq_{i}: {submaps} submaps, seed {seed}", file=sys.stderr, flush=True)
                 folder = tmp / f"seq_{i}"
                 folder.mkdir()
-                result = _simulate_into(folder, one, seed, world, log or (lambda _: None))
+                result = _simulate_into(folder, one, seed, world, log or (lambda _: None), sequence_name=folder.name)
                 result.root = out / folder.name
                 _report(result)
     except FileExistsError:

@@ -170,7 +170,7 @@ def load_ct_world(meshes: list[Path], centerline: Path, config: SimulationConfig
     index = np.clip(index, 0, len(path_points) - 1)
 
     step = config.anatomy.ring_step_mm
-    smooth = smooth_polyline(path_points, 6.0)
+    smooth = smooth_polyline(path_points, 8.0 / max(float(np.median(seg)), 1e-3))  # ~8 mm: a scope, not a voxel path
     points, s = resample_by_arclength(smooth, step)
     tangent, n1, n2 = parallel_transport_frames(points)
     smooth_s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(smooth, axis=0), axis=1))])

@@ -102,122 +102,153 @@ def simulate_sequence(out: str | Path, config: SimulationConfig, seed: int, worl
     out = Path(out)
     try:
         with atomic_directory(out, overwrite=overwrite) as tmp:
-            result = _simulate_into(tmp, config, seed, world, log or (lambda _: None), name=out.name)
+            result = _simulate_into(tmp, config, seed, world, log or (lambda _: None), sequence_name=out.name)
     except FileExistsError:
         raise SequenceError(out, "output folder already exists (choose another or pass --overwrite)") from None
     result.root = out
     return result
 
 
+@dataclass
+class _Studio:
+    """Everything needed to film the planned keyframes of one sequence."""
+
+    config: SimulationConfig
+    seed: int
+    world: World
+    trajectory: object
+    atlas: TextureAtlas
+    appearance: Appearance
+    deformation: Deformation
+    camera: FisheyeCamera
+    renderer: Renderer
+    pool: ThreadPoolExecutor | None
+
+    def film(self, frames: np.ndarray) -> list:
+        """Render a submap's keyframes in a chunk of wall deformed as at the submap's mid-time."""
+        traj, cfg = self.trajectory, self.config.render
+        s_cam = traj.s[frames]
+        lo = max(float(s_cam.min()) - cfg.look_behind_mm, 0.0)
+        hi = min(float(s_cam.max()) + cfg.look_ahead_mm, self.world.centreline.length)
+        scene = ChunkScene(self.world.surface.chunk(lo, hi, float(traj.t[frames].mean()), self.deformation))
+        self.atlas.ensure(lo, hi)
+
+        def one(f: int):
+            motion = _image_motion(traj.poses, f, traj.fps, self.camera.f)
+            return self.renderer.render(scene, traj.poses[f], self.atlas, self.appearance.state(float(traj.t[f])),
+                                        stream(self.seed, f"sensor/{f}"), motion)
+
+        return list(self.pool.map(one, frames)) if self.pool else [one(f) for f in frames]
+
+
 def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World | None, log: Log,
-                   name: str | None = None) -> SimulationResult:
+                   sequence_name: str | None = None) -> SimulationResult:
     start = time.perf_counter()
     timings: dict[str, float] = {}
+
+    def lap(key: str, since: float) -> float:
+        now = time.perf_counter()
+        timings[key] = timings.get(key, 0.0) + now - since
+        return now
+
     world = world or procedural_world(config, seed)
     line = world.centreline
-    timings["anatomy"] = time.perf_counter() - start
-    mark = time.perf_counter()
+    mark = lap("anatomy", start)
     trajectory, losses, plans, dropped = plan_exploration(config, world, seed)
-    timings["trajectory"] = time.perf_counter() - mark
+    mark = lap("trajectory", mark)
     if not plans:
         raise SequenceError(root, "the simulated exploration produced no submap (check the trajectory settings)")
     log(f"trajectory: {trajectory.num_frames / trajectory.fps:.0f} s of video, {len(losses)} tracking losses, "
         f"{len(plans)} submaps")
 
-    atlas = TextureAtlas(line.length, config.appearance, stream(seed, "texture"), world.landmarks, pole=world.pole)
-    appearance = Appearance(line, config.appearance, stream(seed, "fluids"))
-    deformation = Deformation.random(stream(seed, "deformation"), config.appearance.deformation_mm,
-                                     config.appearance.insufflation)
-    camera = FisheyeCamera.from_fov(config.render.width, config.render.height, config.render.fov_deg)
-    renderer = Renderer(camera, config.render)
-    width = max(3, len(str(len(plans) - 1)))
-    submaps, gt_keyframes, gt_submaps, cells, spans = [], [], [], [], []
-    render_time = 0.0
-    slam_rng, point_rng = stream(seed, "submap_frames"), stream(seed, "points")
     threads = max(1, config.render.threads)
+    atlas = TextureAtlas(line.length, config.appearance, stream(seed, "texture"), world.landmarks, pole=world.pole)
     every = np.concatenate([trajectory.s[p.frames] for p in plans])
-    mark = time.perf_counter()
     atlas.ensure(max(every.min() - config.render.look_behind_mm, 0.0), every.max() + config.render.look_ahead_mm, threads)
     if world.pole and every.max() + config.render.look_ahead_mm > world.pole[0] - world.pole[1]:
         atlas.ensure(atlas.decal_s - 1.6 * world.pole[1], atlas.decal_s + 1.6 * world.pole[1], threads)
-    timings["texture"] = time.perf_counter() - mark
-    pool = ThreadPoolExecutor(threads) if threads > 1 else None
-    for sid, plan in enumerate(plans):
-        name = f"{sid:0{width}d}"
-        frames = plan.frames
-        s_cam = trajectory.s[frames]
-        t_mid = float(trajectory.t[frames].mean())
-        lo = max(float(s_cam.min()) - config.render.look_behind_mm, 0.0)
-        hi = min(float(s_cam.max()) + config.render.look_ahead_mm, line.length)
-        t0 = time.perf_counter()
-        chunk = world.surface.chunk(lo, hi, t_mid, deformation)
-        scene = ChunkScene(chunk)
-        atlas.ensure(lo, hi)
+    mark = lap("texture", mark)
+    camera = FisheyeCamera.from_fov(config.render.width, config.render.height, config.render.fov_deg)
+    studio = _Studio(config=config, seed=seed, world=world, trajectory=trajectory, atlas=atlas,
+                     appearance=Appearance(line, config.appearance, stream(seed, "fluids")),
+                     deformation=Deformation.random(stream(seed, "deformation"), config.appearance.deformation_mm,
+                                                    config.appearance.insufflation),
+                     camera=camera, renderer=Renderer(camera, config.render),
+                     pool=ThreadPoolExecutor(threads) if threads > 1 else None)
+    width = max(3, len(str(len(plans) - 1)))
+    submaps, gt_keyframes, gt_submaps, cells, spans = [], [], [], [], []
+    slam_rng, point_rng = stream(seed, "submap_frames"), stream(seed, "points")
+    try:
+        for sid, plan in enumerate(plans):
+            name, frames = f"{sid:0{width}d}", plan.frames
+            mark = time.perf_counter()
+            rendered = studio.film(frames)
+            mark = lap("render", mark)
+            world_poses = trajectory.poses[frames]
+            frame = random_submap_frame(slam_rng, config.slam)
+            local = submap_poses(world_poses, frame, config.slam, slam_rng)
+            points, colors = submap_points([r.range_mm for r in rendered], [r.rgb for r in rendered], world_poses,
+                                           local, frame, camera, config.slam, point_rng)
+            mark = lap("points", mark)
+            keyframes = _write_keyframes(root / name / KEYFRAME_DIR, frames, rendered, local, trajectory)
+            if config.ground_truth.write_depth:
+                _write_depth(root / GROUND_TRUTH_DIR / "depth" / name, keyframes, rendered)
+            mark = lap("write", mark)
+            submaps.append(Submap(id=sid, name=name, keyframes=keyframes, points=points, colors=colors))
+            gt_keyframes += [_keyframe_truth(sid, name, kf, r, trajectory, line, camera)
+                             for kf, r in zip(keyframes, rendered)]
+            counts = observed_cells([r.s for r in rendered], [r.theta for r in rendered],
+                                    [r.range_mm for r in rendered], config.ground_truth)
+            cells.append(cell_set(counts, config.ground_truth))
+            spans.append((float(trajectory.t[frames[0]]), float(trajectory.t[frames[-1]])))
+            s_cam = trajectory.s[frames]
+            gt_submaps.append({"id": sid, "name": name, "submap_from_world": frame.to_dict(),
+                               "phase": trajectory.phase[frames[len(frames) // 2]],
+                               "first_frame": int(plan.run[0]), "last_frame": int(plan.run[1]),
+                               "t_start": spans[-1][0], "t_end": spans[-1][1],
+                               "centerline_s": [round(float(s_cam.min()), 3), round(float(s_cam.max()), 3)],
+                               "segments": sorted({line.segment_at(float(x)) for x in s_cam}),
+                               "observed_cells": len(cells[-1]), "num_points": int(len(points))})
+            lap("ground_truth", mark)
+            log(f"submap {sid + 1}/{len(plans)}: {len(frames)} keyframes, {len(points)} points")
+    finally:
+        if studio.pool:
+            studio.pool.shutdown()
 
-        def render(f: int):
-            motion = _image_motion(trajectory.poses, f, trajectory.fps, camera.f)
-            return renderer.render(scene, trajectory.poses[f], atlas, appearance.state(float(trajectory.t[f])),
-                                   stream(seed, f"sensor/{f}"), motion)
-
-        rendered = list(pool.map(render, frames)) if pool else [render(f) for f in frames]
-        render_time += time.perf_counter() - t0
-        world_poses = trajectory.poses[frames]
-        frame = random_submap_frame(slam_rng, config.slam)
-        local = submap_poses(world_poses, frame, config.slam, slam_rng)
-        mark = time.perf_counter()
-        points, colors = submap_points([r.range_mm for r in rendered], [r.rgb for r in rendered], world_poses, local,
-                                       frame, camera, config.slam, point_rng)
-        timings["points"] = timings.get("points", 0.0) + time.perf_counter() - mark
-        mark = time.perf_counter()
-        folder = root / name / KEYFRAME_DIR
-        folder.mkdir(parents=True)
-        keyframes = []
-        for f, r, pose in zip(frames, rendered, local):
-            path = folder / f"f_{int(f):07d}.png"
-            write_image(path, r.rgb)
-            keyframes.append(Keyframe(image_path=path, frame=int(f), timestamp=round(float(trajectory.t[f]), 4),
-                                      pose=pose))
-            seg = r.segment[camera.height // 2, camera.width // 2]
-            gt_keyframes.append({"submap": sid, "submap_name": name, "image": path.name, "frame": int(f),
-                                 "t": round(float(trajectory.t[f]), 4), "T_world_cam": np.round(trajectory.poses[f], 6).tolist(),
-                                 "segment": line.segment_at(float(trajectory.s[f])),
-                                 "segment_seen": line.segments[seg][0] if seg >= 0 else None,
-                                 "centerline_s": round(float(trajectory.s[f]), 3),
-                                 "centerline_point": np.round(line.point(float(trajectory.s[f])), 3).tolist(),
-                                 "phase": trajectory.phase[f]})
-        timings["write"] = timings.get("write", 0.0) + time.perf_counter() - mark
-        submaps.append(Submap(id=sid, name=name, keyframes=keyframes, points=points, colors=colors))
-        counts = observed_cells([r.s for r in rendered], [r.theta for r in rendered], [r.range_mm for r in rendered],
-                                config.ground_truth)
-        cells.append(cell_set(counts, config.ground_truth))
-        spans.append((float(trajectory.t[frames[0]]), float(trajectory.t[frames[-1]])))
-        gt_submaps.append({"id": sid, "name": name, "submap_from_world": frame.to_dict(),
-                           "phase": trajectory.phase[frames[len(frames) // 2]],
-                           "first_frame": int(plan.run[0]), "last_frame": int(plan.run[1]),
-                           "t_start": spans[-1][0], "t_end": spans[-1][1],
-                           "centerline_s": [round(float(s_cam.min()), 3), round(float(s_cam.max()), 3)],
-                           "segments": sorted({line.segment_at(float(x)) for x in s_cam}),
-                           "observed_cells": len(cells[-1]), "num_points": int(len(points))})
-        if config.ground_truth.write_depth:
-            _write_depth(root / GROUND_TRUTH_DIR / "depth" / name, keyframes, rendered)
-        log(f"submap {sid + 1}/{len(plans)}: {len(frames)} keyframes, {len(points)} points")
-
-    if pool:
-        pool.shutdown()
     overlap = overlap_matrix(cells)
     places = places_from_overlap(overlap, config.ground_truth.overlap_threshold)
     statistics = label_statistics(places, overlap, spans, config.ground_truth)
-    labels = labels_from_places(places)
-    sequence = Sequence(name=name or root.name, root=root, submaps=submaps, camera=Camera(**camera.to_dict()),
-                        fps=trajectory.fps, labels=labels,
+    sequence = Sequence(name=sequence_name or root.name, root=root, submaps=submaps, camera=Camera(**camera.to_dict()),
+                        fps=trajectory.fps, labels=labels_from_places(places),
                         source=f"colonslam {__version__} simulate: profile {config.profile}, seed {seed}, {world.source}")
     write_sequence_metadata(sequence, root)
     _write_ground_truth(root / GROUND_TRUTH_DIR, config, seed, world, trajectory, losses, dropped, gt_keyframes,
                         gt_submaps, overlap, places, spans, statistics)
     seconds = time.perf_counter() - start
-    timings.update(render=render_time, total=seconds)
+    timings["total"] = seconds
     return SimulationResult(root=root, num_submaps=len(submaps), num_keyframes=len(gt_keyframes),
-                            statistics=statistics, seconds=seconds, render_seconds=render_time, timings=timings)
+                            statistics=statistics, seconds=seconds, render_seconds=timings["render"], timings=timings)
+
+
+def _write_keyframes(folder: Path, frames: np.ndarray, rendered: list, local: np.ndarray, trajectory) -> list[Keyframe]:
+    folder.mkdir(parents=True)
+    keyframes = []
+    for f, r, pose in zip(frames, rendered, local):
+        path = folder / f"f_{int(f):07d}.png"
+        write_image(path, r.rgb)
+        keyframes.append(Keyframe(image_path=path, frame=int(f), timestamp=round(float(trajectory.t[f]), 4), pose=pose))
+    return keyframes
+
+
+def _keyframe_truth(sid: int, name: str, kf: Keyframe, rendered, trajectory, line: Centreline,
+                    camera: FisheyeCamera) -> dict:
+    f = kf.frame
+    seen = rendered.segment[camera.height // 2, camera.width // 2]
+    s = float(trajectory.s[f])
+    return {"submap": sid, "submap_name": name, "image": kf.name, "frame": f, "t": kf.timestamp,
+            "T_world_cam": np.round(trajectory.poses[f], 6).tolist(), "segment": line.segment_at(s),
+            "segment_seen": line.segments[seen][0] if seen >= 0 else None, "centerline_s": round(s, 3),
+            "centerline_point": np.round(line.point(s), 3).tolist(), "phase": trajectory.phase[f]}
 
 
 def _image_motion(poses: np.ndarray, f: int, fps: float, focal: float, exposure: float = 1 / 50) -> np.ndarray:
