@@ -14,10 +14,6 @@ from colonslam import __version__
 from colonslam.errors import ColonSLAMError
 
 
-class NotYetImplemented(ColonSLAMError):
-    pass
-
-
 def _add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="simulate a colonoscopy: a sequence with ground truth")
     p.add_argument("--out", required=True, help="output sequence folder (or a folder of sequences for 'paper')")
@@ -130,14 +126,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _resolve(entry: str):
     module_name, function = entry.split(":")
-    try:
-        module = importlib.import_module(module_name)
-        return getattr(module, function)
-    except (ModuleNotFoundError, AttributeError) as exc:
-        if isinstance(exc, ModuleNotFoundError) and exc.name and not exc.name.startswith(
-                module_name.split(".")[0]):
-            raise  # a real missing dependency, not an unbuilt command
-        raise NotYetImplemented(None, "this command is not yet implemented") from None
+    return getattr(importlib.import_module(module_name), function)
 
 
 def main(argv: list[str] | None = None) -> int:
