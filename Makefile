@@ -30,10 +30,14 @@ $(STAMP): pyproject.toml requirements-weights.txt
 test: install
 	$(PY) -m pytest -q
 
+# The simulated demo colon (seed 7) and its map are cached in $(DEMO_DIR): a rerun only serves.
+# The map is rebuilt when the sequence is newer (re-simulated); `make clean-demo` starts over.
 demo: install
-	@test -f $(DEMO_DIR)/sequence/labels.txt || $(VENV)/bin/colonslam simulate --profile demo --seed $(DEMO_SEED) --out $(DEMO_DIR)/sequence
-	@test -f $(DEMO_DIR)/map/map.json || $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map
-	$(VENV)/bin/colonslam explore $(DEMO_DIR)/map --port $(PORT)
+	@test -f $(DEMO_DIR)/sequence/labels.txt || $(VENV)/bin/colonslam simulate --profile demo \
+	  --seed $(DEMO_SEED) --out $(DEMO_DIR)/sequence --overwrite
+	@test $(DEMO_DIR)/map/map.json -nt $(DEMO_DIR)/sequence/labels.txt || \
+	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --mode full
+	$(VENV)/bin/colonslam explore $(DEMO_DIR)/map --labels $(DEMO_DIR)/sequence/labels.txt --port $(PORT)
 
 bench: install
 	for b in bench/*.py; do $(PY) $$b || exit $$?; done
