@@ -25,7 +25,8 @@ POSITION_COLOR = (250, 204, 21)
 SELECTED_COLOR = (30, 30, 30)
 POINT_COLOR_MODES = ("image colours", "correctness", "one colour per submap")
 MAX_FRUSTUMS_PER_SUBMAP = 24
-DIMMED_OPACITY = 0.3
+DIMMED_OPACITY = 0.45  # translucent, yet green/red/orange still tell apart
+MARKER_SCALE = 1.45  # selection and position cages, relative to the sphere
 
 
 @dataclass(frozen=True)
@@ -75,7 +76,8 @@ class GraphScene:
         self.set_edges(edges)
 
     def _label_position(self, node: int, radius: float) -> np.ndarray:
-        return self.positions[node] + SCREEN_UP * (radius + 0.03)
+        # above the cage, not inside it: the selected node and the current position stay legible
+        return self.positions[node] + SCREEN_UP * (radius * MARKER_SCALE + 0.03)
 
     def apply(self, looks: dict[int, NodeLook], edges: list[tuple[int, int]]) -> None:
         """Send only what changed since the last call."""
@@ -131,7 +133,7 @@ class GraphScene:
             marker.visible = False
             return
         marker.position = self.positions[node]
-        marker.scale = self.looks[node].radius * 1.45
+        marker.scale = self.looks[node].radius * MARKER_SCALE
         marker.visible = True
 
 

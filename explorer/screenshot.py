@@ -2,6 +2,9 @@
 
     .venv/bin/python -m explorer.screenshot demo_data/map docs/images/explorer.png [--node N] [--chain]
 
+The PNG is reduced to a 256-colour palette (no dithering), which keeps a 1400x900 page under
+~150 kB for the README; ``--full-colour`` keeps Chromium's own PNG.
+
 Serves the map on a free local port, opens it in Debian's chromium through playwright, selects a
 node (by default the largest one holding a false localization, else the largest), waits for the
 thumbnails to render and saves the page. Needs ``apt-get install chromium`` and the ``test``
@@ -32,8 +35,20 @@ def default_node(data: ExplorerData) -> int:
     return max(false or range(len(nodes)), key=lambda n: (len(nodes[n]), -n))
 
 
+def compact_png(path: Path) -> None:
+    """Rewrite a screenshot as a 256-colour PNG (flat UI and shaded spheres survive it well)."""
+    from PIL import Image
+
+    with Image.open(path) as image:
+        palette = image.convert("RGB").quantize(colors=256, method=Image.Quantize.FASTOCTREE,
+                                                dither=Image.Dither.NONE)
+    tmp = path.with_name(path.name + ".tmp.png")
+    palette.save(tmp, optimize=True)
+    tmp.replace(path)
+
+
 def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chain: bool = False,
-                    size: tuple[int, int] = (1400, 900), settle_s: float = 3.0) -> int:
+                    size: tuple[int, int] = (1400, 900), settle_s: float = 3.0, compact: bool = True) -> int:
     """Save a PNG of the page with ``node`` selected; returns the node shown."""
     import viser
     from playwright.sync_api import sync_playwright
@@ -68,6 +83,8 @@ def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chai
                 page.wait_for_timeout(int(settle_s * 1000))
                 out.parent.mkdir(parents=True, exist_ok=True)
                 page.screenshot(path=str(out))
+                if compact:
+                    compact_png(out)
             finally:
                 context.close()
     finally:
@@ -82,10 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--node", type=int)
     parser.add_argument("--labels")
     parser.add_argument("--chain", action="store_true", help="show the metric SLAM's linear chain too")
+    parser.add_argument("--full-colour", action="store_true", help="keep the PNG as Chromium wrote it")
     args = parser.parse_args(argv)
     try:
         data = load_explorer_data(args.map, args.labels)
-        node = take_screenshot(data, Path(args.out), args.node, args.chain)
+        node = take_screenshot(data, Path(args.out), args.node, args.chain,
+                               compact=not args.full_colour)
     except ColonSLAMError as exc:
         print(f"screenshot: error: {exc}", file=sys.stderr)
         return 2

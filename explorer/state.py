@@ -260,8 +260,11 @@ def replay_caption(view: ReplayView) -> str:
     if view.last is None:
         return "_empty map_"
     d = view.last
+    how = describe_decision(d)
+    if d.new_node and how.startswith("new node"):  # not "new node 6: new node (...)"
+        return f"submap {d.submap} → new node {d.node}{how[len('new node'):] or ' (no match in the map)'}"
     where = "not localized" if d.node is None else (f"new node {d.node}" if d.new_node else f"node {d.node}")
-    return f"submap {d.submap} → {where}: {describe_decision(d)}"
+    return f"submap {d.submap} → {where}: {how}"
 
 
 def palette_color(index: int) -> tuple[int, int, int]:

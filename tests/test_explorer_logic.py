@@ -69,6 +69,10 @@ def test_replay_view_is_the_map_after_k_submaps():
     for k in range(7):  # the view agrees with the engine's replay at every step
         assert state.replay_view(decisions, k).edges == replay(decisions, k).edges
     assert "node 0" in state.replay_caption(after4)
+    new = state.ReplayView(k=1, nodes=[[0]], edges=[], position=0, last=Decision(6, 4, True, "none", score_l=0.41))
+    assert state.replay_caption(new) == "submap 6 → new node 4 (best score_L 0.410)"
+    bare = state.ReplayView(k=1, nodes=[[0]], edges=[], position=0, last=Decision(6, 4, True, "none"))
+    assert state.replay_caption(bare) == "submap 6 → new node 4 (no match in the map)"
 
 
 def test_map_facts_follow_replay_and_labels():
