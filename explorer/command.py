@@ -67,7 +67,9 @@ def explore_command(args) -> int:
         print(f"colonslam explore: {notice}", file=sys.stderr if warning else sys.stdout)
         if port != args.port and args.port != 0:
             print(f"colonslam explore: port {args.port} was busy, using {port}")
-        print(f"colonslam explore: open http://{url_host}:{port}  (Ctrl+C to stop)", flush=True)
+        elsewhere = (f" here, or http://{socket.gethostname()}:{port} from another computer"
+                     if args.host in ("0.0.0.0", "::") else "")
+        print(f"colonslam explore: open http://{url_host}:{port}{elsewhere}  (Ctrl+C to stop)", flush=True)
         threading.Event().wait()
     finally:
         server.stop()

@@ -97,8 +97,9 @@ def test_explore_serves_and_says_where_and_to_whom(tiny_map):
 
 
 def test_explore_on_all_interfaces_warns(tiny_map):
-    proc, _, port = _serve([str(tiny_map), "--host", "0.0.0.0", "--port", "0"])
+    proc, out, port = _serve([str(tiny_map), "--host", "0.0.0.0", "--port", "0"])
     try:
+        assert "from another computer" in out  # the URL a colleague would type is printed too
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
             assert response.status == 200
     finally:
