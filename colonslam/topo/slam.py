@@ -1,6 +1,6 @@
 """The ColonSLAM loop (DESIGN.md §4.3): each incoming submap is localized in a node or starts one.
 
-Online by construction: ``ColonSLAM(config, scorer, matcher).process(submap)`` decides one submap
+Online by construction: ``ColonSLAM(config).process(submap)`` decides one submap
 with what the map holds so far and returns the ``Decision`` it applied. Descriptors of each
 keyframe are computed once (the scorer caches them by image; the map keeps its own matrix), so
 a submap costs one batched similarity call over its search window plus LightGlue on the
@@ -26,6 +26,9 @@ from colonslam.topo.scoring import (Candidate, largest_covisible_set, max_per_no
 from colonslam.topo.store import DescriptorStore, SimilarityMemo, window_similarity
 
 NUM_CANDIDATES_RECORDED = 5
+# Default for ``scorer`` / ``matcher``: load what the mode needs, so ``ColonSLAM(config)`` alone is
+# the online API. An explicit None stays an error when the mode needs the model.
+LOAD = object()
 
 
 class MatchMemo:
@@ -47,11 +50,19 @@ class Localization:
 
 
 class ColonSLAM:
-    def __init__(self, config: SLAMConfig | None = None, scorer=None, matcher=None, *,
+    def __init__(self, config: SLAMConfig | None = None, scorer=LOAD, matcher=LOAD, *,
                  memo: SimilarityMemo | None = None, match_memo: MatchMemo | None = None,
                  tmap: TopologicalMap | None = None):
         self.config = config or SLAMConfig()
         validate(self.config)
+        if scorer is LOAD or matcher is LOAD:
+            from colonslam.topo.models import Models
+
+            models = Models(self.config)
+            if scorer is LOAD:
+                scorer = models.scorer(self.config.scorer_mode) if self.config.scorer_mode else None
+            if matcher is LOAD:
+                matcher = models.matcher() if self.config.uses_lightglue else None
         if self.config.uses_network and scorer is None:
             raise ConfigError("config", f"mode {self.config.mode!r} needs a place scorer")
         if self.config.uses_lightglue and matcher is None:
