@@ -276,3 +276,7 @@ def test_lightglue_pairs_most_similar_first_and_budgets():
     matcher.pairs.clear()
     run(SLAMConfig(mode="full", lg_max_nodes=1), TableScorer(sim), matcher, n=3)
     assert {p[1][0] for p in matcher.pairs if p[0][0] == 2} == {0}  # only the best-ranked node
+    matcher.pairs.clear()
+    run(SLAMConfig(mode="lightglue", lg_max_pairs=5), None, matcher, n=3)
+    tried = [p for p in matcher.pairs if p[0][0] == 2]
+    assert len(tried) == 5 and {p[1][0] for p in tried} == {1}  # the nearest node's pairs, then the cap

@@ -28,7 +28,8 @@ class SLAMConfig:
     # At most this many nodes (best network candidates first) are verified by LightGlue per
     # submap in full/voting modes; None verifies the whole window as the paper does.
     lg_max_nodes: int | None = None
-    # At most this many LightGlue image pairs per submap (full/voting), most similar pairs first.
+    # At most this many LightGlue image pairs per submap (every LightGlue mode; full/voting try the
+    # most similar pairs first, lightglue alone its window order). None: no cap, as in the paper.
     lg_max_pairs: int | None = None
     # voting (the public code's default rule): a node's votes = mean over query keyframes of the
     # fraction of the node's keyframes whose similarity exceeds th_sim.

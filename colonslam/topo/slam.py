@@ -159,7 +159,7 @@ class ColonSLAM:
         """Apply the mode's triggers to one submap over the given window of nodes."""
         mode = self.config.mode
         if mode == "lightglue":
-            return self._lightglue_only(keyframes, lg_order)
+            return self._lightglue_only(keyframes, lg_order, _Budget(self.config.lg_max_pairs))
         members = [self.map.nodes[n] for n in window]
         submaps = [s for group in members for s in group]
         sim = window_similarity(self.scorer, submap_id, descriptors, self.store, submaps, self.memo)
@@ -187,9 +187,9 @@ class ColonSLAM:
             return Localization(network_node, "network", verdict.score_l, None, candidates)
         return Localization(None, "none", verdict.score_l, None, candidates)
 
-    def _lightglue_only(self, keyframes: list[Keyframe], order: list[int]) -> Localization:
+    def _lightglue_only(self, keyframes: list[Keyframe], order: list[int], budget: "_Budget") -> Localization:
         for node in order:
-            count = self.verify(keyframes, node)
+            count = self.verify(keyframes, node, budget=budget)
             if count is not None:
                 return Localization(node, "lightglue", None, count)
         return Localization(None, "none")
