@@ -87,6 +87,22 @@ def test_ablation_runs_seven_rows_and_agrees_with_direct_runs(tmp_path):
     assert markdown.count("\n|") == 8 and "test machine" in markdown
 
 
+def test_ablation_rows_reused_from_saved_maps_are_scored_not_rerun():
+    sequence = constructed_sequence()
+    models = FakeModels(sequence.labels)
+    maps = {}
+    first = run_ablation([sequence], SLAMConfig(), models, on_map=lambda v, s, m: maps.setdefault(v.key, m))
+    models.lightglue.pairs.clear()
+    calls = []
+    reused = run_ablation([sequence], SLAMConfig(), models, reuse=lambda v, s, c: calls.append(c) or maps[v.key],
+                          warmup_known={"seqA": 1.5})
+    assert models.lightglue.pairs == [] and reused.warmup_s == {"seqA": 1.5}  # nothing matched or extracted
+    assert [c.mode for c in calls] == [v.mode for v in TABLE1]
+    for a, b in zip(first.rows, reused.rows):
+        assert a.evaluation.summary() == b.evaluation.summary() and a.nodes == b.nodes
+        assert b.runtime_s == pytest.approx(sum(a.latencies_ms) / 1000.0)
+
+
 def test_ablation_needs_labels():
     sequence = constructed_sequence()
     sequence.labels = None

@@ -147,9 +147,20 @@ def run_variant(sequence: Sequence, config: SLAMConfig, scorer, matcher) -> tupl
     return slam.map, latencies, time.perf_counter() - start
 
 
+def row_from_map(variant: Variant, sequence: Sequence, tmap: TopologicalMap) -> Row:
+    """A row rebuilt from a saved map: its decisions hold every per-submap time."""
+    latencies = [d.elapsed_ms for d in tmap.decisions]
+    return Row(variant, sequence.name, len(sequence), evaluate_nodes(tmap.nodes, sequence.labels),
+               sum(latencies) / 1000.0, latencies, len(tmap.nodes))
+
+
 def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=TABLE1,
                  on_row: Callable[[Row], None] | None = None,
-                 on_map: Callable[[Variant, Sequence, TopologicalMap], None] | None = None) -> AblationResult:
+                 on_map: Callable[[Variant, Sequence, TopologicalMap], None] | None = None,
+                 reuse: Callable[[Variant, Sequence, SLAMConfig], TopologicalMap | None] | None = None,
+                 warmup_known: dict[str, float] | None = None) -> AblationResult:
+    """``reuse`` may hand back a row's map from an earlier run with the same configuration (the
+    row is then scored, not re-run); ``warmup_known`` gives those sequences' extraction times."""
     for sequence in sequences:
         if sequence.labels is None:
             raise SequenceError(sequence.root / "labels.txt", "the ablation needs ground-truth labels")
@@ -159,10 +170,20 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
     scorer_modes = sorted({c.scorer_mode for c in needed if c.scorer_mode})
     uses_matcher = any(c.uses_lightglue for c in needed)
     for sequence in sequences:
-        scorers = [models.scorer(mode) for mode in scorer_modes]
-        warmup[sequence.name] = warm_up(sequence, scorers, models.matcher() if uses_matcher else None,
-                                        base.lg_images)
+        saved = {v: reuse(v, sequence, c) if reuse is not None else None for v, c in zip(variants, needed)}
+        if all(m is not None for m in saved.values()) and sequence.name in (warmup_known or {}):
+            warmup[sequence.name] = warmup_known[sequence.name]
+        else:
+            scorers = [models.scorer(mode) for mode in scorer_modes]
+            warmup[sequence.name] = warm_up(sequence, scorers, models.matcher() if uses_matcher else None,
+                                            base.lg_images)
         for variant, config in zip(variants, needed):
+            if saved[variant] is not None:
+                row = row_from_map(variant, sequence, saved[variant])
+                rows.append(row)
+                if on_row is not None:
+                    on_row(row)
+                continue
             scorer, matcher = models.for_config(config)
             tmap, latencies, runtime = run_variant(sequence, config, scorer, fresh_pairs(matcher))
             row = Row(variant, sequence.name, len(sequence), evaluate_nodes(tmap.nodes, sequence.labels),

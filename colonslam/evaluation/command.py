@@ -17,6 +17,7 @@ from colonslam.io.atomic import atomic_write_text
 from colonslam.io.labels import read_labels
 from colonslam.io.model import CovisibilityLabels
 from colonslam.io.sequence import read_sequence
+from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import TopologicalMap, load_map, save_map
 
 
@@ -90,6 +91,9 @@ def evaluate_maps(args) -> int:
     return 0
 
 
+SLAM_FIELDS = [f.name for f in dataclasses.fields(SLAMConfig)]
+
+
 def ablation(args) -> int:
     from rich.console import Console
 
@@ -120,7 +124,29 @@ def ablation(args) -> int:
             plot_chain_and_graph(tmap, out / f"fig3_{sequence.name}.png",
                                  evaluate_nodes(tmap.nodes, sequence.labels), title=f"{sequence.name} · full")
 
-    result = run_ablation(sequences, base, Models(base), on_row=on_row, on_map=on_map)
+    warmup_file = out / "warmup.json"
+    known = json.loads(warmup_file.read_text()) if warmup_file.exists() else {}
+
+    def reuse(variant, sequence, config):
+        """A row already computed into --out with this exact configuration is scored, not re-run."""
+        from colonslam.topo.command import config_from_map
+
+        folder = out / "maps" / sequence.name / variant.key
+        if not (folder / "map.json").exists():
+            return None
+        try:
+            tmap = load_map(folder)
+        except MapError:
+            return None
+        same = (tmap.sequence_root == Path(sequence.root).resolve() and tmap.num_submaps == len(sequence)
+                and set(SLAM_FIELDS) <= set(tmap.config) and config_from_map(tmap.config) == config)
+        if same:
+            console.print(f"{sequence.name:>12}  {variant.key:<16} reused from {folder}")
+        return tmap if same else None
+
+    result = run_ablation(sequences, base, Models(base), on_row=on_row, on_map=on_map, reuse=reuse,
+                          warmup_known=known)
+    atomic_write_text(warmup_file, json.dumps(known | result.warmup_s, indent=1) + "\n")
     machine = machine_description()
     atomic_write_text(out / "ablation.csv", to_csv(result))
     atomic_write_text(out / "ablation.md", to_markdown(result, machine))
