@@ -13,6 +13,7 @@ Prints, on this machine:
     .venv/bin/python bench/slam.py                      # simulates runs/bench-paper if missing
     .venv/bin/python bench/slam.py --sequences DIR ...  # any labelled sequences
     .venv/bin/python bench/slam.py --quick              # one sequence, small prefix, no scaling
+    .venv/bin/python bench/slam.py --quick --max-submaps 40   # ... and only its first 40 submaps
 """
 
 from __future__ import annotations
@@ -124,6 +125,8 @@ def main() -> int:
     parser.add_argument("--baseline-submaps", type=int, default=30, help="prefix length for the caches-off run")
     parser.add_argument("--scaling", default="50,100,200,400")
     parser.add_argument("--quick", action="store_true")
+    parser.add_argument("--max-submaps", type=int, default=None,
+                        help="use only the first N submaps of each sequence (a cheaper run; says so in the JSON)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", default=str(REPO / "runs" / "bench-slam.json"))
     args = parser.parse_args()
@@ -140,6 +143,11 @@ def main() -> int:
     sequences = [read_sequence(p) for p in paths]
     if args.quick:
         sequences = sequences[:1]
+    if args.max_submaps:
+        for sequence in sequences:
+            if len(sequence) > args.max_submaps:
+                sequence.submaps = sequence.submaps[: args.max_submaps]
+                sequence.name = f"{sequence.name}[:{args.max_submaps}]"
     report: dict = {"machine": machine_description(), "config": dataclasses.asdict(base), "sequences": {}}
     print(f"machine: {report['machine']}; matcher {base.matcher}")
 
