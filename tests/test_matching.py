@@ -238,3 +238,55 @@ def test_released_lightglue_names_are_mapped_to_kornia():
                                            "transformers.5.cross_attn.ffn.0.bias",
                                            "log_assignment.2.matchability.weight"}
     assert set(lightglue_state({"transformers.1.self_attn.Wqkv.bias": t})) == {"transformers.1.self_attn.Wqkv.bias"}
+
+
+def _simulated(tiny_sequence: Path):
+    import json
+
+    sequence = read_sequence(tiny_sequence)
+    overlap = np.asarray(json.loads((tiny_sequence / "ground_truth" / "covisibility.json").read_text())["overlap"])
+    return sequence, overlap
+
+
+def test_simulated_same_place_matches_distinct_places_do_not(tiny_sequence):
+    """Default matcher on the simulator's frames: consecutive keyframes vs wall never seen in common."""
+    sequence, overlap = _simulated(tiny_sequence)
+    matcher = load_matcher("aliked+lightglue")
+    firsts = [s.keyframes[0] for s in sequence.submaps]
+    same = [matcher.count_matches(s.keyframes[0], s.keyframes[1]) for s in sequence.submaps]
+    distinct_pairs = [(i, j) for i in range(len(firsts)) for j in range(i + 1, len(firsts)) if overlap[i, j] == 0]
+    assert len(distinct_pairs) >= 8  # the tiny sequence has places that share no wall at all
+    distinct = [matcher.count_matches(firsts[i], firsts[j]) for i, j in distinct_pairs[:12]]
+    assert sum(c > matcher.threshold for c in same) >= 0.8 * len(same)
+    assert max(distinct) < matcher.threshold < np.median(same)
+    assert np.median(same) > 4 * np.median(distinct)
+
+
+def test_mask_removes_lumen_to_lumen_false_matches(tiny_sequence):
+    """The dark lumen looks alike in every frame: unmasked, distinct places match lumen to lumen.
+
+    The keyframes with the most dark lumen, from submaps that share no wall, are matched with and
+    without the endoscopy mask; only the unmasked matcher pairs keypoints inside both lumens.
+    """
+    from colonslam.features.masks import keep_keypoints, lumen_mask
+
+    sequence, overlap = _simulated(tiny_sequence)
+    darkest = [max(s.keyframes, key=lambda kf: lumen_mask(kf.load_image()).mean()) for s in sequence.submaps]
+    fractions = [lumen_mask(kf.load_image()).mean() for kf in darkest]
+    top = sorted(sorted(range(len(darkest)), key=lambda i: -fractions[i])[:6])
+    pairs = [(i, j) for i in top for j in top if i < j and overlap[i, j] == 0]
+    assert len(pairs) >= 4 and min(fractions[i] for i in top) > 0.05
+    lumen_matches = {}
+    for masking in (False, True):
+        matcher = LightGlueMatcher("xfeat+lighterglue", MatcherConfig(extractor=ExtractorConfig(masking=masking)))
+        total = 0
+        for i, j in pairs:
+            a, b = darkest[i], darkest[j]
+            fa, fb = matcher.features([a, b])
+            m = matcher.match_features(fa, fb)
+            in_a = keep_keypoints(fa.keypoints[m[:, 0]], lumen_mask(a.load_image()))
+            in_b = keep_keypoints(fb.keypoints[m[:, 1]], lumen_mask(b.load_image()))
+            total += int((in_a & in_b).sum())
+        lumen_matches[masking] = total
+    assert lumen_matches[False] >= 2 * len(pairs)  # false matches between lumens exist without the mask
+    assert lumen_matches[True] == 0

@@ -52,7 +52,7 @@ class RenderConfig:
     noise_sigma: float = 1.8  # grey levels
     max_motion_blur_px: float = 6.0
     look_ahead_mm: float = 260.0  # mesh kept ahead of the camera (beyond it the lumen is dark anyway)
-    look_behind_mm: float = 45.0
+    look_behind_mm: float = 150.0  # a looping sigmoid shows wall far behind in arc length; a shorter cut leaves holes
     threads: int = 2  # frames (and texture strips) rendered in parallel threads; output does not depend on it
 
 
