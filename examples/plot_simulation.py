@@ -3,15 +3,17 @@
     colonslam simulate --profile demo --seed 7 --out demo_data/sequence
     python examples/plot_simulation.py demo_data/sequence --out simulation.png --strip frames.png
     python examples/plot_simulation.py demo_data/sequence --out docs/images/sim_overview.png \
-        --readme-strip docs/images/sim_strip.png --real ../shared/data/endomapper_keyframes
+        --readme-strip docs/images/sim_strip.png --real ../shared/data/endomapper_keyframes \
+        --pick "landmark: polyp=6:15"
 
 ``--readme-strip`` draws the README's strip: six simulated keyframes chosen from the ground truth
 (an insertion frame, a fold-lined transverse colon, a flexure, a landmark in view, a long-term
 revisit pair: the same wall minutes apart) beside two real Endomapper keyframes, if ``--real``
 points at them. ``--pick ROLE=SUBMAP:INDEX`` overrides a choice.
 
-Reads only what `colonslam simulate` wrote (ground_truth/ for the world geometry, the keyframes
-for the images), so it works on any simulated sequence, procedural or CT-derived.
+Reads what `colonslam simulate` wrote (ground_truth/ for the world geometry, the keyframes for
+the images), so it works on any simulated sequence, procedural or CT-derived; to find where a
+landmark sits on the wall it rebuilds the procedural colon from the recorded seed and settings.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from __future__ import annotations
 import argparse
 import io
 import json
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -235,6 +238,9 @@ def main() -> None:
     parser.add_argument("--pick", action="append", default=[], metavar="ROLE=SUBMAP:INDEX",
                         help="override one strip choice")
     args = parser.parse_args()
+    if args.real and not args.real.is_dir():
+        print(f"error: {args.real}: no such folder of real keyframes", file=sys.stderr)
+        sys.exit(2)
     sequence = read_sequence(args.sequence)
     gt = read_ground_truth(args.sequence)
     picks = pick_frames(sequence, gt, args.frames)
