@@ -252,11 +252,13 @@ def test_simulated_same_place_matches_distinct_places_do_not(tiny_sequence):
     """Default matcher on the simulator's frames: consecutive keyframes vs wall never seen in common."""
     sequence, overlap = _simulated(tiny_sequence)
     matcher = load_matcher("aliked+lightglue")
-    firsts = [s.keyframes[0] for s in sequence.submaps]
-    same = [matcher.count_matches(s.keyframes[0], s.keyframes[1]) for s in sequence.submaps]
+    submaps = sequence.submaps[:6]  # 12 images: ALIKED is the slow part on a CPU
+    firsts = [s.keyframes[0] for s in submaps]
+    same = [matcher.count_matches(s.keyframes[0], s.keyframes[1]) for s in submaps]
     distinct_pairs = [(i, j) for i in range(len(firsts)) for j in range(i + 1, len(firsts)) if overlap[i, j] == 0]
-    assert len(distinct_pairs) >= 8  # the tiny sequence has places that share no wall at all
-    distinct = [matcher.count_matches(firsts[i], firsts[j]) for i, j in distinct_pairs[:12]]
+    assert len(distinct_pairs) >= 6  # the tiny sequence has places that share no wall at all
+    distinct = [matcher.count_matches(firsts[i], firsts[j]) for i, j in distinct_pairs]
+    assert matcher.extractions == 12
     assert sum(c > matcher.threshold for c in same) >= 0.8 * len(same)
     assert max(distinct) < matcher.threshold < np.median(same)
     assert np.median(same) > 4 * np.median(distinct)
