@@ -171,3 +171,14 @@ def test_evaluate_without_labels_says_so(tmp_path, capsys):
     save_map(slam.map, tmp_path / "map")
     assert main(["evaluate", str(tmp_path / "map")]) == 2
     assert "--labels" in capsys.readouterr().err
+
+
+def test_a_row_is_reused_only_when_the_parameters_it_depends_on_agree():
+    from colonslam.evaluation.command import relevant
+
+    lightglue, network = SLAMConfig(mode="lightglue"), SLAMConfig(mode="network")
+    assert relevant(lightglue) == relevant(SLAMConfig(mode="lightglue", checkpoint="other.pt", cache_dir="c"))
+    assert relevant(lightglue) != relevant(SLAMConfig(mode="lightglue", lg_max_pairs=9))
+    assert relevant(network) == relevant(SLAMConfig(mode="network", lg_max_pairs=9, matcher="xfeat+lighterglue"))
+    assert relevant(network) != relevant(SLAMConfig(mode="network", checkpoint="other.pt"))
+    assert relevant(SLAMConfig(mode="full")) != relevant(SLAMConfig(mode="full", lg_max_pairs=9))

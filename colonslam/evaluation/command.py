@@ -92,6 +92,18 @@ def evaluate_maps(args) -> int:
 
 
 SLAM_FIELDS = [f.name for f in dataclasses.fields(SLAMConfig)]
+# Parameters a row without a place scorer / without LightGlue does not depend on.
+SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisibility_threshold",
+                 "vote_threshold", "vote_candidates", "vote_lightglue"}
+MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints"}
+
+
+def relevant(config: SLAMConfig) -> dict:
+    """The parameters a row's result depends on (caches and map-reuse settings never matter)."""
+    ignore = {"cache_dir", "lost_after"}
+    ignore |= set() if config.scorer_mode else SCORER_FIELDS
+    ignore |= set() if config.uses_lightglue else MATCHER_FIELDS
+    return {k: v for k, v in dataclasses.asdict(config).items() if k not in ignore}
 
 
 def ablation(args) -> int:
@@ -139,7 +151,8 @@ def ablation(args) -> int:
         except MapError:
             return None
         same = (tmap.sequence_root == Path(sequence.root).resolve() and tmap.num_submaps == len(sequence)
-                and set(SLAM_FIELDS) <= set(tmap.config) and config_from_map(tmap.config) == config)
+                and set(SLAM_FIELDS) <= set(tmap.config)
+                and relevant(config_from_map(tmap.config)) == relevant(config))
         if same:
             console.print(f"{sequence.name:>12}  {variant.key:<16} reused from {folder}")
         return tmap if same else None
