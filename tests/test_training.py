@@ -21,7 +21,8 @@ from colonslam.io.images import write_image
 from colonslam.training.calibration import (LoopDecisions, best_loop_threshold, emulate_localization, roc_auc)
 from colonslam.training.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
 from colonslam.training.data import from_sequence, pair_masks
-from colonslam.training.loop import (PairSet, TrainConfig, Trainer, describe, draw_positives, mine_negatives,
+from colonslam.training.loop import (PairSet, TrainConfig, Trainer, describe, draw_negatives, draw_positives,
+                                    mine_negatives,
                                     pair_loss)
 from colonslam.training.mining import hardest_negatives, nearest_per_submap, valid_queries
 
@@ -200,6 +201,15 @@ def test_training_steps_lower_the_loss_and_checkpoint_round_trip(sequences, back
     assert [e["epoch"] for e in events if e["event"] == "epoch"] == [0, 1, 2, 3]
     losses = [h["val_loss"] for h in result.history]
     assert result.best_epoch == 1 + int(np.argmin(losses[1:]))  # the best trained epoch is the one kept
+    # the random-negative share splits the negative half of the loss, and only that
+    r = draw_negatives(train_set, q, np.random.default_rng(1))
+    seq, off = train_set.sequence_of(q), train_set.offsets
+    assert np.array_equal(train_set.sequence_of(r), seq)
+    assert all(train_set.pair_masks[k].negatives[a - off[k], b - off[k]] for k, a, b in zip(seq, q, r))
+    hard_only = pair_loss(backbone, trainer.head, train_set, q, p, n, grad=False)[0].item()
+    assert pair_loss(backbone, trainer.head, train_set, q, p, n, False, r, 0.0)[0].item() == pytest.approx(hard_only)
+    assert pair_loss(backbone, trainer.head, train_set, q, p, n, False, r, 1.0)[0].item() == pytest.approx(
+        pair_loss(backbone, trainer.head, train_set, q, p, r, grad=False)[0].item())
     # the tail moved, the trunk did not
     tuned, base = result.backbone.tail_state(), result.pretrained.tail_state()
     assert any(not torch.equal(tuned[k], base[k]) for k in tuned)

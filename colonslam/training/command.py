@@ -30,6 +30,19 @@ from colonslam.training.loop import PairSet, TrainConfig, Trainer, describe
 Log = Callable[[dict], None]
 
 
+def simulator_seeds(paths: list[Path]) -> list[int]:
+    """The simulator seeds of simulated sequences (from ground_truth/simulation.json), for the model card."""
+    seeds = []
+    for p in paths:
+        meta = Path(p) / "ground_truth" / "simulation.json"
+        if meta.is_file():
+            try:
+                seeds.append(int(json.loads(meta.read_text())["seed"]))
+            except (ValueError, KeyError, TypeError):
+                pass
+    return seeds
+
+
 def load_split(paths, backbone: Backbone, cache: ArrayCache, batch: int, progress=None) -> list[TrainingSequence]:
     return [load_training_sequence(p, backbone, cache, batch, progress) for p in paths]
 
@@ -100,6 +113,8 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
         "config": asdict(config),
         "train_sequences": [str(p) for p in train_paths],
         "val_sequences": [str(p) for p in val_paths],
+        "train_seeds": simulator_seeds(train_paths),
+        "val_seeds": simulator_seeds(val_paths),
         "history": result.history,
         "best_epoch": result.best_epoch,
         "train_seconds": result.seconds,

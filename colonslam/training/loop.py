@@ -2,7 +2,10 @@
 
 Each epoch draws ``queries_per_epoch`` query keyframes; each gets one random positive from its pool
 and the hardest negative of its own sequence, re-mined from the current descriptors every
-``remine_every`` queries. Only the backbone's tail (the last two stages) and the MLP learn; the
+``remine_every`` queries. Unlike the paper, half of the negative loss goes to a uniformly drawn
+negative (``random_negative_weight``): trained on hardest negatives alone, the head scored
+unrelated places as the same (validation keyframe-pair AUC 0.55 against 0.75 for plain cosine on
+five simulated training colons); the paper had far more data. Only the backbone's tail (the last two stages) and the MLP learn; the
 trunk's activations were computed once (``data.trunk_features``). Training stops when the
 validation loss has not improved for ``patience`` epochs and keeps the best trained epoch.
 """
@@ -22,7 +25,8 @@ from colonslam.features.backbones import Backbone, BackboneConfig
 from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.training.calibration import roc_auc
 from colonslam.training.data import PairMasks, TrainingSequence, pair_masks
-from colonslam.training.mining import hardest_negatives, nearest_per_submap, random_positives, valid_queries
+from colonslam.training.mining import (hardest_negatives, nearest_per_submap, random_negatives, random_positives,
+                                       valid_queries)
 
 
 @dataclass
@@ -39,6 +43,7 @@ class TrainConfig:
     same_submap_window: int = 3  # same-submap keyframes at most this many apart are positives
     positives_per_submap: int = 3  # of a labelled covisible submap, its k keyframes nearest the query (0: all)
     use_ground_truth: bool = True  # simulated sequences: use the wall overlap too (see data.py)
+    random_negative_weight: float = 0.5  # share of the negative loss on a random negative (0: hardest only)
     negative_max_overlap: float = 0.05  # ground truth: submap pairs overlapping more are never negatives
     top_k: int = 3  # the loop's top-k mean per submap, used by calibration
     calibration_beta: float = 0.5  # thresholds maximise F_beta of the emulated loop decisions
@@ -111,6 +116,17 @@ def draw_positives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray,
     return out
 
 
+def draw_negatives(pairs: PairSet, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """One uniformly drawn negative (global index) per global query, within its own sequence."""
+    out = np.full(len(queries), -1, np.int64)
+    seq = pairs.sequence_of(queries)
+    for k in np.unique(seq):
+        sel = np.flatnonzero(seq == k)
+        off = pairs.offsets[k]
+        out[sel] = random_negatives(pairs.pair_masks[k].negatives, queries[sel] - off, rng) + off
+    return out
+
+
 def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray) -> np.ndarray:
     """The hardest negative (global index) of each global query, within its own sequence."""
     out = np.full(len(queries), -1, np.int64)
@@ -123,17 +139,29 @@ def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray)
 
 
 def pair_loss(backbone: Backbone, head: PlaceMLP, pairs: PairSet, q: np.ndarray, p: np.ndarray, n: np.ndarray,
-              grad: bool) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Mean cross-entropy of the (q, p) -> same and (q, n) -> different pairs; also the two P(same)."""
-    unique, inverse = np.unique(np.concatenate([q, p, n]), return_inverse=True)
+              grad: bool, n_random: np.ndarray | None = None, random_weight: float = 0.0
+              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Cross-entropy of (q, p) -> same against (q, n) -> different; also the two P(same).
+
+    With ``n_random``, the negative half of the loss is split between the hardest negative and a
+    uniformly drawn one (weight ``random_weight``): a head that only ever sees near-duplicates as
+    negatives has never learnt that a very different place is different.
+    """
+    groups = [q, p, n] if n_random is None else [q, p, n, n_random]
+    unique, inverse = np.unique(np.concatenate(groups), return_inverse=True)
     with torch.set_grad_enabled(grad):
         d = describe(backbone, pairs, unique, batch=len(unique) or 1, grad=grad)
-        iq, ip, inn = np.split(inverse, 3)
-        logits = head(torch.cat([d[iq] - d[ip], d[iq] - d[inn]]))
-        target = torch.cat([torch.ones(len(q)), torch.zeros(len(q))]).long()
-        loss = F.cross_entropy(logits, target)
+        idx = np.split(inverse, len(groups))
+        diffs = [d[idx[0]] - d[i] for i in idx[1:]]
+        logits = head(torch.cat(diffs))
+        k = len(q)
+        target = torch.cat([torch.ones(k), torch.zeros(len(logits) - k)]).long()
+        each = F.cross_entropy(logits, target, reduction="none")
+        loss = 0.5 * each[:k].mean() + 0.5 * (1 - random_weight) * each[k:2 * k].mean()
+        if n_random is not None:
+            loss = loss + 0.5 * random_weight * each[2 * k:].mean()
     prob = torch.softmax(logits.detach(), dim=-1)[:, 1]
-    return loss, prob[:len(q)], prob[len(q):]
+    return loss, prob[:k], prob[k:2 * k]
 
 
 @dataclass
@@ -164,17 +192,20 @@ class Trainer:
         base = describe(self.pretrained, val).numpy()  # fixed validation positives, mined once
         self.val_pos = draw_positives(base, val, val.queries, np.random.default_rng(config.seed + 1),
                                       config.positives_per_submap)
+        self.val_random = draw_negatives(val, val.queries, np.random.default_rng(config.seed + 2))
 
     def validation(self) -> dict:
         self.backbone.eval()
         self.head.eval()
         d = describe(self.backbone, self.val_set).numpy()
         neg = mine_negatives(d, self.val_set, self.val_queries)
+        weight = self.config.random_negative_weight
         losses, pos_p, neg_p = [], [], []
         for start in range(0, len(self.val_queries), 256):
             s = slice(start, start + 256)
             loss, pp, pn = pair_loss(self.backbone, self.head, self.val_set, self.val_queries[s], self.val_pos[s],
-                                     neg[s], grad=False)
+                                     neg[s], grad=False, n_random=self.val_random[s] if weight > 0 else None,
+                                     random_weight=weight)
             losses.append(float(loss) * len(pp))
             pos_p.append(pp.numpy())
             neg_p.append(pn.numpy())
@@ -194,11 +225,14 @@ class Trainer:
             d = describe(self.backbone, self.train_set).numpy()
             pos = draw_positives(d, self.train_set, block, self.rng, cfg.positives_per_submap)
             neg = mine_negatives(d, self.train_set, block)
+            rand = draw_negatives(self.train_set, block, self.rng) if cfg.random_negative_weight > 0 else None
             self.backbone.train()
             self.head.train()
             for s in range(0, len(block), cfg.batch_size):
                 sl = slice(s, s + cfg.batch_size)
-                loss, _, _ = pair_loss(self.backbone, self.head, self.train_set, block[sl], pos[sl], neg[sl], grad=True)
+                loss, _, _ = pair_loss(self.backbone, self.head, self.train_set, block[sl], pos[sl], neg[sl], grad=True,
+                                       n_random=None if rand is None else rand[sl],
+                                       random_weight=cfg.random_negative_weight)
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()
