@@ -8,6 +8,9 @@ STAMP     := $(VENV)/.colonslam-installed
 DEMO_DIR  ?= demo_data
 DEMO_SEED ?= 7
 PORT      ?= 8080
+# The full method with the fast matcher and at most 6 LightGlue pairs per submap: ALIKED+LightGlue
+# at the paper's 2048 keypoints costs ~1 s per pair on 2 CPU cores (DEMO_FAST= for the paper's).
+DEMO_FAST ?= --set matcher=xfeat+lighterglue --set lg_max_pairs=6
 
 .PHONY: install test demo bench clean-demo
 
@@ -36,7 +39,7 @@ demo: install
 	@test -f $(DEMO_DIR)/sequence/labels.txt || $(VENV)/bin/colonslam simulate --profile demo \
 	  --seed $(DEMO_SEED) --out $(DEMO_DIR)/sequence --overwrite
 	@test $(DEMO_DIR)/map/map.json -nt $(DEMO_DIR)/sequence/labels.txt || \
-	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --mode full
+	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --mode full $(DEMO_FAST)
 	$(VENV)/bin/colonslam explore $(DEMO_DIR)/map --labels $(DEMO_DIR)/sequence/labels.txt --port $(PORT)
 
 bench: install
