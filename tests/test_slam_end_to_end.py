@@ -1,0 +1,108 @@
+"""End to end on the simulator's tiny sequence with the shipped network and XFeat + LighterGlue.
+
+The tiny sequence (seed 0) has 10 submaps and 3 revisited places. LightGlue work is capped per
+submap (``lg_max_pairs``) so the test stays fast on 2 cores; the real defaults run in bench/.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+
+import pytest
+
+from colonslam.cli import main
+from colonslam.evaluation.metrics import evaluate_nodes
+from colonslam.evaluation.reuse import evaluate_reuse
+from colonslam.io.labels import read_labels
+from colonslam.sim.groundtruth import read_ground_truth
+from colonslam.topo.map import load_map, save_map
+from colonslam.topo.reuse import load_localization
+
+FAST = ["--set", "matcher=xfeat+lighterglue", "--set", "lg_max_pairs=6"]
+
+
+@pytest.fixture(scope="module")
+def maps(tiny_sequence, tmp_path_factory):
+    out = tmp_path_factory.mktemp("maps")
+    for mode in ("full", "retrieval", "lightglue"):
+        assert main(["--threads", "2", "run", str(tiny_sequence), "--out", str(out / mode), "--mode", mode,
+                     *FAST]) == 0
+    return out
+
+
+def f05(e) -> float:
+    return 0.0 if math.isnan(e.f05) else e.f05  # nothing localized: no precision, nothing found
+
+
+def test_full_and_lightglue_beat_retrieval(maps, tiny_sequence):
+    """Measured on tiny seed 0: retrieval localizes nothing (P undefined, R 0), LightGlue + prior
+    F0.5 0.36, full F0.5 0.56 (P 0.5, R 1.0: the shipped L over-merges, but finds every revisit)."""
+    labels = read_labels(tiny_sequence / "labels.txt")
+    full, lightglue, retrieval = (evaluate_nodes(load_map(maps / m).nodes, labels)
+                                  for m in ("full", "lightglue", "retrieval"))
+    assert f05(full) > f05(retrieval) and full.recall > retrieval.recall
+    assert f05(lightglue) > f05(retrieval)
+
+
+def test_evaluate_reports_the_maps(maps, tiny_sequence):
+    labels = read_labels(tiny_sequence / "labels.txt")
+    full = evaluate_nodes(load_map(maps / "full").nodes, labels)
+    retrieval = evaluate_nodes(load_map(maps / "retrieval").nodes, labels)
+    assert main(["evaluate", str(maps / "full"), str(maps / "retrieval"), "--out", str(maps / "eval")]) == 0
+    report = json.loads((maps / "eval" / "evaluation.json").read_text())
+    assert report["full"]["summary"]["TP"] == full.tp and report["retrieval"]["summary"]["FP"] == retrieval.fp
+    assert (maps / "eval" / "fig3_full.png").stat().st_size > 10_000
+
+
+def test_map_records_everything_and_reloads_identically(maps, tiny_sequence, tmp_path):
+    tmap = load_map(maps / "full")
+    assert tmap.num_submaps == 10 and tmap.sequence_root == tiny_sequence.resolve()
+    assert tmap.config["mode"] == "full" and tmap.config["m"] == 5 and tmap.config["th_lg"] == 100
+    assert tmap.config["matcher"] == "xfeat+lighterglue" and 0 < tmap.config["th_sim_used"] < 1
+    assert [d.submap for d in tmap.decisions] == list(range(10))
+    assert all(d.elapsed_ms > 0 for d in tmap.decisions) and tmap.decisions[0].trigger == "first"
+    save_map(tmap, tmp_path / "again")
+    first = json.loads((maps / "full" / "map.json").read_text())
+    again = json.loads((tmp_path / "again" / "map.json").read_text())
+    assert {k: v for k, v in first.items() if k != "sequence"} == {k: v for k, v in again.items() if k != "sequence"}
+    assert (maps / "full" / "results.txt").read_text() == (tmp_path / "again" / "results.txt").read_text()
+    assert (maps / "full" / "map.graphml").exists()
+
+
+def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_path):
+    """Two explorations of one colon: the first six submaps (insertion and the first withdrawal)
+    make the map; the last four (withdrawal and re-insertion through the same places) are the
+    second exploration. Cross ground truth comes from the simulator's wall-overlap matrix."""
+    split = 6
+    folders = sorted(p for p in tiny_sequence.iterdir() if (p / "KeyFrames").is_dir())
+    first, second = tmp_path / "first", tmp_path / "second"
+    for root, part in ((first, folders[:split]), (second, folders[split:])):
+        root.mkdir()
+        for folder in part:
+            shutil.copytree(folder, root / folder.name)
+    assert main(["--threads", "2", "run", str(first), "--out", str(tmp_path / "map"), "--mode", "full", *FAST]) == 0
+    assert main(["localize", str(tmp_path / "map"), str(second), "--out", str(tmp_path / "loc")]) == 0
+    _, decisions = load_localization(tmp_path / "loc")
+    tmap = load_map(tmp_path / "map")
+    truth = read_ground_truth(tiny_sequence)
+    threshold = json.loads((truth.root / "covisibility.json").read_text())["threshold"]
+    positives = {j: {i for i in range(split) if truth.covisibility[split + j, i] >= threshold}
+                 for j in range(len(folders) - split)}
+    assert all(positives.values())  # every submap of the second pass sees a mapped place
+    ev = evaluate_reuse(decisions, tmap.nodes, positives)
+    assert len(decisions) == 4 and all(not d.new_node for d in decisions)
+    assert ev.tp >= 2 and ev.tp > ev.fp
+
+
+def test_online_api_builds_the_same_map_as_the_run_command(maps, tiny_sequence):
+    """``ColonSLAM(config).process(submap)`` loads its own models and decides as `colonslam run` did."""
+    from colonslam.io.sequence import read_sequence
+    from colonslam.topo import ColonSLAM, SLAMConfig
+
+    slam = ColonSLAM(SLAMConfig(mode="full", matcher="xfeat+lighterglue", lg_max_pairs=6))
+    decisions = [slam.process(submap) for submap in read_sequence(tiny_sequence).submaps]
+    saved = load_map(maps / "full")
+    assert [(d.node, d.trigger) for d in decisions] == [(d.node, d.trigger) for d in saved.decisions]
+    assert slam.map.nodes == saved.nodes and slam.map.edges == saved.edges
