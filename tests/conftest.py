@@ -56,3 +56,14 @@ def random_rigid(rng: np.random.Generator) -> np.ndarray:
     pose[:3, :3] = rotation
     pose[:3, 3] = rng.normal(size=3)
     return pose
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """On a shared 2-core machine two torch threads spin against other processes (10x slower)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 
 from colonslam.features.api import PlaceScorer
 from colonslam.features.backbones import build_backbone
@@ -24,12 +23,7 @@ from colonslam.training.evaluate import score_split
 from colonslam.training.loop import PairSet, TrainConfig, describe
 
 
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
