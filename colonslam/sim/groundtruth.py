@@ -154,3 +154,12 @@ def read_ground_truth(sequence_root: str | Path) -> GroundTruth:
     return GroundTruth(root=root, keyframes=load("keyframes.json"), submaps=load("submaps.json"),
                        covisibility=np.asarray(covis["overlap"], float), centerline=load("centerline.json"),
                        statistics=load("statistics.json"))
+
+
+def read_simulation_seed(sequence_root: str | Path) -> int | None:
+    """The seed a simulated sequence was made with (None for other sequences): provenance for model cards."""
+    path = Path(sequence_root) / GROUND_TRUTH_DIR / "simulation.json"
+    try:
+        return int(json.loads(path.read_text(encoding="utf-8"))["seed"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None

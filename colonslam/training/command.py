@@ -22,25 +22,13 @@ from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.network import cosine_similarity
 from colonslam.io.atomic import atomic_write_text
+from colonslam.sim.groundtruth import read_simulation_seed
 from colonslam.training.checkpoint import PlaceNetwork, save_checkpoint
 from colonslam.training.data import TrainingSequence, find_sequences, load_training_sequence
 from colonslam.training.evaluate import calibrate, metrics, score_split
 from colonslam.training.loop import PairSet, TrainConfig, Trainer, describe
 
 Log = Callable[[dict], None]
-
-
-def simulator_seeds(paths: list[Path]) -> list[int]:
-    """The simulator seeds of simulated sequences (from ground_truth/simulation.json), for the model card."""
-    seeds = []
-    for p in paths:
-        meta = Path(p) / "ground_truth" / "simulation.json"
-        if meta.is_file():
-            try:
-                seeds.append(int(json.loads(meta.read_text())["seed"]))
-            except (ValueError, KeyError, TypeError):
-                pass
-    return seeds
 
 
 def load_split(paths, backbone: Backbone, cache: ArrayCache, batch: int, progress=None) -> list[TrainingSequence]:
@@ -113,8 +101,8 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
         "config": asdict(config),
         "train_sequences": [str(p) for p in train_paths],
         "val_sequences": [str(p) for p in val_paths],
-        "train_seeds": simulator_seeds(train_paths),
-        "val_seeds": simulator_seeds(val_paths),
+        "train_seeds": [s for s in map(read_simulation_seed, train_paths) if s is not None],
+        "val_seeds": [s for s in map(read_simulation_seed, val_paths) if s is not None],
         "history": result.history,
         "best_epoch": result.best_epoch,
         "train_seconds": result.seconds,

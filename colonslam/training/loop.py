@@ -95,16 +95,24 @@ def describe(backbone: Backbone, pairs: PairSet, indices: np.ndarray | None = No
     return torch.cat(out) if out else torch.zeros(0, backbone.dim)
 
 
-def draw_positives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray, rng: np.random.Generator,
-                   per_submap: int) -> np.ndarray:
-    """One random positive (global index) per global query: a near keyframe of its own submap or one
-    of the ``per_submap`` nearest keyframes of a covisible submap."""
+def per_sequence(pairs: PairSet, queries: np.ndarray, pick: Callable[[int, np.ndarray], np.ndarray]) -> np.ndarray:
+    """Global indices from ``pick(k, local_queries) -> local indices``, run on each sequence's queries:
+    pairs never cross sequences."""
     out = np.full(len(queries), -1, np.int64)
     seq = pairs.sequence_of(queries)
     for k in np.unique(seq):
         sel = np.flatnonzero(seq == k)
+        off = pairs.offsets[k]
+        out[sel] = pick(int(k), queries[sel] - off) + off
+    return out
+
+
+def draw_positives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray, rng: np.random.Generator,
+                   per_submap: int) -> np.ndarray:
+    """One random positive (global index) per global query: a near keyframe of its own submap or one
+    of the ``per_submap`` nearest keyframes of a covisible submap."""
+    def pick(k: int, local: np.ndarray) -> np.ndarray:
         off, end = pairs.offsets[k], pairs.offsets[k + 1]
-        local = queries[sel] - off
         m = pairs.pair_masks[k]
         if per_submap > 0:
             cross = nearest_per_submap(descriptors[off:end], m.cross, pairs.sequences[k].submap, local, per_submap)
@@ -112,30 +120,20 @@ def draw_positives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray,
             cross = m.cross[local]
         pool = np.zeros_like(m.near)
         pool[local] = m.near[local] | cross
-        out[sel] = random_positives(pool, local, rng) + off
-    return out
+        return random_positives(pool, local, rng)
+
+    return per_sequence(pairs, queries, pick)
 
 
 def draw_negatives(pairs: PairSet, queries: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     """One uniformly drawn negative (global index) per global query, within its own sequence."""
-    out = np.full(len(queries), -1, np.int64)
-    seq = pairs.sequence_of(queries)
-    for k in np.unique(seq):
-        sel = np.flatnonzero(seq == k)
-        off = pairs.offsets[k]
-        out[sel] = random_negatives(pairs.pair_masks[k].negatives, queries[sel] - off, rng) + off
-    return out
+    return per_sequence(pairs, queries, lambda k, local: random_negatives(pairs.pair_masks[k].negatives, local, rng))
 
 
 def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray) -> np.ndarray:
     """The hardest negative (global index) of each global query, within its own sequence."""
-    out = np.full(len(queries), -1, np.int64)
-    seq = pairs.sequence_of(queries)
-    for k in np.unique(seq):
-        sel = np.flatnonzero(seq == k)
-        off, end = pairs.offsets[k], pairs.offsets[k + 1]
-        out[sel] = hardest_negatives(descriptors[off:end], pairs.pair_masks[k].negatives, queries[sel] - off) + off
-    return out
+    return per_sequence(pairs, queries, lambda k, local: hardest_negatives(
+        descriptors[pairs.offsets[k]:pairs.offsets[k + 1]], pairs.pair_masks[k].negatives, local))
 
 
 def pair_loss(backbone: Backbone, head: PlaceMLP, pairs: PairSet, q: np.ndarray, p: np.ndarray, n: np.ndarray,
