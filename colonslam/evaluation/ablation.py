@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from colonslam.errors import SequenceError
+from colonslam.features.api import first_pair_above
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
@@ -123,13 +124,8 @@ class FreshPairs:
         return len(self.inner.match_features(fa, fb))
 
     def first_match_above(self, queries, candidates, threshold=None):
-        threshold = self.threshold if threshold is None else threshold
-        for i, query in enumerate(queries):
-            for j, candidate in enumerate(candidates):
-                count = self.count_matches(query, candidate)
-                if count > threshold:
-                    return (i, j), count
-        return None
+        return first_pair_above(self.count_matches, queries, candidates,
+                                self.threshold if threshold is None else threshold)
 
 
 def fresh_pairs(matcher):

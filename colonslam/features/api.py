@@ -7,7 +7,7 @@ keyframes into global descriptors once, then scores query descriptors against ma
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence as Seq, runtime_checkable
+from typing import Callable, Protocol, Sequence as Seq, runtime_checkable
 
 import numpy as np
 
@@ -41,3 +41,14 @@ class Matcher(Protocol):
                           ) -> tuple[tuple[int, int], int] | None:
         """The first (query index, candidate index) pair with more than ``threshold`` matches, and
         its count, trying pairs in the given order and stopping at the first success."""
+
+
+def first_pair_above(count: Callable[[Keyframe, Keyframe], int], queries: Seq[Keyframe],
+                     candidates: Seq[Keyframe], threshold: int) -> tuple[tuple[int, int], int] | None:
+    """``Matcher.first_match_above`` for any pair counter: query-major, stop at the first success."""
+    for i, query in enumerate(queries):
+        for j, candidate in enumerate(candidates):
+            n = count(query, candidate)
+            if n > threshold:
+                return (i, j), n
+    return None

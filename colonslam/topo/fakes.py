@@ -13,6 +13,7 @@ from typing import Callable, Sequence as Seq
 
 import numpy as np
 
+from colonslam.features.api import first_pair_above
 from colonslam.io.model import Keyframe, Submap
 
 Key = tuple[int, int]  # (submap id, keyframe index)
@@ -74,10 +75,5 @@ class TableMatcher:
 
     def first_match_above(self, queries: Seq[Keyframe], candidates: Seq[Keyframe], threshold: int | None = None
                           ) -> tuple[tuple[int, int], int] | None:
-        threshold = self.threshold if threshold is None else threshold
-        for i, query in enumerate(queries):
-            for j, candidate in enumerate(candidates):
-                count = self.count_matches(query, candidate)
-                if count > threshold:
-                    return (i, j), count
-        return None
+        return first_pair_above(self.count_matches, queries, candidates,
+                                self.threshold if threshold is None else threshold)
