@@ -70,7 +70,7 @@ def _add_explore(sub) -> None:
     p.add_argument("map")
     p.add_argument("--labels", help="labels.txt to colour localizations by correctness")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
-    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
     p.set_defaults(entry="explorer.command:explore_command")
 
 
