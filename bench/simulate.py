@@ -22,9 +22,10 @@ from pathlib import Path
 
 
 from colonslam.sim.appearance import Appearance
-from colonslam.sim.command import build_config, simulate_profile
+from colonslam.sim.command import simulate_profile
 from colonslam.sim.geometry import FisheyeCamera, look_rotation, make_pose
 from colonslam.sim.mesh import Deformation
+from colonslam.sim.profiles import profile_config
 from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.simulate import procedural_world, stream
 from colonslam.sim.texture import TextureAtlas
@@ -34,7 +35,7 @@ SEED = 100
 
 def render_rate(frames: int, threads: int) -> tuple[float, float]:
     """Frames/s on a fixed chunk (1 thread, `threads` threads); the second number is wall-clock."""
-    config = build_config("demo")
+    config = profile_config("demo")
     world = procedural_world(config, SEED)
     line = world.centreline
     atlas = TextureAtlas(line.length, config.appearance, stream(SEED, "texture"), world.landmarks)
@@ -84,11 +85,11 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=40)
     parser.add_argument("--skip-demo", action="store_true")
     args = parser.parse_args()
-    threads = build_config("demo").render.threads
+    threads = profile_config("demo").render.threads
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"load {os.getloadavg()[0]:.1f}")
     one, many = render_rate(args.frames, threads)
-    size = build_config("demo").render
+    size = profile_config("demo").render
     print(f"render {size.width}x{size.height}: {one:.1f} frames/s (1 thread), {many:.1f} frames/s "
           f"({threads} threads), speed-up x{many / one:.2f}")
     with tempfile.TemporaryDirectory() as tmp:

@@ -134,9 +134,9 @@ def main() -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from colonslam.topo.command import build_config
+    from colonslam.config import load_config
 
-    base = build_config(None, args.set)
+    base = load_config(SLAMConfig(), sets=args.set, table="slam")
     if args.matcher:
         base = dataclasses.replace(base, matcher=args.matcher)
     paths = [Path(p) for p in args.sequences] if args.sequences else simulate_paper(Path(args.sim_dir))

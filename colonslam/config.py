@@ -1,14 +1,19 @@
 """Configuration: dataclasses with the paper's defaults, overridden from a TOML file or the CLI.
 
-One mechanism for every stage: ``apply_overrides(config, {"slam": {"m": 3}})`` returns a new
-config, checking every key and type, so a typo in a TOML file is an error and not a silent default.
+One loader for every command: ``load_config(SLAMConfig(), "run.toml", ["m=3"], table="slam")``
+applies defaults < TOML file < ``--set`` assignments < command-line flags, checking every key and
+type, so a typo in a TOML file is an error and not a silent default. Each config dataclass checks
+its own values in ``__post_init__`` (with ``at_least`` / ``within``); the loader turns such a
+failure into one line naming where the bad value came from: ``--set m=-1: m must be >= 0, got -1``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import sys
+import types
 import typing
+from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -22,38 +27,102 @@ else:  # pragma: no cover
 T = TypeVar("T")
 
 
+def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] = (), table: str | None = None,
+                flags: dict[str, dict[str, Any]] | None = None) -> T:
+    """``config`` with a TOML file, then ``--set KEY=VALUE`` assignments, then flags applied.
+
+    ``table`` names the command's TOML table (``[slam]``, ``[sim]``, ``[train]``): its options may
+    sit at the top level of the file or in that table, and ``--set slam.m=3`` equals ``--set m=3``.
+    ``flags`` maps a flag's name to the options it sets, e.g. ``{"--mode": {"mode": "network"}}``;
+    options whose value is None were not given and change nothing.
+    """
+    if path:
+        data = load_toml(path)
+        section = data.pop(table, {}) if table else {}
+        if not isinstance(section, dict):
+            raise ConfigError(path, f"{table!r} must be a table")
+        config = apply_overrides(config, data, source=path)
+        config = apply_overrides(config, section, source=path)
+    for text in sets:
+        assignment = parse_assignment(text)
+        if table and set(assignment) == {table} and isinstance(assignment[table], dict):
+            assignment = assignment[table]
+        config = apply_overrides(config, assignment, source=f"--set {text}")
+    for flag, options in (flags or {}).items():
+        given = {k: v for k, v in options.items() if v is not None}
+        if given:
+            config = apply_overrides(config, given, source=flag)
+    return config
+
+
 def load_toml(path: str | Path) -> dict:
     path = Path(path)
     try:
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(path, "config file does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(path, "config file is a folder") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
 
 
-def apply_overrides(config: T, overrides: dict[str, Any], source: str | Path = "config") -> T:
+def apply_overrides(config: T, overrides: dict[str, Any], source: str | Path = "config", prefix: str = "") -> T:
+    """A copy of the dataclass ``config`` with ``overrides`` (nested dicts for nested dataclasses)."""
     if not dataclasses.is_dataclass(config):
         raise TypeError("config must be a dataclass instance")
     hints = typing.get_type_hints(type(config))
     names = {f.name for f in dataclasses.fields(config)}
     changes = {}
     for key, value in overrides.items():
+        name = f"{prefix}{key}"
         if key not in names:
-            raise ConfigError(source, f"unknown option {key!r} (known: {', '.join(sorted(names))})")
+            raise ConfigError(source, f"unknown option {name!r} (known: {', '.join(sorted(names))})")
         current = getattr(config, key)
         if dataclasses.is_dataclass(current):
             if not isinstance(value, dict):
-                raise ConfigError(source, f"{key!r} must be a table")
-            changes[key] = apply_overrides(current, value, source)
+                raise ConfigError(source, f"{name!r} must be a table")
+            changes[key] = apply_overrides(current, value, source, prefix=f"{name}.")
         else:
-            changes[key] = _coerce(value, hints[key], key, source)
-    return dataclasses.replace(config, **changes)
+            changes[key] = _coerce(value, hints[key], name, source)
+    try:
+        return dataclasses.replace(config, **changes)
+    except ConfigError as exc:  # a value the dataclass's own check refused
+        raise ConfigError(source, exc.reason) from None
+
+
+def at_least(config: Any, **minimums: float) -> None:
+    """ConfigError naming the first option below its minimum; an option set to None is unset and passes."""
+    for name, minimum in minimums.items():
+        value = getattr(config, name)
+        if value is not None and value < minimum:
+            unset = " or unset" if _optional(type(config), name) else ""
+            raise ConfigError(None, f"{name} must be >= {minimum}{unset}, got {value}")
+
+
+def within(config: Any, **ranges: tuple[float, float]) -> None:
+    """ConfigError naming the first option outside its closed range (None passes)."""
+    for name, (low, high) in ranges.items():
+        value = getattr(config, name)
+        if value is not None and not low <= value <= high:
+            raise ConfigError(None, f"{name} must be in [{low}, {high}], got {value}")
+
+
+def one_of(config: Any, **choices: Iterable[str]) -> None:
+    """ConfigError naming the first option whose value is not one of its choices."""
+    for name, allowed in choices.items():
+        allowed = tuple(allowed)
+        if getattr(config, name) not in allowed:
+            raise ConfigError(None, f"{name} must be one of {', '.join(allowed)}, got {getattr(config, name)!r}")
+
+
+def _optional(cls: type, name: str) -> bool:
+    return type(None) in typing.get_args(typing.get_type_hints(cls).get(name))
 
 
 def _coerce(value: Any, hint: Any, key: str, source: str | Path) -> Any:
     origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+    if origin in (typing.Union, getattr(types, "UnionType", None)):
         if value is None and type(None) in args:
             return None
         errors = []
@@ -70,7 +139,7 @@ def _coerce(value: Any, hint: Any, key: str, source: str | Path) -> Any:
     if origin in (list, tuple):
         if not isinstance(value, (list, tuple)):
             raise ConfigError(source, f"{key!r} must be a list, got {value!r}")
-        return type(value)(value) if origin is list else tuple(value)
+        return list(value) if origin is list else tuple(value)
     if hint is bool:
         if not isinstance(value, bool):
             raise ConfigError(source, f"{key!r} must be true or false, got {value!r}")
@@ -98,6 +167,8 @@ def parse_assignment(text: str) -> dict:
     result: dict = {}
     node = result
     parts = key.strip().split(".")
+    if not all(parts):
+        raise ConfigError("--set", f"expected KEY=VALUE with a dotted KEY, got {text!r}")
     for part in parts[:-1]:
         node = node.setdefault(part, {})
     node[parts[-1]] = value

@@ -9,7 +9,8 @@ import json
 import numpy as np
 
 from colonslam.io import read_sequence
-from colonslam.sim.command import build_config, simulate_profile
+from colonslam.sim.command import simulate_profile
+from colonslam.sim.profiles import profile_config
 from colonslam.sim.geometry import FisheyeCamera, angle_between_rotations, look_rotation, make_pose
 from colonslam.sim.groundtruth import places_from_overlap, read_ground_truth
 from colonslam.sim.mesh import Deformation
@@ -20,7 +21,7 @@ from colonslam.sim.appearance import Appearance
 
 
 def test_same_seed_same_bytes_whatever_the_thread_count(tiny_sequence, tmp_path):
-    config = build_config("tiny")
+    config = profile_config("tiny")
     config = dataclasses.replace(config, render=dataclasses.replace(config.render, threads=1))
     again = tmp_path / "again"
     simulate_profile(again, config=config, seed=0)
@@ -77,7 +78,7 @@ def test_long_term_revisit_overlaps_in_geometry(tiny_sequence):
 
 
 def _scene_at(s0: float, seed: int = 3):
-    config = build_config("tiny")
+    config = profile_config("tiny")
     world = procedural_world(config, seed)
     line = world.centreline
     atlas = TextureAtlas(line.length, config.appearance, stream(seed, "texture"), world.landmarks)
@@ -122,7 +123,7 @@ def test_places_come_from_complete_linkage_of_a_non_transitive_relation():
 def test_ct_colon_loads_and_the_camera_sees_down_the_lumen(gca_colon):
     from colonslam.sim.gca import load_ct_world
 
-    config = build_config("tiny")
+    config = profile_config("tiny")
     world = load_ct_world(sorted((gca_colon / "SegmentedSurfaces").glob("*.vtk")),
                           gca_colon / "Paths" / "large_intestine_path.jsn", config, seed=0)
     line = world.centreline

@@ -1,12 +1,19 @@
-"""Run configuration: defaults, TOML, --set, and errors for typos and bad values."""
+"""Configuration: defaults, TOML, --set, flags, and one-line errors naming the option and its source."""
 
 from __future__ import annotations
 
 import pytest
 
+from colonslam.cli import main
+from colonslam.config import load_config
 from colonslam.errors import ConfigError
-from colonslam.topo.command import build_config, config_from_map
-from colonslam.topo.config import SLAMConfig
+from colonslam.sim.profiles import profile_config
+from colonslam.topo.config import SLAMConfig, config_from_map
+from colonslam.training.loop import TrainConfig
+
+
+def slam(path=None, sets=(), **flags):
+    return load_config(SLAMConfig(), path, sets, table="slam", flags={f"--{k}": {k: v} for k, v in flags.items()})
 
 
 def test_paper_defaults():
@@ -17,29 +24,52 @@ def test_paper_defaults():
 
 def test_toml_then_set_then_flags(tmp_path):
     path = tmp_path / "run.toml"
-    path.write_text('[slam]\nm = 3\nmode = "network"\nth_sim = 0.9\n')
-    config = build_config(str(path), ["slam.th_lg=150", "top_k=2"])
+    path.write_text('top_k = 4\n[slam]\nm = 3\nmode = "network"\nth_sim = 0.9\n')
+    config = slam(str(path), ["slam.th_lg=150", "top_k=2"])
     assert (config.m, config.mode, config.th_sim, config.th_lg, config.top_k) == (3, "network", 0.9, 150, 2)
-    config = build_config(str(path), [], mode="lightglue", no_prior=True)
+    assert slam(str(path)).top_k == 4  # top-level options and the [slam] table combine
+    config = slam(str(path), [], mode="lightglue", prior=False)
     assert config.mode == "lightglue" and not config.prior and config.m == 3
+    assert slam(str(path), [], mode=None).mode == "network"  # a flag not given changes nothing
 
 
 @pytest.mark.parametrize("sets, message", [
-    (["slam.mm=3"], "unknown option 'mm'"),
-    (["m=three"], "must be of type int"),
-    (["mode=fast"], "mode"),
-    (["th_sim=1.5"], "th_sim"),
+    (["slam.mm=3"], "--set slam.mm=3: unknown option 'mm'"),
+    (["m=three"], "'m' must be of type int"),
+    (["m=-1"], "--set m=-1: m must be >= 0, got -1"),
+    (["lg_max_pairs=0"], "lg_max_pairs must be >= 1 or unset, got 0"),
+    (["mode=fast"], "--set mode=fast: 'mode' must be one of"),
+    (["th_sim=1.5"], "th_sim must be in"),
     (["nonsense"], "KEY=VALUE"),
 ])
 def test_bad_options_are_config_errors(sets, message):
-    with pytest.raises(ConfigError, match=message):
-        build_config(None, sets)
+    with pytest.raises(ConfigError) as error:
+        slam(None, sets)
+    assert message in str(error.value) and "\n" not in str(error.value)
 
 
 def test_bad_toml_and_map_config(tmp_path):
     path = tmp_path / "bad.toml"
     path.write_text("[slam\n")
     with pytest.raises(ConfigError, match="TOML"):
-        build_config(str(path))
+        slam(str(path))
+    path.write_text("[slam]\nm = -2\n")
+    with pytest.raises(ConfigError, match=r"bad.toml: m must be >= 0, got -2"):
+        slam(str(path))
     recorded = {"mode": "network", "m": 2, "th_sim_used": 0.9, "scorer": "network"}
     assert config_from_map(recorded) == SLAMConfig(mode="network", m=2)
+
+
+def test_nested_options_of_other_commands(tmp_path):
+    sim = load_config(profile_config("tiny"), None, ["render.width=640", "sim.slam.min_views=2"], table="sim")
+    assert (sim.render.width, sim.slam.min_views, sim.render.height) == (640, 2, 208)
+    with pytest.raises(ConfigError, match="unknown option 'render.widht'"):
+        load_config(profile_config("tiny"), None, ["render.widht=640"], table="sim")
+    with pytest.raises(ConfigError, match="--set max_epochs=0: max_epochs must be >= 1, got 0"):
+        load_config(TrainConfig(), None, ["max_epochs=0"], table="train")
+
+
+def test_cli_reports_a_bad_option_in_one_line(tmp_path, capsys):
+    code = main(["run", str(tmp_path), "--out", str(tmp_path / "map"), "--set", "m=-1"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err == "colonslam run: error: --set m=-1: m must be >= 0, got -1"

@@ -11,13 +11,14 @@ import os
 import platform
 from pathlib import Path
 
+from colonslam.config import apply_overrides, load_config
 from colonslam.errors import ConfigError, MapError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.labels import read_labels
 from colonslam.io.model import CovisibilityLabels
 from colonslam.io.sequence import read_sequence
-from colonslam.topo.config import SLAMConfig
+from colonslam.topo.config import SLAMConfig, config_from_map
 from colonslam.topo.map import TopologicalMap, load_map, save_map
 
 
@@ -111,7 +112,6 @@ def ablation(args) -> int:
 
     from colonslam.evaluation.ablation import run_ablation, table_rows, to_csv, to_markdown
     from colonslam.evaluation.figures import plot_chain_and_graph
-    from colonslam.topo.command import build_config
     from colonslam.topo.models import Models
 
     if not args.out:
@@ -122,7 +122,7 @@ def ablation(args) -> int:
     if len(set(names)) != len(names):  # two sequences with one name would share a column
         for i, s in enumerate(sequences):
             s.name = f"{s.name}#{i}"
-    base = build_config(args.config, args.set)
+    base = load_config(SLAMConfig(), args.config, args.set, table="slam")
     console = Console(stderr=True)
 
     def on_row(row):
@@ -141,8 +141,6 @@ def ablation(args) -> int:
 
     def reuse(variant, sequence, config):
         """A row already computed into --out with this exact configuration is scored, not re-run."""
-        from colonslam.topo.command import config_from_map
-
         folder = out / "maps" / sequence.name / variant.key
         if not (folder / "map.json").exists():
             return None
@@ -172,19 +170,18 @@ def ablation(args) -> int:
 def sweep(args) -> int:
     from colonslam.evaluation.figures import plot_pr_curves
     from colonslam.evaluation.sweep import pooled, sweep_sequence
-    from colonslam.topo.command import build_config
     from colonslam.topo.models import Models
 
     if not args.out:
         raise ConfigError("--out", "the sweep needs --out DIR for its PNG and CSV")
     out = Path(args.out)
     modes = [m.strip() for m in args.sweep_modes.split(",") if m.strip()]
-    base = build_config(args.config, args.set)
+    base = load_config(SLAMConfig(), args.config, args.set, table="slam")
     models = Models(base)
     sequences = [read_sequence(path) for path in args.sweep]
     curves, marks, table = {}, {}, []
     for mode in modes:
-        config = build_config(args.config, args.set, mode=mode)
+        config = apply_overrides(base, {"mode": mode}, source="--sweep-modes")
         scorer, matcher = models.for_config(config)
         per_sequence = {}
         for sequence in sequences:

@@ -6,7 +6,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from colonslam.config import apply_overrides, load_toml, parse_assignment
+from colonslam.config import load_config
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.atomic import atomic_directory
 from colonslam.sim.config import SimulationConfig
@@ -14,21 +14,10 @@ from colonslam.sim.profiles import profile_config
 from colonslam.sim.simulate import SimulationResult, World, _simulate_into, simulate_sequence
 
 
-def build_config(profile: str, config_file: str | None = None, assignments: list[str] = ()) -> SimulationConfig:
-    config = profile_config(profile)
-    if config_file:
-        data = load_toml(config_file)
-        config = apply_overrides(config, data.get("sim", data), config_file)
-    for text in assignments:
-        override = parse_assignment(text)
-        config = apply_overrides(config, override.get("sim", override), "--set")
-    return config
-
-
 def simulate_profile(out: str | Path, profile: str = "tiny", seed: int = 0, overwrite: bool = False,
                      config: SimulationConfig | None = None) -> SimulationResult:
     """Library entry for one-sequence profiles (tiny, demo): what tests and examples call."""
-    config = config or build_config(profile)
+    config = config or profile_config(profile)
     return simulate_sequence(out, with_submaps(config, config.sequences[0]), seed, overwrite=overwrite)
 
 
@@ -47,7 +36,8 @@ def load_world(config: SimulationConfig, seed: int, mesh: list[str] | None, cent
 
 
 def simulate_command(args) -> int:
-    config = build_config(args.profile, getattr(args, "config", None), getattr(args, "set", []) or [])
+    config = load_config(profile_config(args.profile), getattr(args, "config", None), getattr(args, "set", []) or [],
+                         table="sim")
     log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if not getattr(args, "quiet", False) else None
     out = Path(args.out)
     if len(config.sequences) == 1:

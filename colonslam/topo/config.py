@@ -1,14 +1,16 @@
 """Configuration of the topological SLAM loop, with the paper's defaults (DESIGN.md §4.3).
 
 Everything a run depends on lives here so that ``map.json`` can record it whole and a TOML file
-or ``--set slam.m=3`` can change it (through ``colonslam.config.apply_overrides``).
+or ``--set slam.m=3`` can change it (through ``colonslam.config.load_config``).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
+from colonslam.config import apply_overrides, at_least, one_of, within
 from colonslam.errors import ConfigError
 
 MODES = ("full", "network", "retrieval", "lightglue", "voting")
@@ -69,24 +71,22 @@ class SLAMConfig:
         return f"{self.mode}{'+prior' if self.prior else ''}"
 
 
-def validate(config: SLAMConfig, source: str = "config") -> None:
-    if config.mode not in MODES:
-        raise ConfigError(source, f"mode must be one of {', '.join(MODES)}, got {config.mode!r}")
-    if config.m < 0:
-        raise ConfigError(source, f"m must be >= 0, got {config.m}")
-    if config.top_k < 1:
-        raise ConfigError(source, f"top_k must be >= 1, got {config.top_k}")
-    if config.th_lg < 0:
-        raise ConfigError(source, f"th_lg must be >= 0, got {config.th_lg}")
-    if config.th_sim is not None and not 0.0 <= config.th_sim <= 1.0:
-        raise ConfigError(source, f"th_sim must be in [0, 1], got {config.th_sim}")
-    if config.lg_max_nodes is not None and config.lg_max_nodes < 1:
-        raise ConfigError(source, f"lg_max_nodes must be >= 1 or unset, got {config.lg_max_nodes}")
-    if config.lg_max_pairs is not None and config.lg_max_pairs < 1:
-        raise ConfigError(source, f"lg_max_pairs must be >= 1 or unset, got {config.lg_max_pairs}")
-    if config.vote_candidates < 1:
-        raise ConfigError(source, f"vote_candidates must be >= 1, got {config.vote_candidates}")
-    if config.max_keypoints is not None and config.max_keypoints < 1:
-        raise ConfigError(source, f"max_keypoints must be >= 1 or unset, got {config.max_keypoints}")
-    if config.lost_after < 0:
-        raise ConfigError(source, f"lost_after must be >= 0, got {config.lost_after}")
+def validate(config: SLAMConfig) -> None:
+    """ConfigError (naming the option) for a value the loop cannot run with."""
+    one_of(config, mode=MODES)
+    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=1, vote_candidates=1, max_keypoints=1,
+             lost_after=0)
+    within(config, th_sim=(0.0, 1.0))
+
+
+def config_from_map(recorded: dict) -> SLAMConfig:
+    """The SLAMConfig a map was built with (extra recorded keys such as th_sim_used are dropped).
+
+    A map written by another version may record options this one refuses: it then runs with the
+    defaults rather than fail, since the recorded configuration only seeds map reuse.
+    """
+    names = {f.name for f in dataclasses.fields(SLAMConfig)}
+    try:
+        return apply_overrides(SLAMConfig(), {k: v for k, v in recorded.items() if k in names}, source="map.json")
+    except ConfigError:
+        return SLAMConfig()

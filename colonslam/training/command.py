@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from colonslam.config import apply_overrides, load_toml, parse_assignment
+from colonslam.config import load_config
 from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.network import cosine_similarity
@@ -113,23 +113,12 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
     return PlaceNetwork(result.backbone, result.head, {m: c["threshold"] for m, c in calibration.items()}, info)
 
 
-def read_config(args) -> TrainConfig:
-    config = TrainConfig()
-    if getattr(args, "config", None):
-        data = load_toml(args.config)
-        config = apply_overrides(config, data.get("train", data), args.config)
-    for assignment in getattr(args, "set", []) or []:
-        overrides = parse_assignment(assignment)
-        config = apply_overrides(config, overrides.get("train", overrides), "--set")
-    return config
-
-
 def train_command(args) -> int:
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-        TimeRemainingColumn
 
-    config = read_config(args)
+    from colonslam.progress import progress_bar
+
+    config = load_config(TrainConfig(), getattr(args, "config", None), getattr(args, "set", []) or [], table="train")
     train_paths = find_sequences(args.sequences)
     val_paths = find_sequences(args.val)
     overlap = {p.resolve() for p in train_paths} & {p.resolve() for p in val_paths}
@@ -154,9 +143,7 @@ def train_command(args) -> int:
             console.print(f"{event['train_keyframes']} training keyframes in {event['train_sequences']} sequences, "
                           f"{event['val_keyframes']} validation keyframes ({event['seconds']:.0f} s)")
 
-    columns = (TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-               TimeRemainingColumn())
-    with Progress(*columns, console=console, transient=False) as progress:
+    with progress_bar(console=console) as progress:
         network = train_network(train_paths, val_paths, config, getattr(args, "cache_dir", None), log, progress)
     save_checkpoint(out, network, half=config.half)
     for mode, m in network.info["validation"].items():

@@ -21,6 +21,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from colonslam.config import at_least, within
 from colonslam.features.backbones import Backbone, BackboneConfig
 from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.training.calibration import roc_auc
@@ -50,6 +51,12 @@ class TrainConfig:
     seed: int = 0
     half: bool = True  # store the checkpoint's tensors in float16
     trunk_batch: int = 8
+
+    def __post_init__(self) -> None:
+        at_least(self, queries_per_epoch=1, remine_every=1, batch_size=1, max_epochs=1, patience=0, lr_head=0.0,
+                 lr_backbone=0.0, weight_decay=0.0, same_submap_window=0, positives_per_submap=0, top_k=1,
+                 calibration_beta=0.0, trunk_batch=1)
+        within(self, random_negative_weight=(0.0, 1.0), negative_max_overlap=(0.0, 1.0))
 
 
 @dataclass
