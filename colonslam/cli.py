@@ -71,6 +71,10 @@ def _add_explore(sub) -> None:
     p.add_argument("--labels", help="labels.txt to colour localizations by correctness")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    p.add_argument("--token", help="access token for the URL (default: $COLONSLAM_EXPLORER_TOKEN, else random "
+                                   "per launch)")
+    p.add_argument("--allow-host", action="append", metavar="NAME",
+                   help="another name the browser may use for this machine (e.g. a proxy's); repeatable")
     p.set_defaults(entry="explorer.command:explore_command")
 
 

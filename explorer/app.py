@@ -86,7 +86,10 @@ class Explorer:
 
     def _slider_changed(self) -> None:
         with self._lock:
-            self.set_replay(int(self.panel.replay.value))
+            k = state.clamp_step(self.panel.replay.value, len(self.decisions))
+            if self.panel.replay.value != k:  # never keep (nor pass on to others) a value it cannot show
+                self.panel.replay.value = k
+            self.set_replay(k)
 
     # ------------------------------------------------------------------------- selection
     def select_option(self, option: str, client: viser.ClientHandle | None = None) -> None:
@@ -158,9 +161,8 @@ class Explorer:
         clients = [client] if client is not None else list(self.server.get_clients().values())
         for c in clients:
             camera = c.camera
-            aspect = camera.aspect if camera.update_timestamp > 0 else 1.6
-            position, look_at = detail_camera(self.positions[node], len(self._members(node)),
-                                              camera.fov, aspect)
+            fov, aspect = state.usable_view(camera.fov, camera.aspect if camera.update_timestamp > 0 else None)
+            position, look_at = detail_camera(self.positions[node], len(self._members(node)), fov, aspect)
             with c.atomic():
                 camera.up_direction = (0.0, 0.0, 1.0)
                 camera.position = position
@@ -170,14 +172,16 @@ class Explorer:
     def set_replay(self, k: int) -> None:
         with self._lock:
             previous = None if self.selected is None else list(self._members(self.selected))
-            self.view = state.replay_view(self.decisions, k)
+            self.view = state.replay_view(self.decisions, state.clamp_step(k, len(self.decisions)))
+            if self.selected is not None and self.selected >= len(self.view.nodes):
+                self.selected = None  # the node does not exist yet at this step: drop it first
+                self._clear_detail()
+                self.graph.dim_except(None)
+                previous = None
             self._apply_view()
-            if self.selected is not None:
-                if self.selected >= len(self.view.nodes):
-                    self.select(None)
-                elif self._members(self.selected) != previous:  # the node grew or shrank: redraw it
-                    self._clear_detail()
-                    self._draw_detail(self.selected)
+            if self.selected is not None and self._members(self.selected) != previous:
+                self._clear_detail()  # the node grew or shrank: redraw it
+                self._draw_detail(self.selected)
 
     def set_only_false(self, only_false: bool) -> None:
         with self._lock:

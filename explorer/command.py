@@ -2,27 +2,16 @@
 
 from __future__ import annotations
 
-import ipaddress
 import socket
 import sys
 import threading
 from pathlib import Path
 
 from colonslam.errors import ConfigError, MapError
+from colonslam.io.ply import write_points_ply
+from explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
 from explorer.data import load_explorer_data
 from explorer.export import check_node, export_filename, node_cloud
-from colonslam.io.ply import write_points_ply
-
-LOOPBACK_NAMES = {"localhost"}
-
-
-def is_loopback(host: str) -> bool:
-    if host in LOOPBACK_NAMES:
-        return True
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return False
 
 
 def check_bindable(host: str, port: int) -> None:
@@ -37,27 +26,44 @@ def check_bindable(host: str, port: int) -> None:
         raise ConfigError(None, f"cannot listen on host {host!r} ({exc.strerror or exc})") from None
 
 
+def listening_on(host: str, port: int) -> str:
+    """A readable address: '[::]:8080 (every IPv6 interface)', not ':::8080'."""
+    if host == "::":
+        return f"[::]:{port} (every IPv6 interface of this machine)"
+    if host == "0.0.0.0":
+        return f"0.0.0.0:{port} (every IPv4 interface of this machine)"
+    return f"{url_host(host)}:{port}"
+
+
 def safety_notice(host: str, port: int) -> tuple[str, bool]:
     """(message, is_warning): what the user must know about who can open the page."""
     if is_loopback(host):
-        return (f"listening on {host} only: just this machine can open it "
+        return (f"listening on {listening_on(host, port)} only: just this machine can open it "
                 f"(--host 0.0.0.0 would expose it to the network)"), False
-    return (f"WARNING: listening on {host}:{port}: anyone who can reach this machine can open the explorer "
-            f"and see this patient's images. Use it only on a trusted network."), True
+    return (f"WARNING: listening on {listening_on(host, port)}: anyone who can reach this machine and has "
+            f"the URL with its token can open the explorer and see this patient's images. Use it only on "
+            f"a trusted network."), True
+
+
+def machine_names() -> tuple[str, ...]:
+    names = {socket.gethostname(), socket.getfqdn()}
+    return tuple(sorted(n for n in names if n))
 
 
 def explore_command(args) -> int:
     data = load_explorer_data(args.map, args.labels)
     check_bindable(args.host, args.port)
-    import viser  # only now: loading the map must fail fast, and viser prints a banner
+    token = choose_token(getattr(args, "token", None))
+    policy = AccessPolicy(token=token, bind_host=args.host, extra_hosts=tuple(getattr(args, "allow_host", None) or ()),
+                          machine_names=machine_names())
 
-    from explorer.app import Explorer
+    from explorer.app import Explorer  # only now: loading the map must fail fast, and viser prints a banner
+    from explorer.server import open_server
 
-    server = viser.ViserServer(host=args.host, port=args.port, verbose=False)
+    server = open_server(args.host, args.port, policy)
     try:
         Explorer(server, data)
         port = server.get_port()
-        url_host = "127.0.0.1" if args.host in ("0.0.0.0", "::") else args.host
         tmap = data.tmap
         print(f"colonslam explore: {len(tmap.nodes)} nodes, {tmap.num_submaps} submaps, "
               f"{len(tmap.edges)} edges from {data.sequence.root}")
@@ -67,9 +73,12 @@ def explore_command(args) -> int:
         print(f"colonslam explore: {notice}", file=sys.stderr if warning else sys.stdout)
         if port != args.port and args.port != 0:
             print(f"colonslam explore: port {args.port} was busy, using {port}")
-        elsewhere = (f" here, or http://{socket.gethostname()}:{port} from another computer"
-                     if args.host in ("0.0.0.0", "::") else "")
-        print(f"colonslam explore: open http://{url_host}:{port}{elsewhere}  (Ctrl+C to stop)", flush=True)
+        elsewhere = ""
+        if not is_loopback(args.host):
+            name = args.host if not is_wildcard(args.host) else socket.gethostname()
+            elsewhere = f"\ncolonslam explore: from another computer: {server_url(name, port, token)}"
+        print(f"colonslam explore: open {server_url(args.host, port, token)}  (Ctrl+C to stop){elsewhere}",
+              flush=True)
         threading.Event().wait()
     finally:
         server.stop()

@@ -318,11 +318,17 @@ class NodeDetail:
 def _fov_aspect(camera: Camera | None) -> tuple[float, float]:
     """Vertical field of view and aspect for the frustums; a fisheye (Kannala-Brandt, r ~ f*theta)
     sees far wider than a pinhole with the same focal length."""
-    if camera is None:
+    if camera is None or not _usable_camera(camera):
         return np.radians(110.0), 1.0
     half_height = camera.height / (2 * camera.fy)
     half_angle = half_height if camera.model == "kannala_brandt" else np.arctan(half_height)
     return float(min(2 * half_angle, np.radians(170.0))), camera.width / camera.height
+
+
+def _usable_camera(camera: Camera) -> bool:
+    """A degenerate camera (zero or non-finite size or focal length) is drawn with the default view."""
+    values = (camera.width, camera.height, camera.fy)
+    return all(isinstance(v, (int, float)) and np.isfinite(v) and v > 0 for v in values)
 
 
 def _facing_viewer() -> np.ndarray:

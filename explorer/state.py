@@ -79,8 +79,17 @@ class ReplayView:
         return sum(len(m) for m in self.nodes)
 
 
+def clamp_step(value: object, total: int) -> int:
+    """A replay step from anything (a browser's value): 0..total; non-numbers and NaN give total."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return total
+    if isinstance(value, float) and not math.isfinite(value):
+        return 0 if value == -math.inf else total
+    return int(max(0, min(value, total)))
+
+
 def replay_view(decisions: list[Decision], k: int | None = None) -> ReplayView:
-    k = len(decisions) if k is None else max(0, min(int(k), len(decisions)))
+    k = len(decisions) if k is None else clamp_step(k, len(decisions))
     tmap = replay(decisions, k)
     return ReplayView(k=k, nodes=[list(m) for m in tmap.nodes], edges=tmap.edges, position=tmap.position,
                       last=decisions[k - 1] if k else None)
@@ -265,6 +274,20 @@ def replay_caption(view: ReplayView) -> str:
         return f"submap {d.submap} → new node {d.node}{how[len('new node'):] or ' (no match in the map)'}"
     where = "not localized" if d.node is None else (f"new node {d.node}" if d.new_node else f"node {d.node}")
     return f"submap {d.submap} → {where}: {how}"
+
+
+DEFAULT_FOV, DEFAULT_ASPECT = math.radians(55.0), 1.6
+
+
+def usable_view(fov: object, aspect: object) -> tuple[float, float]:
+    """A browser's reported field of view and aspect, or defaults where they are not usable."""
+    def number(v: object) -> float | None:
+        return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+    f, a = number(fov), number(aspect)
+    f = f if f is not None and 0.05 < f < math.radians(170.0) else DEFAULT_FOV
+    a = a if a is not None and 0.1 < a < 10.0 else DEFAULT_ASPECT
+    return f, a
 
 
 def palette_color(index: int) -> tuple[int, int, int]:

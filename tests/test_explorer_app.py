@@ -205,3 +205,32 @@ def test_simulated_sequence(tiny_sequence, tmp_path):
         assert ex.thumbs.failures == {}
     finally:
         server.stop()
+
+
+def test_replay_to_before_the_selected_node_exists(explorer):
+    """Selecting the last node, then a replay step where it does not exist yet, clears the selection
+    (it used to raise IndexError and wedge the state), and out-of-range values are clamped."""
+    ex = explorer
+    total = len(ex.decisions)
+    ex.select(len(ex.data.tmap.nodes) - 1)
+    for k, expected in [(-5, 0), (0, 0), (1e300, total), (float("nan"), total), ("3", total), (2, 2)]:
+        ex.set_replay(k)
+        assert ex.view.k == expected, k
+        assert ex.selected is None and ex.detail is None
+    ex.panel.replay.value = -5  # a value that got past the gate is clamped and corrected for everyone
+    ex._slider_changed()
+    assert ex.view.k == 0 and ex.panel.replay.value == 0
+    ex.set_replay(total)
+    ex.select(0)
+    assert ex.selected == 0 and ex.detail is not None
+
+
+def test_degenerate_camera_still_draws():
+    from colonslam.io.model import Camera
+    from explorer.scene import _fov_aspect
+
+    fov, aspect = _fov_aspect(Camera("pinhole", 640, 480, 500.0, 0.0, 320, 240))
+    assert np.isfinite(fov) and np.isfinite(aspect) and 0 < fov < np.pi
+    fov, aspect = _fov_aspect(Camera("pinhole", 640, 0, 500.0, 500.0, 320, 240))
+    assert np.isfinite(fov) and aspect == 1.0
+    assert state.usable_view(float("nan"), 0.0) == (state.DEFAULT_FOV, state.DEFAULT_ASPECT)

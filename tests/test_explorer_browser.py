@@ -1,12 +1,17 @@
 """The explorer in a real browser: Debian's chromium, headless, driven by playwright.
 
-One page session: connect, click a node's sphere, pick another node in the dropdown, check the
-panel lists that node's submaps, press Export and parse the PLY the browser downloaded.
+One page session: open the tokened URL, click a node's sphere, pick another node in the dropdown,
+check the panel lists that node's submaps, press Export and parse the PLY the browser downloaded.
+Then, in the same browser (which now holds the explorer's cookie), pages of other origins try to
+open the explorer's websocket, and a DNS-rebinding name tries to load the page: all refused.
 """
 
 from __future__ import annotations
 
+import contextlib
+import http.server
 import shutil
+import threading
 import time
 from pathlib import Path
 
@@ -16,18 +21,54 @@ import viser
 import viser.transforms as vtf
 
 from colonslam.io.ply import decode_points_ply
+from explorer.access import AccessPolicy, new_token
 from explorer.app import Explorer
 from explorer.data import load_explorer_data
+from explorer.server import open_server
 from explorer.synthetic import write_synthetic_dataset
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader"]
+         "--enable-unsafe-swiftshader", "--host-resolver-rules=MAP rebind.example 127.0.0.1"]
 VIEWPORT = {"width": 1400, "height": 900}
 POINTS = 120
 
 pytestmark = pytest.mark.browser
+
+
+# A page's script opens the explorer's websocket and reports whether it got in.
+PROBE = """async ([url, protocol]) => await new Promise((resolve) => {
+    const ws = new WebSocket(url, [protocol]);
+    ws.onopen = () => { ws.close(); resolve("open"); };
+    ws.onerror = () => resolve("refused");
+    setTimeout(() => resolve("timeout"), 10000);
+})"""
+
+
+@contextlib.contextmanager
+def other_web_page():
+    """Another web site on this machine (a real server: pages fulfilled by playwright cannot open
+    websockets), on its own port: the port of the page the attacker's script runs in."""
+
+    class Page(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            self.send_response(200)
+            self.send_header("Content-Type", "text/html")
+            self.end_headers()
+            self.wfile.write(b"<html><body>some other web page</body></html>")
+
+        def log_message(self, *args):
+            pass
+
+    site = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Page)
+    thread = threading.Thread(target=site.serve_forever, daemon=True)
+    thread.start()
+    try:
+        yield site.server_address[1]
+    finally:
+        site.shutdown()
+        site.server_close()
 
 
 def launch(playwright, user_data_dir: Path):
@@ -63,14 +104,16 @@ def test_explorer_in_chromium(tmp_path, artifacts):
                     "(apt-get install -y chromium chromium-driver)")
     sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
     data = load_explorer_data(write_synthetic_dataset(tmp_path / "data", 12, seed=31, points=POINTS))
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    token = new_token()
+    server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
     try:
         ex = Explorer(server, data)
+        port = server.get_port()
         with sync_playwright() as p:
             context = launch(p, tmp_path / "chromium-profile")
             try:
                 page = context.new_page()
-                page.goto(f"http://127.0.0.1:{server.get_port()}/")
+                page.goto(f"http://127.0.0.1:{port}/?token={token}")
                 page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
                 client = wait_for(lambda: next(iter(server.get_clients().values()), None), what="client")
                 camera = client.camera
@@ -113,6 +156,24 @@ def test_explorer_in_chromium(tmp_path, artifacts):
 
                 page.wait_for_timeout(1500)  # let the frustum thumbnails decode before the shot
                 page.screenshot(path=str(artifacts / "explorer_browser.png"))
+
+                # 4. access: the explorer's own page may open its websocket (the probe works) ...
+                socket_url, protocol = f"ws://127.0.0.1:{port}/", f"viser-v{viser.__version__}"
+                assert page.evaluate(PROBE, [socket_url, protocol]) == "open"
+                # ... other pages in the same browser may not, even on this machine (same site: the
+                # cookie is sent, the Origin check refuses), nor may a rebinding name load the page
+                with other_web_page() as other_port:
+                    for origin in (f"http://127.0.0.1:{other_port}", f"http://rebind.example:{other_port}"):
+                        probe_page = context.new_page()
+                        probe_page.goto(f"{origin}/")
+                        assert probe_page.evaluate(PROBE, [socket_url, protocol]) == "refused", origin
+                        probe_page.close()
+                rebound = context.new_page()
+                response = rebound.goto(f"http://rebind.example:{port}/?token={token}")
+                assert response.status == 403 and "access refused" in rebound.inner_text("body")
+                rebound.close()
+                # a reload without the token in the URL still works (the cookie carries it)
+                assert page.goto(f"http://127.0.0.1:{port}/").status == 200
             finally:
                 context.close()
     finally:

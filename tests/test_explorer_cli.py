@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+import urllib.error
 import urllib.request
 from pathlib import Path
 
@@ -16,7 +17,8 @@ import pytest
 
 from colonslam.cli import main
 from colonslam.io.ply import read_points_ply
-from explorer.command import is_loopback, safety_notice
+from explorer.access import is_loopback
+from explorer.command import safety_notice
 from explorer.export import export_filename
 from explorer.synthetic import write_synthetic_dataset
 
@@ -52,22 +54,28 @@ def test_safety_notice():
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.5")
     text, warning = safety_notice("127.0.0.1", 8080)
     assert not warning and "only" in text
+    text, warning = safety_notice("localhost", 8080)
+    assert not warning and "localhost:8080 only" in text
     text, warning = safety_notice("0.0.0.0", 8080)
     assert warning and "patient" in text and "WARNING" in text
+    text, warning = safety_notice("::", 8080)
+    assert warning and "[::]:8080 (every IPv6 interface" in text and ":::" not in text
 
 
-def _serve(args: list[str], timeout: float = 60.0) -> tuple[subprocess.Popen, str, int]:
+def _serve(args: list[str], timeout: float = 60.0, env: dict | None = None) -> tuple[subprocess.Popen, str, int, str]:
     proc = subprocess.Popen([*COLONSLAM, "explore", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
     out, deadline = [], time.monotonic() + timeout
     while time.monotonic() < deadline:
         line = proc.stdout.readline()
         if not line:
             break
         out.append(line)
-        match = re.search(r"open http://127\.0\.0\.1:(\d+)", line)
+        match = re.search(r"open http://(?:127\.0\.0\.1|localhost|\[::1\]):(\d+)/\?token=(\S+)", line)
         if match:
-            return proc, "".join(out), int(match.group(1))
+            out.append(proc.stdout.readline() if "0.0.0.0" in args else "")
+            return proc, "".join(out), int(match.group(1)), match.group(2)
     proc.kill()
     raise AssertionError(f"explorer did not print its URL: {''.join(out)} {proc.stderr.read()}")
 
@@ -82,31 +90,64 @@ def _raw_get(port: int, path: str) -> bytes:
     return b"".join(chunks)
 
 
-def test_explore_serves_and_says_where_and_to_whom(tiny_map):
-    proc, out, port = _serve([str(tiny_map), "--port", "0"])
+def _status(url: str) -> int:
     try:
-        assert port > 0 and "127.0.0.1 only" in out and "correctness from" in out
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
+        with urllib.request.urlopen(url, timeout=10) as response:
+            return response.status
+    except urllib.error.HTTPError as exc:
+        return exc.code
+
+
+def _stop(proc: subprocess.Popen) -> None:
+    proc.send_signal(signal.SIGINT)
+    proc.wait(timeout=20)
+
+
+def test_explore_serves_with_a_token_and_says_where_and_to_whom(tiny_map):
+    proc, out, port, token = _serve([str(tiny_map), "--port", "0"])
+    try:
+        assert port > 0 and "127.0.0.1:" in out and "only" in out and "correctness from" in out
+        assert len(token) >= 24
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/?token={token}", timeout=10) as response:
             assert response.status == 200 and b"<html" in response.read().lower()
-        for path in ("/../../../../etc/passwd", "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/etc/passwd"):
+        assert _status(f"http://127.0.0.1:{port}/") == 403
+        assert _status(f"http://127.0.0.1:{port}/?token=x{token}") == 403
+        for path in ("/../../../../etc/passwd", "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/etc/passwd",
+                     f"/../../../../etc/passwd?token={token}", f"/%2e%2e/%2e%2e/%2e%2e/etc/passwd?token={token}"):
             assert b"root:" not in _raw_get(port, path)  # the page serves its own files only
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=20)
+        _stop(proc)
     assert proc.returncode == 130
 
 
-def test_explore_on_all_interfaces_warns(tiny_map):
-    proc, out, port = _serve([str(tiny_map), "--host", "0.0.0.0", "--port", "0"])
+def test_explore_token_from_option_or_environment_and_localhost_is_local(tiny_map):
+    proc, out, port, token = _serve([str(tiny_map), "--port", "0", "--host", "localhost"],
+                                    env={"COLONSLAM_EXPLORER_TOKEN": "from-the-environment-42"})
     try:
-        assert "from another computer" in out  # the URL a colleague would type is printed too
-        with urllib.request.urlopen(f"http://127.0.0.1:{port}/", timeout=10) as response:
-            assert response.status == 200
+        assert token == "from-the-environment-42" and "WARNING" not in out
+        assert f"open http://localhost:{port}/?token=" in out
+        assert _status(f"http://127.0.0.1:{port}/?token={token}") == 200
     finally:
-        proc.send_signal(signal.SIGINT)
-        proc.wait(timeout=20)
+        _stop(proc)
+    assert "WARNING" not in proc.stderr.read()
+
+
+def test_explore_rejects_a_bad_token(tiny_map, capsys):
+    assert main(["explore", str(tiny_map), "--port", "0", "--token", "short"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "--token must be" in err and "Traceback" not in err
+
+
+def test_explore_on_all_interfaces_warns(tiny_map):
+    proc, out, port, token = _serve([str(tiny_map), "--host", "0.0.0.0", "--port", "0"])
+    try:
+        assert f"from another computer: http://{socket.gethostname()}:{port}/?token={token}" in out
+        assert _status(f"http://127.0.0.1:{port}/?token={token}") == 200
+        assert _status(f"http://127.0.0.1:{port}/") == 403
+    finally:
+        _stop(proc)
     err = proc.stderr.read()
-    assert "WARNING" in err and "patient" in err
+    assert "WARNING" in err and "patient" in err and f"0.0.0.0:{port} (every IPv4 interface" in err
 
 
 def test_export_one_node_and_all_nodes(tiny_map, tmp_path, capsys):
