@@ -1,6 +1,7 @@
 """ColonSLAM: topological SLAM for colonoscopy.
 
-The engine is importable without viser; the explorer lives in the top-level ``explorer`` package.
+The engine is importable without viser and never imports the explorer (the ``colonslam_explorer``
+package, kept in the repository's explorer/ folder).
 """
 
 import cv2  # noqa: F401  -- must be imported before pycolmap, the other order crashes PNG writing

@@ -75,7 +75,7 @@ def _add_explore(sub) -> None:
                                    "per launch)")
     p.add_argument("--allow-host", action="append", metavar="NAME",
                    help="another name the browser may use for this machine (e.g. a proxy's); repeatable")
-    p.set_defaults(entry="explorer.command:explore_command")
+    p.set_defaults(entry="colonslam_explorer.command:explore_command")
 
 
 def _add_train(sub) -> None:
@@ -107,7 +107,7 @@ def _add_export(sub) -> None:
     p.add_argument("--out", help="PLY file for --node")
     p.add_argument("--all", metavar="DIR", help="write one PLY per node into DIR")
     p.add_argument("--colors", choices=["image", "submap"], default="image")
-    p.set_defaults(entry="explorer.command:export_command")
+    p.set_defaults(entry="colonslam_explorer.command:export_command")
 
 
 def _add_info(sub) -> None:

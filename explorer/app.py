@@ -11,14 +11,14 @@ import threading
 
 import viser
 
-from explorer import state
-from explorer.data import ExplorerData
-from explorer.export import COLOR_MODES, export_filename, node_ply_bytes
-from explorer.layout import chain_positions, detail_camera, node_layout, overview_camera, placements
-from explorer.panels import NEXT, Panel, build_panel, clear_gallery, set_gallery
-from explorer.scene import (POINT_COLOR_MODES, ChainScene, DetailLayers, GraphScene, NodeDetail, NodeLook,
+from colonslam_explorer import state
+from colonslam_explorer.data import ExplorerData
+from colonslam_explorer.export import COLOR_MODES, export_filename, node_ply_bytes
+from colonslam_explorer.layout import chain_positions, detail_camera, node_layout, overview_camera, placements
+from colonslam_explorer.panels import NEXT, Panel, build_panel, clear_gallery, set_gallery
+from colonslam_explorer.scene import (POINT_COLOR_MODES, ChainScene, DetailLayers, GraphScene, NodeDetail, NodeLook,
                             SubmapView)
-from explorer.thumbs import ThumbnailCache, contact_sheet, sample_keyframes
+from colonslam_explorer.thumbs import ThumbnailCache, contact_sheet, sample_keyframes
 
 GALLERY_PER_SUBMAP = 6
 

@@ -9,9 +9,9 @@ from pathlib import Path
 
 from colonslam.errors import ConfigError, MapError
 from colonslam.io.ply import write_points_ply
-from explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
-from explorer.data import load_explorer_data
-from explorer.export import check_node, export_filename, node_cloud
+from colonslam_explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
+from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.export import check_node, export_filename, node_cloud
 
 
 def check_bindable(host: str, port: int) -> None:
@@ -57,8 +57,8 @@ def explore_command(args) -> int:
     policy = AccessPolicy(token=token, bind_host=args.host, extra_hosts=tuple(getattr(args, "allow_host", None) or ()),
                           machine_names=machine_names())
 
-    from explorer.app import Explorer  # only now: loading the map must fail fast, and viser prints a banner
-    from explorer.server import open_server
+    from colonslam_explorer.app import Explorer  # only now: loading the map must fail fast, and viser prints a banner
+    from colonslam_explorer.server import open_server
 
     server = open_server(args.host, args.port, policy)
     try:

@@ -11,7 +11,7 @@ from colonslam.io.labels import read_labels
 from colonslam.io.model import CovisibilityLabels, Sequence
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import Decision, TopologicalMap, load_map
-from explorer.state import evaluate
+from colonslam_explorer.state import evaluate
 
 
 @dataclass

@@ -15,7 +15,7 @@ from colonslam.errors import MapError
 from colonslam.io.model import Sequence
 from colonslam.io.ply import encode_points_ply
 from colonslam.topo.map import TopologicalMap
-from explorer.state import palette_color
+from colonslam_explorer.state import palette_color
 
 COLOR_MODES = ("image", "submap")
 NO_COLOR = (180, 180, 180)  # a submap whose points.ply has no colours

@@ -7,9 +7,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import viser
 
-from explorer.export import COLOR_MODES
-from explorer.scene import POINT_COLOR_MODES
-from explorer.state import NO_SELECTION
+from colonslam_explorer.export import COLOR_MODES
+from colonslam_explorer.scene import POINT_COLOR_MODES
+from colonslam_explorer.state import NO_SELECTION
 
 PREVIOUS, NEXT = "◀ previous", "next ▶"
 

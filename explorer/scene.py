@@ -15,9 +15,9 @@ import viser
 import viser.transforms as vtf
 
 from colonslam.io.model import Camera, Submap
-from explorer.layout import SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
-from explorer.state import STATUS_COLORS, palette_color
-from explorer.thumbs import ThumbnailCache, sample_keyframes
+from colonslam_explorer.layout import SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
+from colonslam_explorer.state import STATUS_COLORS, palette_color
+from colonslam_explorer.thumbs import ThumbnailCache, sample_keyframes
 
 EDGE_COLOR = (120, 120, 130)
 CHAIN_COLOR = (150, 150, 160)

@@ -17,8 +17,8 @@ from typing import Callable
 
 import viser
 
-from explorer import gate
-from explorer.access import SECURITY_HEADERS, AccessPolicy, refusal_text
+from colonslam_explorer import gate
+from colonslam_explorer.access import SECURITY_HEADERS, AccessPolicy, refusal_text
 
 _START_LOCK = threading.Lock()
 

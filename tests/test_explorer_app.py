@@ -12,11 +12,11 @@ import viser
 from colonslam.io.ply import decode_points_ply
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import Decision, TopologicalMap, save_map
-from explorer import state
-from explorer.app import Explorer
-from explorer.layout import CLOUD_HALF_SIZE
-from explorer.data import load_explorer_data
-from explorer.synthetic import places_from_labels, write_synthetic_dataset, write_synthetic_map
+from colonslam_explorer import state
+from colonslam_explorer.app import Explorer
+from colonslam_explorer.layout import CLOUD_HALF_SIZE
+from colonslam_explorer.data import load_explorer_data
+from explorer_synthetic import places_from_labels, write_synthetic_dataset, write_synthetic_map
 
 POINTS = 80
 
@@ -227,7 +227,7 @@ def test_replay_to_before_the_selected_node_exists(explorer):
 
 def test_degenerate_camera_still_draws():
     from colonslam.io.model import Camera
-    from explorer.scene import _fov_aspect
+    from colonslam_explorer.scene import _fov_aspect
 
     fov, aspect = _fov_aspect(Camera("pinhole", 640, 480, 500.0, 0.0, 320, 240))
     assert np.isfinite(fov) and np.isfinite(aspect) and 0 < fov < np.pi

@@ -21,11 +21,11 @@ import viser
 import viser.transforms as vtf
 
 from colonslam.io.ply import decode_points_ply
-from explorer.access import AccessPolicy, new_token
-from explorer.app import Explorer
-from explorer.data import load_explorer_data
-from explorer.server import open_server
-from explorer.synthetic import write_synthetic_dataset
+from colonslam_explorer.access import AccessPolicy, new_token
+from colonslam_explorer.app import Explorer
+from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.server import open_server
+from explorer_synthetic import write_synthetic_dataset
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -17,10 +17,10 @@ import pytest
 
 from colonslam.cli import main
 from colonslam.io.ply import read_points_ply
-from explorer.access import is_loopback
-from explorer.command import safety_notice
-from explorer.export import export_filename
-from explorer.synthetic import write_synthetic_dataset
+from colonslam_explorer.access import is_loopback
+from colonslam_explorer.command import safety_notice
+from colonslam_explorer.export import export_filename
+from explorer_synthetic import write_synthetic_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 COLONSLAM = [sys.executable, "-m", "colonslam.cli"]

@@ -12,10 +12,10 @@ from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.labels import parse_labels
 from colonslam.io.ply import decode_points_ply
 from colonslam.topo.map import Decision, TopologicalMap, replay
-from explorer import layout, state
-from explorer.data import load_explorer_data
-from explorer.export import export_filename, node_cloud, node_ply_bytes
-from explorer.synthetic import synthetic_decisions, visit_order, write_synthetic_dataset
+from colonslam_explorer import layout, state
+from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.export import export_filename, node_cloud, node_ply_bytes
+from explorer_synthetic import synthetic_decisions, visit_order, write_synthetic_dataset
 
 
 def decisions_for(assignments: list[int]) -> list[Decision]:

@@ -20,12 +20,12 @@ from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from colonslam.errors import ConfigError
-from explorer.access import TOKEN_ENV, AccessPolicy, choose_token, cookie_name, is_loopback, server_url
-from explorer.app import Explorer
-from explorer.data import load_explorer_data
-from explorer.gate import check_value
-from explorer.server import open_server
-from explorer.synthetic import write_synthetic_dataset
+from colonslam_explorer.access import TOKEN_ENV, AccessPolicy, choose_token, cookie_name, is_loopback, server_url
+from colonslam_explorer.app import Explorer
+from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.gate import check_value
+from colonslam_explorer.server import open_server
+from explorer_synthetic import write_synthetic_dataset
 
 TOKEN = "test-token-0123456789"
 PROTOCOL = f"viser-v{viser.__version__}"

@@ -1,6 +1,6 @@
 """A real screenshot of the explorer, taken with headless Chromium (how docs/images/explorer.png is made).
 
-    .venv/bin/python -m explorer.screenshot demo_data/map docs/images/explorer.png [--node N] [--chain]
+    .venv/bin/python tools/explorer_screenshot.py demo_data/map docs/images/explorer.png [--node N] [--chain]
 
 The PNG is reduced to a 256-colour palette (no dithering), which keeps a 1400x900 page under
 ~150 kB for the README; ``--full-colour`` keeps Chromium's own PNG.
@@ -8,7 +8,7 @@ The PNG is reduced to a 256-colour palette (no dithering), which keeps a 1400x90
 Serves the map on a free local port, opens it in Debian's chromium through playwright, selects a
 node (by default the largest one holding a false localization, else the largest), waits for the
 thumbnails to render and saves the page. Needs ``apt-get install chromium`` and the ``test``
-extra (playwright); nothing is downloaded.
+extra (playwright); nothing is downloaded. A documentation tool: not part of the installed package.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ import time
 from pathlib import Path
 
 from colonslam.errors import ColonSLAMError
-from explorer import state
-from explorer.data import ExplorerData, load_explorer_data
+from colonslam_explorer import state
+from colonslam_explorer.data import ExplorerData, load_explorer_data
 
 CHROMIUM = Path("/usr/bin/chromium")
 FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -50,15 +50,17 @@ def compact_png(path: Path) -> None:
 def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chain: bool = False,
                     size: tuple[int, int] = (1400, 900), settle_s: float = 3.0, compact: bool = True) -> int:
     """Save a PNG of the page with ``node`` selected; returns the node shown."""
-    import viser
     from playwright.sync_api import sync_playwright
 
-    from explorer.app import Explorer
+    from colonslam_explorer.access import AccessPolicy, new_token
+    from colonslam_explorer.app import Explorer
+    from colonslam_explorer.server import open_server
 
     if not CHROMIUM.exists():
         raise ColonSLAMError(CHROMIUM, "Debian's chromium is needed: apt-get install -y chromium")
     node = default_node(data) if node is None else node
-    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    token = new_token()
+    server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
     try:
         explorer = Explorer(server, data)
         with sync_playwright() as p, tempfile.TemporaryDirectory(prefix="colonslam-chromium-") as profile:
@@ -67,7 +69,7 @@ def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chai
                 viewport={"width": size[0], "height": size[1]})
             try:
                 page = context.new_page()
-                page.goto(f"http://127.0.0.1:{server.get_port()}/")
+                page.goto(f"http://127.0.0.1:{server.get_port()}/?token={token}")
                 page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
                 deadline = time.monotonic() + 30
                 while not server.get_clients() and time.monotonic() < deadline:
