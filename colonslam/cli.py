@@ -41,6 +41,24 @@ def _add_run(sub) -> None:
     p.set_defaults(entry="colonslam.topo.command:run_command")
 
 
+def _add_batch(sub) -> None:
+    p = sub.add_parser("batch", help="map many sequences at once (Ray: this machine, or a cluster with --address)")
+    p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="sequence folders, or folders of sequences")
+    p.add_argument("--out", required=True, help="folder for one map folder per sequence, logs/ and the summary")
+    p.add_argument("--mode", default=None, help="as for run (default: full, or the config file's)")
+    p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
+    p.add_argument("--config", help="TOML file overriding configuration defaults")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one option")
+    p.add_argument("--address", help="join this Ray cluster (e.g. HEAD:6379 or auto) instead of starting one here")
+    p.add_argument("--workers", type=int, help="at most this many sequences at once (default: as resources allow)")
+    p.add_argument("--cpus-per-task", type=float, default=1.0, help="CPUs Ray reserves per sequence (default 1)")
+    p.add_argument("--gpus-per-task", type=float, default=None,
+                   help="GPU fraction per sequence (default: 0.25 when the cluster has GPUs, else 0)")
+    p.add_argument("--retries", type=int, default=2, help="reruns of a task whose worker died (default 2)")
+    p.add_argument("--sequential", action="store_true", help="no Ray: one sequence after another here")
+    p.set_defaults(entry="colonslam.batch.command:batch_command")
+
+
 def _add_localize(sub) -> None:
     p = sub.add_parser("localize", help="localize a second exploration against a saved map")
     p.add_argument("map")
@@ -122,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"colonslam {__version__}")
     parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_simulate, _add_run, _add_localize, _add_evaluate, _add_explore, _add_train,
+    for add in (_add_simulate, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore, _add_train,
                 _add_import_colmap, _add_export, _add_info):
         add(sub)
     return parser

@@ -1,0 +1,1 @@
+"""Many sequences (and the other heavy loops) through one executor: Ray when installed, else sequential."""

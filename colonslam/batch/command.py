@@ -1,0 +1,113 @@
+"""``colonslam batch``: many sequences through one executor, with a live display and a summary."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from colonslam.batch.executor import Resources, make_executor
+from colonslam.batch.runner import plan, run_batch
+from colonslam.batch.sequences import SequenceResult
+from colonslam.errors import ConfigError
+
+# A GPU is shared by this many sequences when the cluster has GPUs (L and LightGlue need < 2 GB each).
+DEFAULT_GPU_SHARE = 0.25
+
+
+def task_resources(args, executor) -> Resources:
+    cpus = float(args.cpus_per_task)
+    if cpus <= 0:
+        raise ConfigError("--cpus-per-task", f"must be > 0, got {args.cpus_per_task}")
+    gpus = args.gpus_per_task
+    if gpus is None:
+        has_gpu = getattr(executor, "resources", None) and executor.resources().get("GPU", 0) > 0
+        gpus = DEFAULT_GPU_SHARE if has_gpu else 0.0
+    if gpus < 0:
+        raise ConfigError("--gpus-per-task", f"must be >= 0, got {gpus}")
+    return Resources(cpus=cpus, gpus=float(gpus))
+
+
+def _row_line(r: SequenceResult) -> str:
+    if r.status == "failed":
+        return f"[red]{r.name}: failed[/red]: {r.error}"
+    scores = f", P {r.precision:.3f} R {r.recall:.3f} F0.5 {r.f05:.3f}" if r.labelled else ""
+    verb = "already mapped with this configuration" if r.status == "skipped" else f"{r.seconds:.1f} s on {r.device}"
+    return f"{r.name}: {r.submaps} submaps -> {r.nodes} nodes{scores} ({verb})"
+
+
+class LiveDisplay:
+    """done / running / failed / skipped over a bar with an ETA from the sequences finished so far."""
+
+    def __init__(self, total: int):
+        from colonslam.topo.command import progress_bar
+
+        self.progress = progress_bar()
+        self.console = self.progress.console
+        self.total = total
+        self.running: set[str] = set()
+        self.failed = 0
+        self.skipped = 0
+        self.task = None
+
+    def __enter__(self) -> "LiveDisplay":
+        self.progress.__enter__()
+        self.task = self.progress.add_task("batch", total=self.total, status="")
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.progress.__exit__(*exc)
+
+    def _refresh(self) -> None:
+        names = ", ".join(sorted(self.running)[:3]) + ("…" if len(self.running) > 3 else "")
+        status = f"{len(self.running)} running{f' ({names})' if names else ''} · {self.failed} failed"
+        self.progress.update(self.task, status=status + (f" · {self.skipped} skipped" if self.skipped else ""))
+
+    def skip(self, result: SequenceResult) -> None:
+        self.skipped += 1
+        self.progress.update(self.task, total=self.total - self.skipped)
+        self.console.print(_row_line(result))
+        self._refresh()
+
+    def start(self, job) -> None:
+        self.running.add(job.name)
+        self._refresh()
+
+    def done(self, result: SequenceResult) -> None:
+        self.running.discard(result.name)
+        self.failed += result.status == "failed"
+        self.progress.advance(self.task)
+        self.console.print(_row_line(result))
+        self._refresh()
+
+
+def batch_command(args) -> int:
+    from colonslam.topo.command import build_config
+
+    out = Path(args.out)
+    config = build_config(args.config, args.set, args.mode, args.no_prior)
+    batch_plan = plan(args.sequences, out, config)
+    for r in batch_plan.rejected:
+        print(f"{r.sequence}: skipped, {r.error}", file=sys.stderr)
+    if not batch_plan.jobs:
+        raise ConfigError(args.sequences[0], "no sequence to map among the given folders")
+    out.mkdir(parents=True, exist_ok=True)
+    log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
+    started = time.perf_counter()
+    executor = make_executor(args.address, args.workers, args.sequential, args.retries, log=log)
+    resources = task_resources(args, executor)
+    slots = executor.slots(resources)
+    log(f"{len(batch_plan.jobs)} sequences, {config.label()}; {executor.describe()}; each task "
+        f"{resources.cpus:g} CPU{'s' if resources.cpus != 1 else ''}"
+        f"{f' and {resources.gpus:g} GPU' if resources.gpus else ''}, {slots} at a time "
+        f"(started in {time.perf_counter() - started:.1f} s)")
+    with LiveDisplay(len(batch_plan.jobs)) as display:
+        batch = run_batch(batch_plan.jobs, executor, resources, on_skip=display.skip, on_start=display.start,
+                          on_done=display.done, rejected=batch_plan.rejected, out=out)
+    counts = ", ".join(f"{batch.count(s)} {s}" for s in ("done", "skipped", "failed") if batch.count(s))
+    print(f"{len(batch.results)} sequences: {counts} in {batch.seconds:.1f} s; summary in {out / 'summary.csv'} "
+          f"and {out / 'summary.md'}, logs in {out / 'logs'}")
+    failed = [r for r in batch.results if r.status == "failed"]
+    for r in failed:
+        print(f"colonslam batch: {r.name}: {r.error}", file=sys.stderr)
+    return 2 if failed else 0

@@ -1,0 +1,204 @@
+"""One batch task: map one sequence (and score it where it has labels), as a picklable function.
+
+The task writes ``<out>/<name>/`` (the map folder ``colonslam run`` writes, plus
+``evaluation.json`` when the sequence is labelled and ``batch.json``, the task's record) in one
+rename, so an interrupted batch never leaves a half map behind, and ``<out>/logs/<name>.log``.
+``batch.json`` holds a fingerprint of the configuration and of the sequence's files: a rerun skips
+a sequence whose fingerprint is unchanged and redoes it otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import socket
+import time
+import traceback
+from dataclasses import dataclass
+from pathlib import Path
+from typing import IO
+
+from colonslam.errors import ColonSLAMError
+from colonslam.io.atomic import atomic_directory, atomic_write_text
+from colonslam.topo.config import SLAMConfig
+
+RECORD = "batch.json"
+LOG_DIR = "logs"
+# Settings that change where caches live, not what the map is.
+NOT_FINGERPRINTED = {"cache_dir"}
+
+
+@dataclass(frozen=True)
+class SequenceJob:
+    sequence: str  # the sequence folder, as every worker sees it
+    name: str  # its folder under ``out``
+    out: str
+    config: SLAMConfig
+
+    @property
+    def map_dir(self) -> Path:
+        return Path(self.out) / self.name
+
+    @property
+    def log_path(self) -> Path:
+        return Path(self.out) / LOG_DIR / f"{self.name}.log"
+
+
+@dataclass
+class SequenceResult:
+    """One summary row; NaN metrics when the sequence has no labels or the task failed."""
+
+    name: str
+    sequence: str
+    status: str  # done | skipped | failed
+    submaps: int = 0
+    nodes: int = 0
+    edges: int = 0
+    labelled: bool = False
+    precision: float = math.nan
+    recall: float = math.nan
+    f05: float = math.nan
+    tp: int = 0
+    fp: int = 0
+    tn: int = 0
+    fn: int = 0
+    seconds: float = 0.0
+    device: str = ""
+    worker: str = ""
+    models_loaded: bool = False  # False: this worker process already held the models
+    error: str = ""
+
+    def to_dict(self) -> dict:
+        return {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                for k, v in dataclasses.asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SequenceResult":
+        fields = {f.name: f for f in dataclasses.fields(cls)}
+        values = {k: (math.nan if v is None and fields[k].type == "float" else v)
+                  for k, v in data.items() if k in fields}
+        return cls(**values)
+
+
+def fingerprint(job: SequenceJob) -> str:
+    """What the map depends on: every setting but cache locations, and each file of the sequence
+    (name, size, modification time), so a re-simulated or edited sequence is mapped again."""
+    config = {k: v for k, v in dataclasses.asdict(job.config).items() if k not in NOT_FINGERPRINTED}
+    root = Path(job.sequence)
+    files = []
+    for folder, dirs, names in os.walk(root):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        for name in sorted(n for n in names if not n.startswith(".")):
+            stat = (Path(folder) / name).stat()
+            files.append((os.path.relpath(Path(folder) / name, root), stat.st_size, stat.st_mtime_ns))
+    text = json.dumps({"config": config, "sequence": str(root.resolve()), "files": files}, sort_keys=True)
+    return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
+
+
+def previous_result(job: SequenceJob) -> SequenceResult | None:
+    """The row of an earlier run of this job when its map is complete and its fingerprint matches."""
+    record = job.map_dir / RECORD
+    if not (record.is_file() and (job.map_dir / "map.json").is_file()):
+        return None
+    try:
+        data = json.loads(record.read_text(encoding="utf-8"))
+        if data.get("fingerprint") != fingerprint(job):
+            return None
+        result = SequenceResult.from_dict(data["result"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # an unreadable record: the sequence is simply mapped again
+    result.status = "skipped"
+    return result
+
+
+# Models loaded in this process, reused by every later task the process runs (one per worker).
+_MODELS: dict[tuple, object] = {}
+_LOADED: set[tuple] = set()
+
+
+def worker_models(config: SLAMConfig):
+    """(scorer, matcher, loaded_now) for the config, loading each model once per process."""
+    from colonslam.topo.models import Models
+
+    key = (config.checkpoint, config.cache_dir, config.matcher, config.max_keypoints)
+    models = _MODELS.setdefault(key, Models(config))
+    need = key + (config.scorer_mode, config.uses_lightglue)
+    loaded_now = need not in _LOADED
+    scorer, matcher = models.for_config(config)
+    _LOADED.add(need)
+    return scorer, matcher, loaded_now
+
+
+def device_description() -> str:
+    import torch
+
+    if torch.cuda.is_available():
+        return f"cuda ({torch.cuda.get_device_name(0)})"
+    return f"cpu ({torch.get_num_threads()} threads)"
+
+
+def map_sequence(job: SequenceJob) -> SequenceResult:
+    """The task: read, map, score, write; bad input becomes a failed row with its one-line error."""
+    start = time.perf_counter()
+    result = SequenceResult(job.name, job.sequence, "failed", worker=f"{socket.gethostname()}:{os.getpid()}")
+    job.log_path.parent.mkdir(parents=True, exist_ok=True)
+    with open(job.log_path, "w", encoding="utf-8", buffering=1) as log:
+        log.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} {job.sequence} -> {job.map_dir} on {result.worker}\n")
+        try:
+            _map_into(job, result, log, start)
+            result.status = "done"
+        except ColonSLAMError as exc:
+            result.error = " ".join(str(exc).split())
+            log.write(f"error: {result.error}\n")
+        except Exception as exc:  # noqa: BLE001 - a bug: one line in the summary, the traceback in the log
+            result.error = f"internal error {type(exc).__name__}: {' '.join(str(exc).split())} (traceback in " \
+                           f"{job.log_path})"
+            log.write(traceback.format_exc())
+        result.seconds = time.perf_counter() - start
+        log.write(f"{result.status} in {result.seconds:.1f} s\n")
+    return result
+
+
+def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: float) -> None:
+    from colonslam.io.sequence import read_sequence
+    from colonslam.topo.map import export_graphml, save_map
+    from colonslam.topo.slam import ColonSLAM
+
+    config = job.config
+    stamp = fingerprint(job)
+    sequence = read_sequence(job.sequence)
+    result.submaps = len(sequence)
+    result.device = device_description()
+    scorer, matcher, result.models_loaded = worker_models(config)
+    log.write(f"{config.label()}: {len(sequence)} submaps, {sequence.num_keyframes} keyframes, {result.device}, "
+              f"models {'loaded' if result.models_loaded else 'already loaded in this worker'}\n")
+    slam = ColonSLAM(config, scorer, matcher)
+    tmap = slam.run(sequence.submaps, on_decision=lambda d: log.write(
+        f"submap {d.submap} -> node {d.node} ({d.trigger}, {d.elapsed_ms:.0f} ms)\n"))
+    tmap.sequence_root = sequence.root
+    result.nodes, result.edges = len(tmap.nodes), len(tmap.edges)
+    report = None
+    if sequence.labels is not None:
+        from colonslam.evaluation.command import evaluation_report
+        from colonslam.evaluation.metrics import evaluate_nodes
+
+        evaluation = evaluate_nodes(tmap.nodes, sequence.labels)
+        report = evaluation_report(tmap, evaluation)
+        s = evaluation.summary()
+        result.labelled = True
+        result.precision, result.recall, result.f05 = s["precision"], s["recall"], s["f05"]
+        result.tp, result.fp, result.tn, result.fn = s["TP"], s["FP"], s["TN"], s["FN"]
+        log.write(f"against labels.txt: P {s['precision']:.3f} R {s['recall']:.3f} F0.5 {s['f05']:.3f}\n")
+    result.status = "done"
+    result.seconds = time.perf_counter() - start  # recorded in batch.json
+    with atomic_directory(job.map_dir, overwrite=True) as tmp:
+        save_map(tmap, tmp)
+        export_graphml(tmap, tmp / "map.graphml")
+        if report is not None:
+            atomic_write_text(tmp / "evaluation.json", json.dumps({sequence.name: report}, indent=1) + "\n")
+        atomic_write_text(tmp / RECORD, json.dumps({"fingerprint": stamp, "result": result.to_dict()}, indent=1)
+                          + "\n")
+    log.write(f"{len(tmap.nodes)} nodes, {len(tmap.edges)} edges written to {job.map_dir}\n")
