@@ -38,10 +38,11 @@ def local_ray():
 @pytest.fixture(scope="module")
 def sequences(tiny_sequence, tmp_path_factory) -> list[Path]:
     """The session's tiny colon (10 submaps) and two shorter ones of other seeds (5 submaps)."""
-    from colonslam.sim.command import build_config, simulate_profile, with_submaps
+    from colonslam.sim.command import simulate_profile, with_submaps
+    from colonslam.sim.profiles import profile_config
 
     root = tmp_path_factory.mktemp("batch_sequences")
-    short = with_submaps(build_config("tiny"), 5)
+    short = with_submaps(profile_config("tiny"), 5)
     paths = [tiny_sequence]
     for seed in (1, 2):
         simulate_profile(root / f"seed_{seed}", seed=seed, config=short)

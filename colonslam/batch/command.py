@@ -40,7 +40,7 @@ class LiveDisplay:
     """done / running / failed / skipped over a bar with an ETA from the sequences finished so far."""
 
     def __init__(self, total: int):
-        from colonslam.topo.command import progress_bar
+        from colonslam.progress import progress_bar
 
         self.progress = progress_bar()
         self.console = self.progress.console
@@ -82,10 +82,10 @@ class LiveDisplay:
 
 
 def batch_command(args) -> int:
-    from colonslam.topo.command import build_config
+    from colonslam.topo.command import slam_config  # the same run options as ``colonslam run``
 
     out = Path(args.out)
-    config = build_config(args.config, args.set, args.mode, args.no_prior)
+    config = slam_config(args)
     batch_plan = plan(args.sequences, out, config)
     for r in batch_plan.rejected:
         print(f"{r.sequence}: skipped, {r.error}", file=sys.stderr)
