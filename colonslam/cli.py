@@ -26,7 +26,18 @@ def _add_simulate(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option, e.g. render.width=640 or trajectory.num_submaps=20")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.add_argument("--seeds", metavar="A-B", help="one sequence per seed into OUT/seed_<n> (e.g. 1000-1049 or 1,5,7-9), "
+                                               "on Ray when it is installed; existing ones are kept")
+    _add_executor_flags(p, "the seeds")
     p.set_defaults(entry="colonslam.sim.command:simulate_command")
+
+
+def _add_executor_flags(p, pieces: str, ray_by_default: bool = True) -> None:
+    how = "" if ray_by_default else " (gives Ray; default: sequential)"
+    p.add_argument("--workers", type=int, help=f"run at most this many of {pieces} at once{how}")
+    p.add_argument("--address", help=f"run {pieces} on this Ray cluster (e.g. HEAD:6379 or auto)")
+    if ray_by_default:
+        p.add_argument("--sequential", action="store_true", help=f"no Ray: {pieces} one after another here")
 
 
 def _add_run(sub) -> None:
@@ -49,13 +60,11 @@ def _add_batch(sub) -> None:
     p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one option")
-    p.add_argument("--address", help="join this Ray cluster (e.g. HEAD:6379 or auto) instead of starting one here")
-    p.add_argument("--workers", type=int, help="at most this many sequences at once (default: as resources allow)")
     p.add_argument("--cpus-per-task", type=float, default=1.0, help="CPUs Ray reserves per sequence (default 1)")
     p.add_argument("--gpus-per-task", type=float, default=None,
                    help="GPU fraction per sequence (default: 0.25 when the cluster has GPUs, else 0)")
     p.add_argument("--retries", type=int, default=2, help="reruns of a task whose worker died (default 2)")
-    p.add_argument("--sequential", action="store_true", help="no Ray: one sequence after another here")
+    _add_executor_flags(p, "the sequences")
     p.set_defaults(entry="colonslam.batch.command:batch_command")
 
 
@@ -77,6 +86,7 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--ablation", nargs="+", metavar="SEQUENCE", help="run every method variant on these")
     p.add_argument("--sweep", nargs="+", metavar="SEQUENCE", help="precision/recall over th_sim on these")
     p.add_argument("--sweep-modes", default="network,retrieval", help="modes to sweep (default: network,retrieval)")
+    _add_executor_flags(p, "the ablation's sequences", ray_by_default=False)
     p.add_argument("--out", help="folder for tables and figures")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -102,6 +112,7 @@ def _add_train(sub) -> None:
     p.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
     p.add_argument("--out", required=True, help="checkpoint file to write")
     p.add_argument("--cache-dir", help="folder keeping the frozen trunk's activations across runs")
+    _add_executor_flags(p, "the sequences' trunk activations", ray_by_default=False)
     p.add_argument("--config", help="TOML file overriding training defaults ([train] table)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option, e.g. max_epochs=4 or backbone.pooling=\"avg\"")

@@ -25,6 +25,8 @@ from colonslam.topo.config import SLAMConfig  # noqa: E402
 
 MODE = ["--mode", "retrieval"]
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+# Two small colons besides the session's tiny one: 4 submaps (~34 keyframes) at 160x128.
+SHORT = ["sequences=[4]", "render.width=160", "render.height=128"]
 
 
 @pytest.fixture(scope="module")
@@ -37,12 +39,13 @@ def local_ray():
 
 @pytest.fixture(scope="module")
 def sequences(tiny_sequence, tmp_path_factory) -> list[Path]:
-    """The session's tiny colon (10 submaps) and two shorter ones of other seeds (5 submaps)."""
-    from colonslam.sim.command import simulate_profile, with_submaps
+    """The session's tiny colon (10 submaps) and two small ones of other seeds (4 submaps)."""
+    from colonslam.config import load_config
+    from colonslam.sim.command import simulate_profile
     from colonslam.sim.profiles import profile_config
 
     root = tmp_path_factory.mktemp("batch_sequences")
-    short = with_submaps(profile_config("tiny"), 5)
+    short = load_config(profile_config("tiny"), sets=SHORT, table="sim")
     paths = [tiny_sequence]
     for seed in (1, 2):
         simulate_profile(root / f"seed_{seed}", seed=seed, config=short)
@@ -210,3 +213,100 @@ def test_interrupted_batch_finishes_on_rerun(sequences, reference, tmp_path):
 def test_embedded_ray_binds_this_machine_only(local_ray):
     assert {node["NodeManagerAddress"] for node in ray.nodes()} == {"127.0.0.1"}
     assert os.environ["RAY_USAGE_STATS_ENABLED"] == "0"
+
+
+# --- the other heavy loops on the same executor
+
+
+def tree_bytes(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_simulate_seeds_on_ray_equals_the_sequential_simulations(local_ray, sequences, tmp_path, capsys):
+    out = tmp_path / "seeds"
+    argv = ["simulate", "--profile", "tiny", *(f"--set={s}" for s in SHORT), "--seeds", "1-2", "--out", str(out),
+            "--quiet"]
+    assert main([*argv, "--workers", "2"]) == 0
+    for path in sequences[1:]:  # seed_1 and seed_2, simulated one after another by the fixture
+        assert tree_bytes(out / path.name) == tree_bytes(path)
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert capsys.readouterr().out.count("exists, kept") == 2
+
+
+def test_parse_seeds():
+    from colonslam.batch.loops import parse_seeds
+    from colonslam.errors import ConfigError
+
+    assert parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
+    assert parse_seeds("1,5,7-9,5") == [1, 5, 7, 8, 9]
+    for bad in ("9-7", "a-b", "1;2", ""):
+        with pytest.raises(ConfigError):
+            parse_seeds(bad)
+
+
+def test_training_activations_cached_on_ray_equal_the_sequential_ones(local_ray, sequences, tmp_path):
+    import numpy as np
+
+    from colonslam.batch.loops import prefilled_trunk_cache
+    from colonslam.features.backbones import build_backbone
+    from colonslam.features.cache import ArrayCache
+    from colonslam.io.sequence import read_sequence
+    from colonslam.training.data import trunk_features
+    from colonslam.training.loop import TrainConfig
+
+    config = TrainConfig()
+    paths = sequences[1:]
+    with prefilled_trunk_cache(paths, config, None, RayExecutor(workers=2), tmp_path) as cache_dir:
+        cache = ArrayCache("trunk", disk_dir=cache_dir)
+        backbone = build_backbone(config.backbone)
+        for path in paths:
+            keyframes = [kf for s in read_sequence(path).submaps for kf in s.keyframes]
+            cached, _ = trunk_features(backbone, keyframes, cache, config.trunk_batch)
+            assert cache.disk_hits == len(keyframes) and cache.misses == 0
+            cache.disk_hits = 0
+            fresh, _ = trunk_features(backbone, keyframes, ArrayCache("trunk"), config.trunk_batch)
+            assert np.array_equal(cached.numpy(), fresh.numpy())
+    assert list(tmp_path.iterdir()) == []  # the scratch cache is gone
+
+
+def test_ablation_on_ray_has_the_sequential_rows(local_ray):
+    import test_evaluation_tables as tables
+
+    from colonslam.batch.loops import ablation_over
+    from colonslam.evaluation.ablation import TABLE1, run_ablation
+
+    for module in {tables.__name__, tables.TableScorer.__module__}:
+        ray.cloudpickle.register_pickle_by_value(sys.modules[module])
+    sequences = [tables.constructed_sequence("seqA"), tables.constructed_sequence("seqB")]
+    models = tables.FakeModels(sequences[0].labels)
+    expected_maps, maps, rows = {}, {}, []
+    expected = run_ablation(sequences, SLAMConfig(), models,
+                            on_map=lambda v, s, m: expected_maps.__setitem__((s.name, v.key), m.nodes))
+    result = ablation_over(RayExecutor(workers=2), sequences, SLAMConfig(), TABLE1, models=models,
+                           on_row=rows.append, on_map=lambda v, s, m: maps.__setitem__((s.name, v.key), m.nodes))
+
+    def table(rows):
+        return [(r.variant, r.sequence, r.nodes, r.evaluation.summary(), len(r.latencies_ms)) for r in rows]
+
+    assert table(result.rows) == table(expected.rows) == table(rows)
+    assert maps == expected_maps and result.sequences == expected.sequences
+
+    saved = {key: m for key, m in expected_maps.items()}
+    reused = ablation_over(RayExecutor(), sequences[:1], SLAMConfig(), TABLE1, models=None,
+                           reuse=lambda v, s, c: _map_of(saved[(s.name, v.key)]), warmup_known={"seqA": 1.5},
+                           on_map=lambda *a: pytest.fail("a reused row was run again"))
+    assert table(reused.rows)[0][:4] == table(expected.rows)[0][:4] and reused.warmup_s == {"seqA": 1.5}
+
+
+def _map_of(nodes: list[list[int]]):
+    """A saved map holding these nodes (decisions in submap order), as a reused ablation row."""
+    from colonslam.topo.map import Decision, replay
+
+    node_of = {s: n for n, members in enumerate(nodes) for s in members}
+    decisions, seen = [], set()
+    for submap in sorted(node_of):
+        node = node_of[submap]
+        decisions.append(Decision(submap, node, node not in seen, "first" if not decisions else "network"))
+        seen.add(node)
+    return replay(decisions)

@@ -88,7 +88,7 @@ def batch_command(args) -> int:
     config = slam_config(args)
     batch_plan = plan(args.sequences, out, config)
     for r in batch_plan.rejected:
-        print(f"{r.sequence}: skipped, {r.error}", file=sys.stderr)
+        print(f"colonslam batch: {r.error} (the other sequences go on)", file=sys.stderr)
     if not batch_plan.jobs:
         raise ConfigError(args.sequences[0], "no sequence to map among the given folders")
     out.mkdir(parents=True, exist_ok=True)

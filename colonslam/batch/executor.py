@@ -262,6 +262,17 @@ def make_executor(address: str | None = None, workers: int | None = None, sequen
     return RayExecutor(address, workers, retries)
 
 
+def executor_from_args(args, ray_by_default: bool, log: Callable[[str], None] | None = None):
+    """The executor a command's ``--address`` / ``--workers`` / ``--sequential`` flags ask for.
+
+    Commands whose pieces are few and each needs all of a laptop's memory (training, the ablation)
+    stay sequential unless a flag asks for Ray (``ray_by_default=False``)."""
+    address, workers = getattr(args, "address", None), getattr(args, "workers", None)
+    if not ray_by_default and address is None and workers is None:
+        return SequentialExecutor()
+    return make_executor(address, workers, getattr(args, "sequential", False), log=log)
+
+
 def map_ordered(executor, fn: Callable[[Any], Any], items: Sequence[Any], resources: Resources = Resources(),
                 on_done: Callable[[int, Any], None] | None = None) -> list[Any]:
     """Every item's result in the items' order; the first failure (in item order) is raised."""

@@ -155,8 +155,18 @@ def ablation(args) -> int:
             console.print(f"{sequence.name:>12}  {variant.key:<16} reused from {folder}")
         return tmap if same else None
 
-    result = run_ablation(sequences, base, Models(base), on_row=on_row, on_map=on_map, reuse=reuse,
-                          warmup_known=known)
+    from colonslam.batch.executor import executor_from_args
+
+    executor = executor_from_args(args, ray_by_default=False, log=console.print)
+    if executor.name == "sequential":
+        result = run_ablation(sequences, base, Models(base), on_row=on_row, on_map=on_map, reuse=reuse,
+                              warmup_known=known)
+    else:  # each sequence's rows as one task (row runtimes then share the machine)
+        from colonslam.batch.loops import ablation_over
+        from colonslam.evaluation.ablation import TABLE1
+
+        result = ablation_over(executor, sequences, base, TABLE1, reuse=reuse, on_row=on_row, on_map=on_map,
+                               warmup_known=known)
     atomic_write_text(warmup_file, json.dumps(known | result.warmup_s, indent=1) + "\n")
     machine = machine_description()
     atomic_write_text(out / "ablation.csv", to_csv(result))

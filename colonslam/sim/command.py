@@ -40,6 +40,8 @@ def simulate_command(args) -> int:
                          table="sim")
     log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if not getattr(args, "quiet", False) else None
     out = Path(args.out)
+    if getattr(args, "seeds", None):
+        return _simulate_seeds(args, config)
     if len(config.sequences) == 1:
         config = with_submaps(config, config.sequences[0])
         world = load_world(config, args.seed, args.mesh, args.centerline)
@@ -60,6 +62,25 @@ def simulate_command(args) -> int:
                 _report(result)
     except FileExistsError:
         raise SequenceError(out, "output folder already exists (choose another or pass --overwrite)") from None
+    return 0
+
+
+def _simulate_seeds(args, config: SimulationConfig) -> int:
+    """``--seeds A-B``: one sequence per seed through the batch executor (Ray when installed)."""
+    from colonslam.batch.executor import executor_from_args
+    from colonslam.batch.loops import parse_seeds, simulate_seeds
+
+    seeds = parse_seeds(args.seeds)
+    executor = executor_from_args(args, ray_by_default=True, log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(f"{len(seeds)} seeds into {args.out}/seed_<n>; {executor.describe()}", file=sys.stderr, flush=True)
+
+    def done(job, result) -> None:
+        if result is None:
+            print(f"{job.out}: exists, kept (--overwrite to simulate it again)")
+        else:
+            _report(result)
+
+    simulate_seeds(args.out, config, seeds, executor, args.mesh or (), args.centerline, args.overwrite, on_done=done)
     return 0
 
 

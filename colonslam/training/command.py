@@ -143,8 +143,14 @@ def train_command(args) -> int:
             console.print(f"{event['train_keyframes']} training keyframes in {event['train_sequences']} sequences, "
                           f"{event['val_keyframes']} validation keyframes ({event['seconds']:.0f} s)")
 
-    with progress_bar(console=console) as progress:
-        network = train_network(train_paths, val_paths, config, getattr(args, "cache_dir", None), log, progress)
+    from colonslam.batch.executor import executor_from_args
+    from colonslam.batch.loops import prefilled_trunk_cache
+
+    executor = executor_from_args(args, ray_by_default=False, log=console.print)
+    with progress_bar(console=console) as progress, prefilled_trunk_cache(
+            train_paths + val_paths, config, getattr(args, "cache_dir", None), executor, out.parent,
+            console.print) as cache_dir:
+        network = train_network(train_paths, val_paths, config, cache_dir, log, progress)
     save_checkpoint(out, network, half=config.half)
     for mode, m in network.info["validation"].items():
         console.print(f"{mode:>21}: threshold {m['threshold']:.3f}  validation keyframe AUC {m['keyframe_auc']:.3f}"
