@@ -31,7 +31,6 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from colonslam.evaluation.ablation import fresh_pairs  # noqa: E402
 from colonslam.evaluation.command import machine_description  # noqa: E402
 from colonslam.evaluation.metrics import evaluate_nodes  # noqa: E402
 from colonslam.features.cache import ArrayCache  # noqa: E402
@@ -74,12 +73,12 @@ class NaiveSLAM(ColonSLAM):
         super().__init__(config, scorer, matcher)
         self.submaps = submaps
 
-    def search(self, submap_id, keyframes, descriptors, window, lg_order):
+    def search(self, submap_id, keyframes, descriptors, window):
         if self.scorer is not None:
-            for node in window:
+            for node in window.nodes:
                 for s in self.map.nodes[node]:
                     self.scorer.describe(self.submaps[s].keyframes)
-        return super().search(submap_id, keyframes, descriptors, window, lg_order)
+        return super().search(submap_id, keyframes, descriptors, window)
 
 
 def uncached_models(config: SLAMConfig):
@@ -92,8 +91,7 @@ def uncached_models(config: SLAMConfig):
         scorer.extractor.cache = ArrayCache("descriptors", max_items=0)
     matcher = None
     if config.uses_lightglue:
-        matcher = load_matcher(config.matcher, dataclasses.replace(MatcherConfig(), cache_items=0,
-                                                                  pair_cache_items=0))
+        matcher = load_matcher(config.matcher, dataclasses.replace(MatcherConfig(), cache_items=0))
     return scorer, matcher
 
 
@@ -175,7 +173,7 @@ def main() -> int:
             keyframes = [kf for s in sequence.submaps for kf in s.keyframes]
             if scorer is not None:
                 scorer.describe(keyframes)
-            tmap, lat, total, window = run(sequence, config, scorer, fresh_pairs(matcher))
+            tmap, lat, total, window = run(sequence, config, scorer, matcher)
             entry[config.label()] = {"total_s": total, "median_ms": float(np.median(lat)),
                                      "p95_ms": float(np.percentile(lat, 95)), "window": window}
             print(f"{'':>14} {'':>12}  {config.label():<16} {total:7.1f} s  {stats(lat)}  window {window:4.1f}",
@@ -210,7 +208,7 @@ def main() -> int:
                 if matcher is not None:
                     matcher.features([s.keyframes[i] for s in submaps
                                       for i in sample_indices(len(s.keyframes), config.lg_images)])
-                _, lat, total, window = run(submaps, config, scorer, fresh_pairs(matcher))
+                _, lat, total, window = run(submaps, config, scorer, matcher)
                 row[config.label()] = {"total_s": total, "median_ms": float(np.median(lat)),
                                        "p95_ms": float(np.percentile(lat, 95)), "window": window}
             report["scaling"][n] = row

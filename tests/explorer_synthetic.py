@@ -17,6 +17,7 @@ from colonslam.io.images import write_image
 from colonslam.io.model import Camera, CovisibilityLabels, Keyframe, Sequence, Submap
 from colonslam.io.sequence import write_sequence_metadata
 from colonslam.topo.map import Decision, TopologicalMap, save_map
+from colonslam.topo.rules import search_window
 
 CAMERA = Camera(model="pinhole", width=128, height=96, fx=60.0, fy=60.0, cx=64.0, cy=48.0)
 
@@ -128,7 +129,7 @@ def synthetic_decisions(places: list[int], seed: int, p_miss: float = 0.2, p_fal
             d = Decision(submap=s, node=len(tmap.nodes), new_node=True, trigger="none",
                          score_l=float(rng.uniform(0.2, 0.9)), lg_matches=int(rng.integers(0, 90)),
                          previous_position=previous)
-        d.window = tmap.window(previous, 5)
+        d.window = search_window(tmap, previous, 5).nodes
         tmap.apply(d)
         decisions.append(d)
         if d.new_node:  # a wrongly merged submap does not make its node the place's node

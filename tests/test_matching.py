@@ -25,6 +25,8 @@ from colonslam.features.matching import LightGlueMatcher, MatcherConfig, lightgl
 from colonslam.io import read_sequence
 from colonslam.io.images import write_image
 from colonslam.io.model import Keyframe
+from colonslam.topo.rules import trigger_a
+from colonslam.topo.store import MatchMemo
 
 
 def texture(seed: int, size: int = 256) -> np.ndarray:
@@ -96,8 +98,10 @@ def test_second_call_extracts_nothing(scene):
     for f, g in zip(first, again):
         np.testing.assert_array_equal(f.descriptors, g.descriptors)
     matched = matcher.pairs_matched
-    matcher.count_matches(scene["a"], scene["other1"])  # memoised pair: LightGlue does not run again
-    assert matcher.pairs_matched == matched
+    memo = MatchMemo()
+    count = memo.counter(matcher)
+    assert count(scene["a"], scene["other1"]) == count(scene["a"], scene["other1"])
+    assert matcher.pairs_matched == matched + 1  # a memoised pair: LightGlue does not run again
 
 
 def test_disk_cache_round_trip(tmp_path, scene):
@@ -129,19 +133,19 @@ def test_disk_cache_round_trip(tmp_path, scene):
     assert third.count_matches(kfs[0], kfs[1]) == count and third.extractions == 2
 
 
-def test_first_match_above_stops_early_and_extracts_lazily(scene):
-    matcher = LightGlueMatcher("xfeat+lighterglue", FAST)  # batch_size 2
+def test_trigger_a_stops_at_the_first_pair_above_threshold_and_extracts_lazily(scene):
+    matcher = LightGlueMatcher("xfeat+lighterglue", FAST)
     candidates = [scene["other0"], scene["a_warped"], scene["other1"], scene["other2"], scene["other3"]]
-    found = matcher.first_match_above([scene["a"]], candidates)
-    assert found is not None and found[0] == (0, 1) and found[1] > 100
+    found = trigger_a([(scene["a"], c) for c in candidates], matcher.count_matches, 100)
+    assert found is not None and found[0] == 1 and found[1] > 100
     assert matcher.pairs_matched == 2
-    assert matcher.extractions == 1 + 2  # the query and the first candidate batch only
-    assert matcher.first_match_above([scene["a"]], [scene["other0"], scene["other1"]]) is None
-    assert matcher.first_match_above([scene["other4"], scene["a"]], candidates, threshold=100)[0] == (1, 1)
-    # a threshold above any count finds nothing; an empty side finds nothing without work
-    assert matcher.first_match_above([scene["a"]], candidates, threshold=100000) is None
-    assert matcher.first_match_above([], candidates) is None
-
+    assert matcher.extractions == 1 + 2  # the query and the two candidates tried, nothing else
+    assert trigger_a([(scene["a"], scene["other0"]), (scene["a"], scene["other1"])], matcher.count_matches,
+                     100) is None
+    # a threshold above any count finds nothing; no pair finds nothing without work
+    assert trigger_a([(scene["a"], c) for c in candidates], matcher.count_matches, 100000) is None
+    before = matcher.pairs_matched
+    assert trigger_a([], matcher.count_matches, 100) is None and matcher.pairs_matched == before
 
 def test_concurrent_calls_extract_each_image_once(scene):
     matcher = LightGlueMatcher("xfeat+lighterglue", FAST)

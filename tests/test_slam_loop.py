@@ -10,8 +10,8 @@ from colonslam.topo.config import SLAMConfig
 from colonslam.topo.fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.scoring import (largest_covisible_set, max_per_node, sample_indices, topk_mean_per_submap,
                                     vote, voting_scores)
-from colonslam.topo.slam import ColonSLAM, MatchMemo
-from colonslam.topo.store import SimilarityMemo
+from colonslam.topo.slam import ColonSLAM
+from colonslam.topo.store import MatchMemo, SimilarityMemo
 
 
 def places_sim(place_of: dict[int, int], same: float = 0.99, other: float = 0.1):
@@ -280,3 +280,24 @@ def test_lightglue_pairs_most_similar_first_and_budgets():
     run(SLAMConfig(mode="lightglue", lg_max_pairs=5), None, matcher, n=3)
     tried = [p for p in matcher.pairs if p[0][0] == 2]
     assert len(tried) == 5 and {p[1][0] for p in tried} == {1}  # the nearest node's pairs, then the cap
+
+
+def test_rules_by_name():
+    from colonslam.topo.map import Decision, TopologicalMap
+    from colonslam.topo.rules import search_window, trigger_a, trigger_b
+
+    tmap = TopologicalMap()
+    for submap in range(4):  # a chain 0-1-2-3, then submap 4 back in node 1
+        tmap.apply(Decision(submap=submap, node=None, new_node=True, trigger="first" if submap == 0 else "none"))
+    tmap.apply(Decision(submap=4, node=1, new_node=False, trigger="network"))
+    assert tmap.nodes == [[0], [1, 4], [2], [3]] and tmap.edges == [(0, 1), (1, 2), (1, 3), (2, 3)]
+    window = search_window(tmap, 0, 1)
+    assert window.nodes == [0, 1] and window.lightglue_order == [0, 1]
+    assert search_window(tmap, 0, 2).lightglue_order == [0, 1, 3, 2]  # nearest first, then newest
+    assert search_window(tmap, 0, None).lightglue_order == [3, 2, 1, 0]
+    tried = []
+    counts = {("q", "a"): 100, ("q", "b"): 101, ("q", "c"): 500}
+    found = trigger_a([("q", "a"), ("q", "b"), ("q", "c")], lambda a, b: tried.append(b) or counts[a, b], 100)
+    assert found == (1, 101) and tried == ["a", "b"]
+    assert not trigger_b(0.95, 0.95) and trigger_b(0.951, 0.95) and not trigger_b(None, 0.5)
+    assert trigger_b(np.array([0.9, 0.99]), 0.95).tolist() == [False, True]

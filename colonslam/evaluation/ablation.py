@@ -18,13 +18,12 @@ from typing import Callable
 import numpy as np
 
 from colonslam.errors import SequenceError
-from colonslam.features.api import first_pair_above
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import TopologicalMap
 from colonslam.topo.scoring import sample_indices
-from colonslam.topo.slam import ColonSLAM
+from colonslam.topo.slam import map_sequence
 
 
 @dataclass(frozen=True)
@@ -110,37 +109,11 @@ def warm_up(sequence: Sequence, scorers: list, matcher, lg_images: str) -> float
     return time.perf_counter() - start
 
 
-class FreshPairs:
-    """A matcher whose pair-count memo is bypassed (features stay cached), so that each ablation
-    row pays for its own LightGlue calls instead of reusing the pairs an earlier row matched."""
-
-    def __init__(self, matcher):
-        self.inner = matcher
-        self.name = matcher.name
-        self.threshold = matcher.threshold
-
-    def count_matches(self, a, b) -> int:
-        fa, fb = self.inner.features([a, b])
-        return len(self.inner.match_features(fa, fb))
-
-    def first_match_above(self, queries, candidates, threshold=None):
-        return first_pair_above(self.count_matches, queries, candidates,
-                                self.threshold if threshold is None else threshold)
-
-
-def fresh_pairs(matcher):
-    if matcher is not None and callable(getattr(matcher, "features", None)) and \
-            callable(getattr(matcher, "match_features", None)):
-        return FreshPairs(matcher)
-    return matcher
-
-
 def run_variant(sequence: Sequence, config: SLAMConfig, scorer, matcher) -> tuple[TopologicalMap, list[float], float]:
-    slam = ColonSLAM(config, scorer, matcher)
+    """One row's map, per-submap latencies (ms) and total runtime (s)."""
     start = time.perf_counter()
-    latencies = [slam.process(submap).elapsed_ms for submap in sequence.submaps]
-    slam.map.sequence_root = sequence.root
-    return slam.map, latencies, time.perf_counter() - start
+    tmap = map_sequence(sequence, config, scorer, matcher)
+    return tmap, [d.elapsed_ms for d in tmap.decisions], time.perf_counter() - start
 
 
 def row_from_map(variant: Variant, sequence: Sequence, tmap: TopologicalMap) -> Row:
@@ -181,7 +154,7 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
                     on_row(row)
                 continue
             scorer, matcher = models.for_config(config)
-            tmap, latencies, runtime = run_variant(sequence, config, scorer, fresh_pairs(matcher))
+            tmap, latencies, runtime = run_variant(sequence, config, scorer, matcher)
             row = Row(variant, sequence.name, len(sequence), evaluate_nodes(tmap.nodes, sequence.labels),
                       runtime, latencies, len(tmap.nodes))
             rows.append(row)

@@ -15,8 +15,8 @@ from colonslam.errors import SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.slam import ColonSLAM, MatchMemo
-from colonslam.topo.store import SimilarityMemo
+from colonslam.topo.slam import map_sequence
+from colonslam.topo.store import MatchMemo, SimilarityMemo
 
 
 @dataclass
@@ -53,10 +53,8 @@ def sweep_sequence(sequence: Sequence, base: SLAMConfig, scorer, matcher=None,
     points = []
     for threshold in thresholds:
         config = dataclasses.replace(base, th_sim=float(threshold))
-        slam = ColonSLAM(config, scorer, matcher, memo=memo, match_memo=match_memo)
-        for submap in sequence.submaps:
-            slam.process(submap)
-        point = SweepPoint(float(threshold), evaluate_nodes(slam.map.nodes, sequence.labels))
+        tmap = map_sequence(sequence, config, scorer, matcher, memo=memo, match_memo=match_memo)
+        point = SweepPoint(float(threshold), evaluate_nodes(tmap.nodes, sequence.labels))
         points.append(point)
         if on_point is not None:
             on_point(point)

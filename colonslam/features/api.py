@@ -2,12 +2,13 @@
 
 ``PlaceScorer`` is the localization network L (or the cosine retrieval baseline): it turns
 keyframes into global descriptors once, then scores query descriptors against map descriptors.
-``Matcher`` is local features + LightGlue: it counts matches between two keyframes.
+``Matcher`` is local features + LightGlue: it counts matches between two keyframes. Which pairs
+are tried, in which order, and when to stop is the loop's trigger a (``topo/rules.py``).
 """
 
 from __future__ import annotations
 
-from typing import Callable, Protocol, Sequence as Seq, runtime_checkable
+from typing import Protocol, Sequence as Seq, runtime_checkable
 
 import numpy as np
 
@@ -36,19 +37,3 @@ class Matcher(Protocol):
 
     def count_matches(self, a: Keyframe, b: Keyframe) -> int:
         """Matches between two keyframes after endoscopy masking; features come from the cache."""
-
-    def first_match_above(self, queries: Seq[Keyframe], candidates: Seq[Keyframe], threshold: int | None = None
-                          ) -> tuple[tuple[int, int], int] | None:
-        """The first (query index, candidate index) pair with more than ``threshold`` matches, and
-        its count, trying pairs in the given order and stopping at the first success."""
-
-
-def first_pair_above(count: Callable[[Keyframe, Keyframe], int], queries: Seq[Keyframe],
-                     candidates: Seq[Keyframe], threshold: int) -> tuple[tuple[int, int], int] | None:
-    """``Matcher.first_match_above`` for any pair counter: query-major, stop at the first success."""
-    for i, query in enumerate(queries):
-        for j, candidate in enumerate(candidates):
-            n = count(query, candidate)
-            if n > threshold:
-                return (i, j), n
-    return None

@@ -6,14 +6,14 @@ by file path from the installed wheels; nothing is downloaded and no wheel code 
 
 Each keyframe's features are extracted once (batched) and kept in a bounded memory cache keyed by
 image content and extractor settings, optionally persisted on disk, so a second run over the same
-sequence extracts nothing. Pair counts are memoised too: the loop asks for the same pairs often.
+sequence extracts nothing. Pair counts are not memoised here: a run never asks for a pair twice,
+and runs that share pairs (a threshold sweep) pass a ``topo.store.MatchMemo``.
 """
 
 from __future__ import annotations
 
 import re
 import threading
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence as Seq
@@ -52,7 +52,6 @@ class MatcherConfig:
     width_confidence: float = -1.0  # LightGlue point pruning; -1 = off (paper)
     filter_threshold: float = 0.1  # match confidence LightGlue keeps (its default)
     cache_items: int = 4096  # keyframes whose features stay in memory
-    pair_cache_items: int = 65536  # pair counts memoised
 
 
 def lightglue_state(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -101,8 +100,7 @@ class LightGlueMatcher:
         self.cache = ArrayCache(f"local-{self.spec.extractor}", self.config.cache_items, cache_dir)
         self.pairs_matched = 0
         self._extract_lock = threading.Lock()
-        self._pairs: OrderedDict[tuple[str, str], int] = OrderedDict()
-        self._pairs_lock = threading.Lock()
+        self._count_lock = threading.Lock()
 
     @property
     def extractions(self) -> int:
@@ -133,7 +131,7 @@ class LightGlueMatcher:
 
     def match_features(self, a: LocalFeatures, b: LocalFeatures) -> np.ndarray:
         """(M, 2) indices of matched keypoints (into a, into b)."""
-        with self._pairs_lock:
+        with self._count_lock:
             self.pairs_matched += 1
         if len(a) == 0 or len(b) == 0:
             return np.zeros((0, 2), np.int64)
@@ -153,39 +151,8 @@ class LightGlueMatcher:
         return fa, fb, self.match_features(fa, fb)
 
     def count_matches(self, a: Keyframe, b: Keyframe) -> int:
-        pair = (self.feature_key(a), self.feature_key(b))
-        with self._pairs_lock:
-            if pair in self._pairs:
-                self._pairs.move_to_end(pair)
-                return self._pairs[pair]
         fa, fb = self.features([a, b])
-        count = len(self.match_features(fa, fb))
-        with self._pairs_lock:
-            self._pairs[pair] = count
-            while len(self._pairs) > self.config.pair_cache_items:
-                self._pairs.popitem(last=False)
-        return count
-
-    def first_match_above(self, queries: Seq[Keyframe], candidates: Seq[Keyframe], threshold: int | None = None
-                          ) -> tuple[tuple[int, int], int] | None:
-        """Pairs tried query-major in the given order; stops at the first count above the threshold.
-
-        Queries are extracted together up front; candidates batch by batch as the search reaches
-        them, so an early success does not pay for the rest.
-        """
-        threshold = self.threshold if threshold is None else threshold
-        if not queries or not candidates:
-            return None
-        self.features(queries)
-        step = max(1, self.config.extractor.batch_size)
-        for i, query in enumerate(queries):
-            for j, candidate in enumerate(candidates):
-                if i == 0 and j % step == 0:
-                    self.features(candidates[j:j + step])
-                count = self.count_matches(query, candidate)
-                if count > threshold:
-                    return (i, j), count
-        return None
+        return len(self.match_features(fa, fb))
 
 
 def load_matcher(name: str = "aliked+lightglue", config: MatcherConfig | None = None,

@@ -12,10 +12,10 @@ from colonslam.errors import MapError
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
 from colonslam.topo.config import SLAMConfig, config_from_map
-from colonslam.topo.map import export_graphml, load_map, save_map
+from colonslam.topo.map import Decision, export_graphml, load_map, save_map
 from colonslam.topo.models import Models
 from colonslam.topo.reuse import localize, save_localization
-from colonslam.topo.slam import ColonSLAM
+from colonslam.topo.slam import map_sequence
 
 
 def slam_config(args, base: SLAMConfig | None = None) -> SLAMConfig:
@@ -36,16 +36,17 @@ def run_command(args) -> int:
     config = slam_config(args)
     sequence = read_sequence(args.sequence)
     scorer, matcher = Models(config).for_config(config)
-    slam = ColonSLAM(config, scorer, matcher)
     start = time.perf_counter()
     with progress_bar() as progress:
         task = progress.add_task(f"{config.label()} {sequence.name}", total=len(sequence))
-        for submap in sequence.submaps:
-            d = slam.process(submap)
-            progress.update(task, advance=1, status=f"{len(slam.map.nodes)} nodes · submap {d.submap} → "
-                                                    f"node {d.node} ({d.trigger}, {d.elapsed_ms:.0f} ms)")
-    tmap = slam.map
-    tmap.sequence_root = sequence.root
+        nodes = Counter()
+
+        def show(d: Decision) -> None:
+            nodes[d.node] += 1
+            progress.update(task, advance=1, status=f"{len(nodes)} nodes · submap {d.submap} → node {d.node} "
+                                                    f"({d.trigger}, {d.elapsed_ms:.0f} ms)")
+
+        tmap = map_sequence(sequence, config, scorer, matcher, on_decision=show)
     save_map(tmap, out)
     export_graphml(tmap, out / "map.graphml")
     triggers = Counter(d.trigger for d in tmap.decisions)

@@ -13,7 +13,6 @@ from typing import Callable, Sequence as Seq
 
 import numpy as np
 
-from colonslam.features.api import first_pair_above
 from colonslam.io.model import Keyframe, Submap
 
 Key = tuple[int, int]  # (submap id, keyframe index)
@@ -72,8 +71,3 @@ class TableMatcher:
         pair = (key_of(a), key_of(b))
         self.pairs.append(pair)
         return int(self.count(*pair))
-
-    def first_match_above(self, queries: Seq[Keyframe], candidates: Seq[Keyframe], threshold: int | None = None
-                          ) -> tuple[tuple[int, int], int] | None:
-        return first_pair_above(self.count_matches, queries, candidates,
-                                self.threshold if threshold is None else threshold)

@@ -61,37 +61,27 @@ class TopologicalMap:
         self.created = datetime.now(timezone.utc).isoformat(timespec="seconds")
 
     # --- building
-    def new_node(self, submap: int) -> int:
-        node = len(self.nodes)
-        self.nodes.append([submap])
-        self._node_of[submap] = node
-        self.graph.add_node(node)
-        return node
-
-    def add_submap(self, node: int, submap: int) -> None:
-        self.nodes[node].append(submap)
-        self._node_of[submap] = node
-
-    def add_edge(self, a: int, b: int) -> None:
-        if a != b:
-            self.graph.add_edge(a, b)
-
     def apply(self, decision: Decision) -> None:
-        """Update nodes, edges and position from one decision (the only way the map changes)."""
+        """Update nodes, edges and position from one decision: the only way the map changes.
+
+        A decision with ``new_node`` creates the node (the next id; a decision read back from
+        map.json names that id already), so node creation happens here and nowhere else. A
+        decision with no node (map reuse failed to localize) changes nothing but the record.
+        """
         previous = self.position
-        if decision.node is None:
-            self.decisions.append(decision)
-            return
         if decision.new_node:
-            if decision.node != len(self.nodes):
+            if decision.node not in (None, len(self.nodes)):
                 raise ValueError(f"decision for submap {decision.submap} creates node {decision.node}, "
                                  f"expected {len(self.nodes)}")
-            self.new_node(decision.submap)
-        else:
-            self.add_submap(decision.node, decision.submap)
-        if previous is not None and decision.adds_edge:
-            self.add_edge(previous, decision.node)
-        self.position = decision.node
+            decision.node = len(self.nodes)
+            self.nodes.append([])
+            self.graph.add_node(decision.node)
+        if decision.node is not None:
+            self.nodes[decision.node].append(decision.submap)
+            self._node_of[decision.submap] = decision.node
+            if previous is not None and decision.adds_edge and previous != decision.node:
+                self.graph.add_edge(previous, decision.node)
+            self.position = decision.node
         self.decisions.append(decision)
 
     # --- queries
@@ -101,12 +91,6 @@ class TopologicalMap:
 
     def node_of(self, submap: int) -> int | None:
         return self._node_of.get(submap)
-
-    def window(self, center: int | None, hops: int | None) -> list[int]:
-        """Nodes within ``hops`` of ``center`` (all nodes when hops is None or there is no center)."""
-        if center is None or hops is None:
-            return list(range(len(self.nodes)))
-        return sorted(nx.single_source_shortest_path_length(self.graph, center, cutoff=hops))
 
     @property
     def num_submaps(self) -> int:

@@ -1,15 +1,18 @@
-"""Map reuse (DESIGN.md §4.3): localize a second exploration of the same colon in a saved map.
+"""Map reuse (docs/algorithm.md): localize a second exploration of the same colon in a saved map.
 
 No node is created. A failure widens the search window by one hop (the uncertainty about where
 the endoscope is grows); a success resets it. After more than ``lost_after`` failures in a row
 the state is lost: the next success is trusted as a position but adds no traversability edge,
 since nothing says how the endoscope got there. The walk starts lost (whole-map search) unless
 a start node is given. Localized submaps join their node in memory, so later submaps of the
-second exploration can be recognised against them too; the saved map is never modified.
+second exploration can be recognised against them too (under negative ids, ``query_key``); the
+saved map is never modified. The rules are the loop's own (``topo/rules.py``) and the working
+copy changes only through ``TopologicalMap.apply``.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import time
@@ -24,6 +27,7 @@ from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap, replay
+from colonslam.topo.rules import search_window
 from colonslam.topo.slam import ColonSLAM
 
 LOCALIZATION_FORMAT = "colonslam-localization"
@@ -61,47 +65,45 @@ def check_map_matches_sequence(tmap: TopologicalMap, sequence: Sequence, source:
 def localize(tmap: TopologicalMap, map_sequence: Sequence, query: Sequence, scorer=None, matcher=None,
              config: SLAMConfig | None = None, start_node: int | None = None,
              on_decision: Callable[[Decision], None] | None = None) -> ReuseResult:
+    """The second exploration's decisions against a copy of ``tmap`` (which is left as it was)."""
     config = config or SLAMConfig()
     check_map_matches_sequence(tmap, map_sequence, map_sequence.root)
     if start_node is not None and not 0 <= start_node < len(tmap.nodes):
         raise MapError(None, f"start node {start_node} is not in the map (it has {len(tmap.nodes)} nodes)")
     working = replay(tmap.decisions, config=tmap.config)
+    working.position = start_node
     engine = ColonSLAM(config, scorer, matcher, tmap=working)
     for members in working.nodes:
         for s in members:
             keyframes, descriptors = engine.admit(map_sequence[s])
             engine.remember(s, keyframes, descriptors)
     result = ReuseResult([], config=engine.recorded_config())
-    position = start_node
     failures = 0
     lost = start_node is None
     for submap in query.submaps:
         start = time.perf_counter()
         key = query_key(submap.id)
         keyframes, descriptors = engine.admit(submap)
-        hops = None if (position is None or not config.prior) else config.m + failures
-        window, lg_order = engine.search_window(position if position is not None else 0, hops)
-        found = engine.search(key, keyframes, descriptors, window, lg_order)
+        position = working.position
+        hops = config.m + failures if config.prior else None
+        window = search_window(working, position, hops)
+        found = engine.search(key, keyframes, descriptors, window)
         if found.node is None:
             failures += 1
             if failures > config.lost_after and not lost:
                 lost = True
                 result.lost_events += 1
-            decision = Decision(submap=submap.id, node=None, new_node=False, trigger="none",
-                                score_l=found.score_l, lg_matches=found.lg_matches, window=window,
-                                candidates=found.candidates, previous_position=position, adds_edge=False)
-        else:
-            adds_edge = not lost and position is not None
-            decision = Decision(submap=submap.id, node=found.node, new_node=False, trigger=found.trigger,
-                                score_l=found.score_l, lg_matches=found.lg_matches, window=window,
-                                candidates=found.candidates, previous_position=position, adds_edge=adds_edge)
-            working.add_submap(found.node, key)
+        adds_edge = found.node is not None and not lost and position is not None
+        new_edge = adds_edge and found.node != position and not working.graph.has_edge(position, found.node)
+        decision = found.decision(key, window, position, new_node=False, adds_edge=adds_edge)
+        working.apply(decision)
+        if found.node is not None:
             engine.remember(key, keyframes, descriptors)
-            if adds_edge and found.node != position and not working.graph.has_edge(position, found.node):
-                working.add_edge(position, found.node)
-                result.edges_added.append((min(position, found.node), max(position, found.node)))
-            position, failures, lost = found.node, 0, False
-        decision.elapsed_ms = (time.perf_counter() - start) * 1000.0
+            failures, lost = 0, False
+        if new_edge:
+            result.edges_added.append((min(position, found.node), max(position, found.node)))
+        decision = dataclasses.replace(decision, submap=submap.id,
+                                       elapsed_ms=(time.perf_counter() - start) * 1000.0)
         result.decisions.append(decision)
         if on_decision is not None:
             on_decision(decision)

@@ -1,41 +1,37 @@
-"""The ColonSLAM loop (DESIGN.md §4.3): each incoming submap is localized in a node or starts one.
+"""The ColonSLAM loop (docs/algorithm.md): each incoming submap is localized in a node or starts one.
 
-Online by construction: ``ColonSLAM(config).process(submap)`` decides one submap
-with what the map holds so far and returns the ``Decision`` it applied. Descriptors of each
-keyframe are computed once (the scorer caches them by image; the map keeps its own matrix), so
-a submap costs one batched similarity call over its search window plus LightGlue on the
-network's best candidates, stopping at the first success.
+Online by construction: ``ColonSLAM(config).process(submap)`` decides one submap with what the
+map holds so far and returns the ``Decision`` it applied; ``run`` is the loop over a sequence
+that every caller (``colonslam run``, the ablation, the threshold sweep) shares. Descriptors of
+each keyframe are computed once (the scorer caches them by image; the map keeps its own matrix),
+so a submap costs one batched similarity call over its search window plus LightGlue on the
+network's best candidates, stopping at the first success. The rules themselves are in
+``topo/rules.py``.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
-from typing import Callable, Iterable
+from itertools import takewhile
 
-import networkx as nx
 import numpy as np
 
 from colonslam.config import to_dict
 from colonslam.errors import ConfigError, SequenceError
-from colonslam.io.model import Keyframe, Submap
+from colonslam.io.model import Keyframe, Sequence, Submap
 from colonslam.topo.config import SLAMConfig, validate
 from colonslam.topo.map import Decision, TopologicalMap
-from colonslam.topo.scoring import (Candidate, largest_covisible_set, max_per_node, sample_indices,
-                                    segment_offsets, topk_mean_per_submap, vote, voting_ranking, voting_scores)
-from colonslam.topo.store import DescriptorStore, SimilarityMemo, window_similarity
+from colonslam.topo.rules import Window, score_l, search_window, trigger_a, trigger_b
+from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, \
+    voting_scores
+from colonslam.topo.store import DescriptorStore, MatchMemo, SimilarityMemo, window_similarity
 
 NUM_CANDIDATES_RECORDED = 5
 # Default for ``scorer`` / ``matcher``: load what the mode needs, so ``ColonSLAM(config)`` alone is
 # the online API. An explicit None stays an error when the mode needs the model.
 LOAD = object()
-
-
-class MatchMemo:
-    """(image a, image b) -> match count, shared by runs that would otherwise match a pair twice."""
-
-    def __init__(self):
-        self.counts: dict[tuple[str, str], int] = {}
 
 
 @dataclass
@@ -47,6 +43,12 @@ class Localization:
     score_l: float | None = None
     lg_matches: int | None = None
     candidates: list[dict] = field(default_factory=list)
+
+    def decision(self, submap: int, window: Window, previous: int | None, *, new_node: bool,
+                 adds_edge: bool = True) -> Decision:
+        return Decision(submap=submap, node=self.node, new_node=new_node, trigger=self.trigger,
+                        score_l=self.score_l, lg_matches=self.lg_matches, window=window.nodes,
+                        candidates=self.candidates, previous_position=previous, adds_edge=adds_edge)
 
 
 class ColonSLAM:
@@ -93,17 +95,11 @@ class ColonSLAM:
         keyframes, descriptors = self.admit(submap)
         previous = self.map.position
         if previous is None:
-            decision = Decision(submap=submap.id, node=0, new_node=True, trigger="first")
+            decision = Decision(submap=submap.id, node=None, new_node=True, trigger="first")
         else:
-            window, lg_order = self.search_window(previous, self.config.m if self.config.prior else None)
-            found = self.search(submap.id, keyframes, descriptors, window, lg_order)
-            if found.node is None:
-                node, new_node = len(self.map.nodes), True
-            else:
-                node, new_node = found.node, False
-            decision = Decision(submap=submap.id, node=node, new_node=new_node, trigger=found.trigger,
-                                score_l=found.score_l, lg_matches=found.lg_matches, window=window,
-                                candidates=found.candidates, previous_position=previous)
+            window = search_window(self.map, previous, self.config.m if self.config.prior else None)
+            found = self.search(submap.id, keyframes, descriptors, window)
+            decision = found.decision(submap.id, window, previous, new_node=found.node is None)
         self.map.apply(decision)
         self.remember(submap.id, keyframes, descriptors)
         decision.elapsed_ms = (time.perf_counter() - start) * 1000.0
@@ -111,6 +107,7 @@ class ColonSLAM:
 
     def run(self, submaps: Iterable[Submap], on_decision: Callable[[Decision], None] | None = None
             ) -> TopologicalMap:
+        """The loop over submaps, in order (``on_decision`` sees each decision as it is made)."""
         for submap in submaps:
             decision = self.process(submap)
             if on_decision is not None:
@@ -143,121 +140,73 @@ class ColonSLAM:
             self._keyframes[submap_id] = keyframes
             self._sampled[submap_id] = sample_indices(len(keyframes), self.config.lg_images)
 
-    def search_window(self, center: int, hops: int | None) -> tuple[list[int], list[int]]:
-        """The window (sorted node ids) and the order LightGlue alone would try it in.
-
-        With the prior: nearest first, then newest. Without: newest first (no topology used).
-        """
-        if hops is None:
-            window = list(range(len(self.map.nodes)))
-            return window, sorted(window, reverse=True)
-        distance = nx.single_source_shortest_path_length(self.map.graph, center, cutoff=hops)
-        return sorted(distance), sorted(distance, key=lambda n: (distance[n], -n))
-
     def search(self, submap_id: int, keyframes: list[Keyframe], descriptors: np.ndarray | None,
-               window: list[int], lg_order: list[int]) -> Localization:
+               window: Window) -> Localization:
         """Apply the mode's triggers to one submap over the given window of nodes."""
         mode = self.config.mode
         if mode == "lightglue":
-            return self._lightglue_only(keyframes, lg_order, _Budget(self.config.lg_max_pairs))
-        members = [self.map.nodes[n] for n in window]
+            found = self.lightglue(keyframes, window.lightglue_order)
+            return Localization(None, "none") if found is None else Localization(found[0], "lightglue", None, found[1])
+        members = [self.map.nodes[n] for n in window.nodes]
         submaps = [s for group in members for s in group]
         sim = window_similarity(self.scorer, submap_id, descriptors, self.store, submaps, self.memo)
-        lengths = np.array([self.store.length(s) for s in submaps], dtype=np.int64)
-        columns = dict(zip(submaps, segment_offsets(lengths).tolist())) if submaps else {}
-        budget = _Budget(self.config.lg_max_pairs)
+        lengths = [self.store.length(s) for s in submaps]
+        columns = dict(zip(submaps, segment_offsets(np.array(lengths, np.int64)).tolist())) if submaps else {}
         if mode == "voting":
-            return self._voting(keyframes, sim, window, members, columns, budget)
-        node_scores = max_per_node(topk_mean_per_submap(sim, lengths, self.config.top_k),
-                                   np.array([len(g) for g in members]))
-        verdict = vote(node_scores)
-        candidates = [c.to_dict(window) for c in verdict.ranking[:NUM_CANDIDATES_RECORDED]]
-        network_node = None
-        if verdict.best is not None and verdict.score_l > self.th_sim:
-            network_node = window[verdict.best]
-        if mode == "full":
-            order = [window[c.node] for c in verdict.ranking]
-            if self.config.lg_max_nodes is not None:
-                order = order[: self.config.lg_max_nodes]
-            for node in order:
-                count = self.verify(keyframes, node, sim, columns, budget)
-                if count is not None:  # trigger a; preferred over trigger b when both fire
-                    return Localization(node, "lightglue", verdict.score_l, count, candidates)
-        if network_node is not None:
-            return Localization(network_node, "network", verdict.score_l, None, candidates)
+            return self._voting(keyframes, sim, window, members, columns)
+        verdict = score_l(sim, lengths, [len(g) for g in members], self.config.top_k)
+        candidates = [c.to_dict(window.nodes) for c in verdict.ranking[:NUM_CANDIDATES_RECORDED]]
+        if mode == "full":  # trigger a first: preferred over trigger b when both fire
+            order = [window.nodes[c.node] for c in verdict.ranking][: self.config.lg_max_nodes]
+            found = self.lightglue(keyframes, order, sim, columns)
+            if found is not None:
+                return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
+        if trigger_b(verdict.score_l, self.th_sim):
+            return Localization(window.nodes[verdict.best], "network", verdict.score_l, None, candidates)
         return Localization(None, "none", verdict.score_l, None, candidates)
 
-    def _lightglue_only(self, keyframes: list[Keyframe], order: list[int], budget: "_Budget") -> Localization:
-        for node in order:
-            count = self.verify(keyframes, node, budget=budget)
-            if count is not None:
-                return Localization(node, "lightglue", None, count)
-        return Localization(None, "none")
-
-    def _voting(self, keyframes: list[Keyframe], sim: np.ndarray, window: list[int], members: list[list[int]],
-                columns: dict[int, int], budget: "_Budget") -> Localization:
+    def _voting(self, keyframes: list[Keyframe], sim: np.ndarray, window: Window, members: list[list[int]],
+                columns: dict[int, int]) -> Localization:
+        """The public code's rule: nodes with enough votes, best first, each verified by LightGlue."""
         per_node = np.array([sum(self.store.length(s) for s in group) for group in members])
-        ranking: list[Candidate] = voting_ranking(voting_scores(sim, per_node, self.th_sim))
-        candidates = [c.to_dict(window) for c in ranking[:NUM_CANDIDATES_RECORDED]]
+        ranking = voting_ranking(voting_scores(sim, per_node, self.th_sim))
+        candidates = [c.to_dict(window.nodes) for c in ranking[:NUM_CANDIDATES_RECORDED]]
         best = ranking[0].score if ranking else None
-        for candidate in ranking[: self.config.vote_candidates]:
-            if candidate.score <= self.config.vote_threshold:
-                break  # sorted: no later candidate has enough votes
-            node = window[candidate.node]
-            if self.matcher is None:
-                return Localization(node, "network", best, None, candidates)
-            count = self.verify(keyframes, node, sim, columns, budget)
-            if count is not None:
-                return Localization(node, "network", best, count, candidates)
+        eligible = [window.nodes[c.node] for c in takewhile(lambda c: c.score > self.config.vote_threshold,
+                                                              ranking[: self.config.vote_candidates])]
+        if eligible and self.matcher is None:
+            return Localization(eligible[0], "network", best, None, candidates)
+        found = self.lightglue(keyframes, eligible, sim, columns) if eligible else None
+        if found is not None:
+            return Localization(found[0], "network", best, found[1], candidates)
         return Localization(None, "none", best, None, candidates)
 
-    def verify(self, keyframes: list[Keyframe], node: int, sim: np.ndarray | None = None,
-               columns: dict[int, int] | None = None, budget: "_Budget | None" = None) -> int | None:
-        """LightGlue trigger against one node: the first image pair above th_LG, or None.
+    def lightglue(self, keyframes: list[Keyframe], nodes: list[int], sim: np.ndarray | None = None,
+                  columns: dict[int, int] | None = None) -> tuple[int, int] | None:
+        """Trigger a over candidate nodes in order: (node, match count) of the first success, or None.
 
-        With the window's similarities, pairs are tried most-similar first (same outcome when
-        every pair is tried, fewer LightGlue calls before a success); ``budget`` caps the pairs
-        tried for one submap across all its candidate nodes.
+        Each node contributes its image pairs (the sampled images of the submap against those of
+        the node's submaps), most similar first when the window's similarities are given; at most
+        ``lg_max_pairs`` pairs are tried for one submap over all its candidate nodes.
         """
         query_idx = sample_indices(len(keyframes), self.config.lg_images)
-        pairs = [(q, s, j) for q in query_idx for s in self.map.nodes[node] for j in self._sampled.get(s, [])]
-        if not pairs:
-            return None
-        if sim is not None and columns is not None:
-            pairs.sort(key=lambda p: -float(sim[p[0], columns[p[1]] + p[2]]))
-        if self.match_memo is None and sim is None and (budget is None or budget.left is None):
-            queries = [keyframes[q] for q in query_idx]
-            references = [self._keyframes[s][j] for s in self.map.nodes[node] for j in self._sampled.get(s, [])]
-            found = self.matcher.first_match_above(queries, references, self.th_lg)
-            return None if found is None else int(found[1])
-        for q, s, j in pairs:
-            if budget is not None and not budget.take():
-                return None
-            count = self._count(keyframes[q], self._keyframes[s][j])
-            if count > self.th_lg:
-                return count
-        return None
-
-    def _count(self, a: Keyframe, b: Keyframe) -> int:
-        if self.match_memo is None:
-            return int(self.matcher.count_matches(a, b))
-        key = (str(a.image_path), str(b.image_path))
-        count = self.match_memo.counts.get(key)
-        if count is None:
-            count = self.match_memo.counts[key] = int(self.matcher.count_matches(a, b))
-        return count
+        pairs: list[tuple[int, int, int, int]] = []  # (node, query keyframe, map submap, its keyframe)
+        for node in nodes:
+            mine = [(node, q, s, j) for q in query_idx for s in self.map.nodes[node] for j in self._sampled[s]]
+            if sim is not None and columns is not None:
+                mine.sort(key=lambda p: -float(sim[p[1], columns[p[2]] + p[3]]))
+            pairs += mine
+        pairs = pairs[: self.config.lg_max_pairs]
+        images = ((keyframes[q], self._keyframes[s][j]) for _, q, s, j in pairs)
+        count = self.match_memo.counter(self.matcher) if self.match_memo is not None else self.matcher.count_matches
+        found = trigger_a(images, count, self.th_lg)
+        return None if found is None else (pairs[found[0]][0], found[1])
 
 
-class _Budget:
-    """LightGlue pairs left for the current submap (None: unlimited)."""
-
-    def __init__(self, pairs: int | None):
-        self.left = pairs
-
-    def take(self) -> bool:
-        if self.left is None:
-            return True
-        if self.left <= 0:
-            return False
-        self.left -= 1
-        return True
+def map_sequence(sequence: Sequence, config: SLAMConfig, scorer=LOAD, matcher=LOAD, *,
+                 memo: SimilarityMemo | None = None, match_memo: MatchMemo | None = None,
+                 on_decision: Callable[[Decision], None] | None = None) -> TopologicalMap:
+    """The topological map of a whole sequence (the map records the sequence it was built from)."""
+    tmap = ColonSLAM(config, scorer, matcher, memo=memo, match_memo=match_memo).run(sequence.submaps, on_decision)
+    tmap.sequence_root = sequence.root
+    return tmap

@@ -2,13 +2,19 @@
 
 Each submap's descriptors are appended once when it joins the map; scoring a window then costs
 one row gather and one batched similarity call, never a re-description of map keyframes.
-``SimilarityMemo`` lets several runs over the same sequence (ablation rows, threshold sweeps)
-share similarity blocks that do not depend on the run's decisions.
+``SimilarityMemo`` and ``MatchMemo`` let several runs over the same sequence (a threshold sweep)
+share the similarity blocks and LightGlue match counts that do not depend on the run's decisions.
+They are the only memos of pair results: one run never asks for a pair twice, and the ablation
+passes none so that each of its rows pays for its own work.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
+
+from colonslam.io.model import Keyframe
 
 
 class DescriptorStore:
@@ -84,6 +90,22 @@ class SimilarityMemo:
 
     def put(self, query: int, reference: int, block: np.ndarray) -> None:
         self._blocks[(query, reference)] = block
+
+
+class MatchMemo:
+    """(image a, image b) -> LightGlue match count, for one matcher on one sequence."""
+
+    def __init__(self):
+        self.counts: dict[tuple[str, str], int] = {}
+
+    def counter(self, matcher) -> Callable[[Keyframe, Keyframe], int]:
+        """``matcher.count_matches`` through the memo: each pair is matched once."""
+        def count(a: Keyframe, b: Keyframe) -> int:
+            key = (str(a.image_path), str(b.image_path))
+            if key not in self.counts:
+                self.counts[key] = int(matcher.count_matches(a, b))
+            return self.counts[key]
+        return count
 
 
 def window_similarity(scorer, query_id: int, query: np.ndarray, store: DescriptorStore, submaps: list[int],

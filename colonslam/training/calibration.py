@@ -18,7 +18,8 @@ from typing import Callable
 import numpy as np
 
 from colonslam.io.model import CovisibilityLabels
-from colonslam.topo.scoring import topk_mean_per_submap, vote
+from colonslam.topo.rules import score_l, trigger_b
+from colonslam.topo.scoring import topk_mean_per_submap
 
 SimilarityFn = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -70,7 +71,7 @@ class LoopDecisions:
                                    (other.score, other.winner_correct, other.has_positive))))
 
     def counts(self, threshold: float) -> tuple[int, int, int]:
-        accepted = self.score > threshold
+        accepted = trigger_b(self.score, threshold)
         tp = int((accepted & self.winner_correct).sum())
         fp = int((accepted & ~self.winner_correct).sum())
         fn = int((~(accepted & self.winner_correct) & self.has_positive).sum())
@@ -96,8 +97,7 @@ def emulate_localization(sim: np.ndarray, submap_lengths: np.ndarray, labels: Co
     scores, correct, has_pos = [], [], []
     for i in range(1, len(lengths)):
         rows = slice(starts[i], starts[i + 1])
-        per_submap = topk_mean_per_submap(sim[rows, :starts[i]], lengths[:i], k)
-        verdict = vote(per_submap)
+        verdict = score_l(sim[rows, :starts[i]], lengths[:i], np.ones(i, np.int64), k)  # a node per submap
         scores.append(verdict.score_l)
         correct.append(labels.covisible(i, verdict.best))
         has_pos.append(any(labels.covisible(i, j) for j in range(i)))

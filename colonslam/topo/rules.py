@@ -1,0 +1,72 @@
+"""The paper's decision rules, one function each (docs/algorithm.md walks through them in order).
+
+- ``search_window``: the topological prior, the nodes within m hops of the current position;
+- ``score_l``: the network's vote over the window, score_L and the most-voted node;
+- ``trigger_a``: LightGlue finds more than th_LG matches for a candidate image pair;
+- ``trigger_b``: score_L is above th_sim.
+
+Node creation is ``TopologicalMap.apply`` (topo/map.py); the loop that composes these rules is
+``ColonSLAM`` (topo/slam.py), and map reuse (topo/reuse.py) composes the same ones.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+from typing import TypeVar
+
+import networkx as nx
+import numpy as np
+
+from colonslam.topo.map import TopologicalMap
+from colonslam.topo.scoring import Verdict, max_per_node, topk_mean_per_submap, vote
+
+Image = TypeVar("Image")
+
+
+@dataclass
+class Window:
+    """The nodes a submap is searched in, and the order LightGlue alone tries them in."""
+
+    nodes: list[int]  # sorted node ids
+    lightglue_order: list[int]  # with the prior: nearest first, then newest; without: newest first
+
+
+def search_window(tmap: TopologicalMap, center: int | None, hops: int | None) -> Window:
+    """Nodes within ``hops`` of ``center`` (inclusive); every node when ``hops`` or ``center`` is None."""
+    if hops is None or center is None:
+        nodes = list(range(len(tmap.nodes)))
+        return Window(nodes, sorted(nodes, reverse=True))
+    distance = nx.single_source_shortest_path_length(tmap.graph, center, cutoff=hops)
+    return Window(sorted(distance), sorted(distance, key=lambda n: (distance[n], -n)))
+
+
+def score_l(sim: np.ndarray, submap_lengths: Sequence[int], submaps_per_node: Sequence[int], top_k: int = 3
+            ) -> Verdict:
+    """The network's answer for one submap over a window.
+
+    ``sim`` is (query keyframes x map keyframes), the map keyframes laid out submap by submap and
+    the submaps node by node. A keyframe's score against a submap is the mean of its top-k
+    similarities; against a node, the best of the node's submaps; each keyframe votes for its best
+    node and score_L is the median vote score of the most-voted node (ties: the higher median).
+    """
+    per_submap = topk_mean_per_submap(sim, np.asarray(submap_lengths, np.int64), top_k)
+    return vote(max_per_node(per_submap, np.asarray(submaps_per_node, np.int64)))
+
+
+def trigger_a(pairs: Iterable[tuple[Image, Image]], count: Callable[[Image, Image], int], th_lg: int
+              ) -> tuple[int, int] | None:
+    """Trigger a: the index of the first (query, map) image pair with more than ``th_lg`` matches,
+    and its count; pairs are tried in the given order and the search stops at the first success."""
+    for index, (query, reference) in enumerate(pairs):
+        matches = int(count(query, reference))
+        if matches > th_lg:
+            return index, matches
+    return None
+
+
+def trigger_b(score: float | np.ndarray | None, th_sim: float) -> bool | np.ndarray:
+    """Trigger b: score_L strictly above th_sim (elementwise for an array of scores)."""
+    if score is None:
+        return False
+    return np.asarray(score) > th_sim
