@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
@@ -31,7 +32,10 @@ def task_resources(args, executor) -> Resources:
 def _row_line(r: SequenceResult) -> str:
     if r.status == "failed":
         return f"[red]{r.name}: failed[/red]: {r.error}"
-    scores = f", P {r.precision:.3f} R {r.recall:.3f} F0.5 {r.f05:.3f}" if r.labelled else ""
+    def fmt(value: float) -> str:
+        return "–" if math.isnan(value) else f"{value:.3f}"
+
+    scores = f", P {fmt(r.precision)} R {fmt(r.recall)} F0.5 {fmt(r.f05)}" if r.labelled else ""
     verb = "already mapped with this configuration" if r.status == "skipped" else f"{r.seconds:.1f} s on {r.device}"
     return f"{r.name}: {r.submaps} submaps -> {r.nodes} nodes{scores} ({verb})"
 
