@@ -54,6 +54,10 @@ def cluster():
     except ProcessLookupError:
         pass
     head.wait()
+    # `ray start` names its cluster in a file a later plain ray.init() would try to join
+    current = Path(os.environ.get("RAY_TMPDIR", "/tmp")) / "ray" / "ray_current_cluster"
+    if current.is_file() and current.read_text().strip().endswith(f":{port}"):
+        current.unlink()
 
 
 def test_batch_joins_an_existing_cluster(cluster, tiny_sequence, tmp_path):

@@ -214,7 +214,9 @@ def start_ray(address: str | None, num_cpus: int | None = None, num_gpus: int | 
     options: dict[str, Any] = dict(include_dashboard=False, log_to_driver=False, logging_level=logging.WARNING,
                                    configure_logging=True)
     if address is None:
-        options.update(num_cpus=num_cpus or available_cpus(), object_store_memory=EMBEDDED_OBJECT_STORE_BYTES)
+        # "local": always a new instance, never a cluster that RAY_ADDRESS or an earlier `ray start` names.
+        options.update(address="local", num_cpus=num_cpus or available_cpus(),
+                       object_store_memory=EMBEDDED_OBJECT_STORE_BYTES)
         if num_gpus is not None:
             options["num_gpus"] = num_gpus
     else:
