@@ -25,6 +25,8 @@ def _add_simulate(sub) -> None:
     p.add_argument("--config", help="TOML file overriding simulation defaults (a [sim] table or top level)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option, e.g. render.width=640 or trajectory.num_submaps=20")
+    p.add_argument("--vary", action="store_true",
+                   help="draw anatomy, appearance, optics, resolution and pace from the seed (varied training colons)")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.add_argument("--seeds", metavar="A-B", help="one sequence per seed into OUT/seed_<n> (e.g. 1000-1049 or 1,5,7-9), "
                                                "on Ray when it is installed; existing ones are kept")

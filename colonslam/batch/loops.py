@@ -60,17 +60,20 @@ def simulate_seed(job: SeedJob):
 
 def simulate_seeds(out: str | Path, config, seeds: Sequence[int], executor, mesh: Sequence[str] = (),
                    centerline: str | None = None, overwrite: bool = False,
-                   on_done: Callable[[SeedJob, object], None] | None = None) -> list:
+                   on_done: Callable[[SeedJob, object], None] | None = None,
+                   config_of: Callable[[int], object] | None = None) -> list:
     """``<out>/seed_<n>`` per seed, as many at once as the executor runs; existing ones are kept
-    (a rerun after an interrupt simulates only the missing seeds) unless ``overwrite``."""
+    (a rerun after an interrupt simulates only the missing seeds) unless ``overwrite``.
+    ``config_of(seed)``: a configuration per seed (``simulate --vary``) instead of ``config``."""
     from colonslam.sim.command import with_submaps
 
     if len(config.sequences) != 1:
         raise ConfigError("--seeds", f"the profile has {len(config.sequences)} sequences per seed; --seeds makes "
                                      f"one per seed (use tiny or demo, or --set sequences=[N])")
     one = with_submaps(config, config.sequences[0])
-    jobs = [SeedJob(str(Path(out) / f"seed_{seed}"), one, seed, tuple(mesh), centerline, overwrite)
-            for seed in seeds]
+    jobs = [SeedJob(str(Path(out) / f"seed_{seed}"),
+                    one if config_of is None else with_submaps(config_of(seed), config.sequences[0]), seed,
+                    tuple(mesh), centerline, overwrite) for seed in seeds]
     return map_ordered(executor, simulate_seed, jobs, Resources(cpus=1),
                        on_done=(lambda i, r: on_done(jobs[i], r)) if on_done is not None else None)
 

@@ -12,6 +12,7 @@ from colonslam.io.atomic import atomic_directory
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.profiles import profile_config
 from colonslam.sim.simulate import SimulationResult, World, _simulate_into, simulate_sequence
+from colonslam.sim.variety import varied_config
 
 
 def simulate_profile(out: str | Path, profile: str = "tiny", seed: int = 0, overwrite: bool = False,
@@ -35,9 +36,16 @@ def load_world(config: SimulationConfig, seed: int, mesh: list[str] | None, cent
     return load_ct_world([Path(m) for m in mesh], Path(centerline), config, seed)
 
 
+def configure(args, seed: int) -> SimulationConfig:
+    """The profile, varied for ``seed`` with ``--vary``, then the TOML file and ``--set`` on top."""
+    base = profile_config(args.profile)
+    if getattr(args, "vary", False):
+        base = varied_config(base, seed)
+    return load_config(base, getattr(args, "config", None), getattr(args, "set", []) or [], table="sim")
+
+
 def simulate_command(args) -> int:
-    config = load_config(profile_config(args.profile), getattr(args, "config", None), getattr(args, "set", []) or [],
-                         table="sim")
+    config = configure(args, args.seed)
     log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if not getattr(args, "quiet", False) else None
     out = Path(args.out)
     if getattr(args, "seeds", None):
@@ -52,7 +60,7 @@ def simulate_command(args) -> int:
         with atomic_directory(out, overwrite=args.overwrite) as tmp:
             for i, submaps in enumerate(config.sequences):
                 seed = args.seed + i
-                one = with_submaps(config, submaps)
+                one = with_submaps(configure(args, seed), submaps)
                 world = load_world(one, seed, args.mesh, args.centerline)
                 print(f"sequence seq_{i}: {submaps} submaps, seed {seed}", file=sys.stderr, flush=True)
                 folder = tmp / f"seq_{i}"
@@ -80,7 +88,8 @@ def _simulate_seeds(args, config: SimulationConfig) -> int:
         else:
             _report(result)
 
-    simulate_seeds(args.out, config, seeds, executor, args.mesh or (), args.centerline, args.overwrite, on_done=done)
+    simulate_seeds(args.out, config, seeds, executor, args.mesh or (), args.centerline, args.overwrite, on_done=done,
+                   config_of=(lambda seed: configure(args, seed)) if getattr(args, "vary", False) else None)
     return 0
 
 

@@ -31,6 +31,7 @@ class AppearanceConfig:
     illumination_gain_range: tuple[float, float] = (0.75, 1.3)  # slow per-pass gain of the light source
     deformation_mm: float = 1.6  # std of the smooth radial wall displacement between passes
     insufflation: float = 0.06  # relative slow global change of the lumen radius
+    mucosa_tint: tuple[float, float, float] = (1.0, 1.0, 1.0)  # RGB factors on the mucosa's base colour
 
 
 @dataclass

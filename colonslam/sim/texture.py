@@ -191,7 +191,7 @@ class TextureAtlas:
         shade = f32(1) + f32(0.05) * tone[..., 0] + f32(0.035) * self.grain.strip(r0, r1)[..., 0]
         tint = (tone[..., 1] * f32(0.02), tone[..., 2] * f32(0.025), tone[..., 2] * f32(0.02))
         albedo = np.empty((r1 - r0, self.cols, 3), f32)
-        for ch, (m, p, d, r) in enumerate(zip(_MUCOSA, _PALE, (0.38, 0.62, 0.45), (0.12, 0.7, 0.62))):
+        for ch, (m, p, d, r) in enumerate(zip(_MUCOSA * np.asarray(c.mucosa_tint), _PALE, (0.38, 0.62, 0.45), (0.12, 0.7, 0.62))):
             base = f32(m) * shade + tint[ch]
             base += (f32(p) - base) * pale
             albedo[..., ch] = base * (f32(1) - f32(d) * deep) * (f32(1) - f32(r) * red)
