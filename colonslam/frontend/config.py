@@ -1,0 +1,93 @@
+"""Every knob of the video front end, with defaults that keep up with 25 fps video on a 2-core CPU.
+
+The paper-faithful / high-quality settings are one switch away (``FrontendConfig.quality()``):
+every frame, 1024 keypoints at a 640-pixel long side.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Literal
+
+
+@dataclass
+class SourceConfig:
+    stride: int = 2  # process every n-th frame of the input (triage still looks at each processed one)
+    fps: float | None = None  # frame rate of a frame folder (default 25), or override a video's
+    max_frames: int | None = None  # stop after this many input frames (previews, benchmarks)
+    fov_frames: int = 24  # frames sampled to find the optics' field of view
+
+
+@dataclass
+class TriageConfig:
+    """Cheap image measures that reject untrackable frames; all on a small grey/colour copy."""
+
+    analysis_size: int = 160  # long side of the copy the measures run on
+    dark_level: int = 30  # grey level below which a pixel is dark
+    min_brightness: float = 28.0  # mean grey level inside the field of view
+    max_saturated: float = 0.35  # fraction of clipped pixels (over exposure)
+    min_sharpness: float = 0.5  # detail relative to the video's sharp frames, below it: motion blur
+    contact_sharpness: float = 0.2  # a nearly flat frame ...
+    contact_redness: float = 1.5  # ... dominated by red (mean red / mean green): the tip touches the wall
+    max_specular: float = 0.06  # fraction of bright colourless pixels: water, bubbles on the lens
+    bubble_sharpness: float = 0.8  # ... when the rest of the image is also soft
+    reference_quantile: float = 0.9  # the video's sharp frames: this quantile of the sampled frames' detail
+    max_lumen: float = 0.75  # fraction of the field of view that is dark lumen
+    min_texture: float = 0.12  # fraction of the field of view where keypoints may be found
+
+
+@dataclass
+class TrackingConfig:
+    matcher: str = "xfeat+lighterglue"  # or aliked+lightglue (slower, for the paper's features)
+    max_keypoints: int = 512
+    resize: int | None = 320  # long side features are extracted at (None: native)
+    detection_threshold: float = 0.01
+    min_matches: int = 40  # LightGlue matches needed to track a frame
+    min_inliers: int = 30  # ... and inliers of the essential matrix (MAGSAC)
+    ransac_threshold_px: float = 1.5  # inlier threshold, pixels at the extraction resolution
+    ransac_confidence: float = 0.999
+    lost_after_s: float = 0.4  # untracked for longer than this: the submap ends (tracking lost)
+    min_lost_frames: int = 2  # ... and for at least this many processed frames
+    keyframe_overlap: float = 0.55  # new keyframe when inliers drop below this share of the keyframe's best
+    keyframe_parallax: float = 0.06  # ... or the median flow exceeds this fraction of the image diagonal
+    keyframe_max_interval_s: float = 0.5  # ... or this long passed since the last keyframe
+    keyframe_min_interval_s: float = 0.2
+    min_keyframes: int = 5  # shorter tracked runs never initialise a submap (reported, not written)
+    min_submap_s: float = 1.0
+    max_keyframes: int = 40  # a very long stretch is split so each submap stays local (~10-20 keyframes)
+
+
+@dataclass
+class ReconstructionConfig:
+    window: int = 3  # each keyframe is matched with this many following keyframes
+    min_inliers: int = 20  # pairs with fewer verified matches are not given to the mapper
+    init_min_inliers: int = 40
+    init_min_tri_angle_deg: float = 3.0  # endoscope baselines are short: small triangulation angles
+    init_max_forward_motion: float = 1.0  # COLMAP avoids forward-moving initial pairs; an endoscope always moves so
+    min_tri_angle_deg: float = 1.0
+    max_reprojection_px: float = 3.0
+    min_track_length: int = 2
+    refine_focal: bool = False  # refine the focal length in bundle adjustment (a guessed camera)
+    min_registered: float = 0.6  # a submap is posed only when this share of its keyframes registers
+    threads: int = 1
+    seed: int = 0
+
+
+@dataclass
+class FrontendConfig:
+    source: SourceConfig = field(default_factory=SourceConfig)
+    triage: TriageConfig = field(default_factory=TriageConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
+    default_fov_deg: float = 140.0  # field of view (diagonal) assumed without --camera: a fisheye guess
+    image_format: Literal["png", "jpg"] = "png"  # keyframe images written into the sequence
+    device: str | None = None  # torch device (None: cuda when available, else cpu)
+
+    @staticmethod
+    def quality() -> "FrontendConfig":
+        """Every frame, more keypoints at a higher resolution: slower than real time on a CPU."""
+        config = FrontendConfig()
+        return dataclasses.replace(
+            config, source=dataclasses.replace(config.source, stride=1),
+            tracking=dataclasses.replace(config.tracking, max_keypoints=1024, resize=640))

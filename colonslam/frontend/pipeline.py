@@ -1,0 +1,285 @@
+"""The video front end, end to end: frames -> triage -> features -> tracking -> submaps -> pycolmap -> sequence.
+
+``run_frontend`` is the one entry point (the CLI and the tests call it). Decoding and triage run in
+a reader thread ahead of feature extraction and matching (OpenCV and torch release the GIL), each
+submap is reconstructed as soon as tracking of it ends, and the run can be interrupted and resumed
+at submap granularity (see ``workdir``).
+"""
+
+from __future__ import annotations
+
+import copy
+import queue
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Iterator
+
+from colonslam import __version__
+from colonslam.config import to_dict
+from colonslam.errors import SequenceError
+from colonslam.frontend.camera import fit_camera, guess_camera, read_camera
+from colonslam.frontend.config import FrontendConfig
+from colonslam.frontend.reconstruct import Reconstruction, reconstruct_submap
+from colonslam.frontend.source import Crop, Frame, FrameSource
+from colonslam.frontend.tracking import SubmapTrack, Tracker, Verifier
+from colonslam.frontend.triage import REASONS, Triage
+from colonslam.frontend.workdir import RunState, assemble, open_work, save_state, submap_folder, write_submap
+from colonslam.io.images import write_image
+from colonslam.io.model import Camera, Keyframe
+
+Progress = Callable[[int, int, dict], None]  # (frames done, frames total, facts so far)
+STAGES = ("decode", "triage", "features", "tracking", "reconstruction", "writing")
+
+
+@dataclass
+class FrontendResult:
+    out: Path
+    report: dict
+    resumed: bool
+    seconds: float
+    timings: dict = field(default_factory=dict)
+
+
+class _Clock:
+    def __init__(self):
+        self.seconds = {stage: 0.0 for stage in STAGES}
+
+    def add(self, stage: str, since: float) -> float:
+        now = time.perf_counter()
+        self.seconds[stage] += now - since
+        return now
+
+
+def build_matcher(config: FrontendConfig):
+    from colonslam.features.local import ExtractorConfig
+    from colonslam.features.matching import LightGlueMatcher, MatcherConfig
+
+    t = config.tracking
+    extractor = ExtractorConfig(max_keypoints=t.max_keypoints, detection_threshold=t.detection_threshold,
+                                resize=t.resize, batch_size=1)
+    return LightGlueMatcher(t.matcher, MatcherConfig(extractor=extractor), device=config.device)
+
+
+def frontend_camera(source: FrameSource, camera_path: str | Path | None, config: FrontendConfig) -> tuple[Camera, bool]:
+    """The camera of the processed frames, and whether it was guessed."""
+    if camera_path is not None:
+        return fit_camera(read_camera(camera_path), source.input_size, source.crop, camera_path), False
+    return guess_camera(source.size[0], source.size[1], config.default_fov_deg), True
+
+
+def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig | None = None,
+                 camera: str | Path | None = None, crop: Crop | None = None, overwrite: bool = False,
+                 restart: bool = False, progress: Progress | None = None, matcher=None,
+                 log: Callable[[str], None] | None = None) -> FrontendResult:
+    """Turn a video (or frame folder) into a sequence folder at ``out``; resumes an interrupted run."""
+    import pycolmap
+
+    start = time.perf_counter()
+    config = config or FrontendConfig()
+    log = log or (lambda _: None)
+    out = Path(out)
+    s = config.source
+    source = FrameSource(input_path, crop=crop, fps=s.fps, stride=s.stride, max_frames=s.max_frames)
+    cam, guessed = frontend_camera(source, camera, config)
+    identity = {"input": source.fingerprint(), "config": to_dict(config), "camera": cam.to_dict(),
+                "colonslam_version": __version__}
+    work, state, resumed = open_work(out, identity, overwrite, restart)
+    if resumed:
+        log(f"resuming the unfinished run: {len(state.submaps)} submaps done, going on from frame {state.resume_at}")
+    clock = _Clock()
+    matcher = matcher or build_matcher(config)
+    verify = Verifier(matcher, cam, config.tracking)
+    tracker = Tracker(verify, config.tracking)
+    tracker.stats.short_runs = [tuple(r) for r in state.short_runs]
+    tracker.stats.losses = state.losses
+    triage = Triage(config.triage, source.sample(s.fov_frames))
+    counters = state.counters or {"read": 0, "usable": 0, "skipped": {r: 0 for r in REASONS}, "tracked": 0, "lost": 0}
+    tracker.stats.tracked, tracker.stats.lost = counters["tracked"], counters["lost"]
+    tracker.stats.log = [tuple(e) for e in state.log]
+    triage.counts, triage.usable = dict(counters["skipped"]), counters["usable"]
+    level = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = 2  # COLMAP's per-step INFO lines would drown the progress bar
+    try:
+        for frame, reason in _prefetch(_triaged(source, triage, state.resume_at, clock)):
+            before = _snapshot(triage, tracker)
+            triage.count(reason)
+            mark = time.perf_counter()
+            features = matcher.extractor.extract([frame.rgb])[0] if reason is None else None
+            mark = clock.add("features", mark)
+            closed = tracker.push(frame.index, frame.t, frame.rgb if reason is None else None, features, reason)
+            clock.add("tracking", mark)
+            if closed is not None:
+                # a loss is detected on the frame that starts the next submap: resume from that frame
+                resume, snapshot = (frame.position + 1, _snapshot(triage, tracker)) if closed.end == "split" \
+                    else (frame.position, before)
+                _finish_submap(closed, state, work, cam, verify, config, clock, log)
+                _checkpoint(work, state, resume, snapshot, tracker)
+            if progress:
+                progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state))
+        closed = tracker.finish()
+        if closed is not None:
+            _finish_submap(closed, state, work, cam, verify, config, clock, log)
+        _checkpoint(work, state, source.num_frames, _snapshot(triage, tracker), tracker)
+    finally:
+        pycolmap.logging.minloglevel = level
+    report = _report(source, config, cam, guessed, state, clock.seconds, time.perf_counter() - start)
+    if not state.submaps:
+        raise SequenceError(source.path, f"no submap could be tracked ({_skipped_text(state.counters)}); "
+                                         f"check --crop and the video")
+    mark = time.perf_counter()
+    assemble(work, out, state, cam, source.fps, _source_text(source, config, guessed), report, overwrite)
+    clock.add("writing", mark)
+    report["timings"]["writing"] = round(clock.seconds["writing"], 3)
+    return FrontendResult(out, report, resumed, time.perf_counter() - start, dict(clock.seconds))
+
+
+def _triaged(source: FrameSource, triage: Triage, resume_at: int, clock: _Clock) -> Iterator[tuple[Frame, str | None]]:
+    """Decoded, cropped frames with their triage verdict (runs in the reader thread)."""
+    mark = time.perf_counter()
+    for frame in source.frames(resume_at):
+        mark = clock.add("decode", mark)
+        reason, _ = triage(frame.rgb)
+        clock.add("triage", mark)
+        yield frame, reason
+        mark = time.perf_counter()
+
+
+def _prefetch(items: Iterator, size: int = 8) -> Iterator:
+    """Run a generator in a thread, ``size`` items ahead; its exceptions surface in the caller."""
+    q: queue.Queue = queue.Queue(maxsize=size)
+    stop = threading.Event()
+    done = object()
+
+    def work() -> None:
+        try:
+            for item in items:
+                while not stop.is_set():
+                    try:
+                        q.put(item, timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            q.put(done)
+        except BaseException as exc:  # handed to the consumer, which raises it
+            q.put(exc)
+
+    thread = threading.Thread(target=work, daemon=True, name="colonslam-video-reader")
+    thread.start()
+    try:
+        while True:
+            item = q.get()
+            if item is done:
+                return
+            if isinstance(item, BaseException):
+                raise item
+            yield item
+    finally:
+        stop.set()
+        thread.join(timeout=5)
+
+
+def _snapshot(triage: Triage, tracker: Tracker) -> dict:
+    return {"usable": triage.usable, "skipped": dict(triage.counts), "tracked": tracker.stats.tracked,
+            "lost": tracker.stats.lost, "log_length": len(tracker.stats.log)}
+
+
+def _checkpoint(work: Path, state: RunState, resume_at: int, snapshot: dict, tracker: Tracker) -> None:
+    snapshot = copy.deepcopy(snapshot)
+    state.resume_at = resume_at
+    state.log = [list(e) for e in tracker.stats.log[:snapshot.pop("log_length")]]
+    state.counters = {"read": resume_at, **snapshot}
+    state.short_runs = [list(r) for r in tracker.stats.short_runs]
+    state.losses = tracker.stats.losses
+    save_state(work, state)
+
+
+def _finish_submap(track: SubmapTrack, state: RunState, work: Path, camera: Camera, verify: Verifier,
+                   config: FrontendConfig, clock: _Clock, log: Callable[[str], None]) -> None:
+    mark = time.perf_counter()
+    name = f"{len(state.submaps):03d}"
+    folder = submap_folder(work, name)
+    suffix = "." + config.image_format
+    names = [f"f_{kf.index:07d}{suffix}" for kf in track.keyframes]
+    for kf, image_name in zip(track.keyframes, names):
+        write_image(folder / "KeyFrames" / image_name, kf.rgb)
+    mark = clock.add("writing", mark)
+    result = reconstruct_submap(track, names, folder / "KeyFrames", camera, verify, config.reconstruction)
+    mark = clock.add("reconstruction", mark)
+    keep, info = _posed_keyframes(track, result, config)
+    for i, image_name in enumerate(names):
+        if i not in keep:
+            (folder / "KeyFrames" / image_name).unlink()
+    keyframes = [Keyframe(image_path=folder / "KeyFrames" / names[i], frame=track.keyframes[i].index,
+                          timestamp=round(track.keyframes[i].t, 4),
+                          pose=result.poses.get(i) if info["posed"] else None) for i in keep]
+    posed = info["posed"]
+    write_submap(folder, keyframes, result.points if posed else None, result.colors if posed else None, info)
+    clock.add("writing", mark)
+    summary = {"name": name, "first_frame": track.keyframes[0].index, "last_frame": track.last_tracked,
+               "t_start": round(track.keyframes[0].t, 4), "t_end": round(track.keyframes[-1].t, 4),
+               "end": track.end, **info}
+    state.submaps.append(summary)
+    log(f"submap {name}: {len(keyframes)} keyframes, frames {summary['first_frame']}-{summary['last_frame']}, "
+        + (f"{len(result.points)} points" if posed else f"no poses ({info['status']})"))
+
+
+def _posed_keyframes(track: SubmapTrack, result: Reconstruction, config: FrontendConfig) -> tuple[list[int], dict]:
+    """Which keyframes the submap keeps, and whether it carries poses.
+
+    When most keyframes registered, the few COLMAP could not place are dropped (and listed), so
+    the submap is fully posed; otherwise every keyframe stays, without poses: never dropped silently.
+    """
+    n = len(track.keyframes)
+    registered = sorted(result.poses)
+    share = len(registered) / n
+    posed = result.ok and share >= config.reconstruction.min_registered \
+        and len(registered) >= config.tracking.min_keyframes
+    status = result.status if not result.ok or posed else f"only {len(registered)} of {n} keyframes registered"
+    keep = registered if posed else list(range(n))
+    info = {"posed": posed, "status": status if not posed else "reconstructed", "keyframes": len(keep),
+            "registered": len(registered), "tracked_keyframes": n, "points": int(len(result.points)) if posed else 0,
+            "reprojection_px": None if result.reprojection_px is None else round(result.reprojection_px, 3),
+            "pairs": result.pairs, "seconds": round(result.seconds, 3),
+            "dropped_keyframes": [track.keyframes[i].index for i in range(n) if i not in keep]}
+    return keep, info
+
+
+def _facts(triage: Triage, tracker: Tracker, state: RunState) -> dict:
+    return {"submaps": len(state.submaps), "usable": triage.usable, "skipped": sum(triage.counts.values()),
+            "tracked": tracker.stats.tracked}
+
+
+def _skipped_text(counters: dict) -> str:
+    skipped = {k: v for k, v in counters.get("skipped", {}).items() if v}
+    text = ", ".join(f"{v} {k.replace('_', ' ')}" for k, v in skipped.items()) or "none skipped"
+    return f"{counters.get('usable', 0)} usable frames, skipped: {text}"
+
+
+def _source_text(source: FrameSource, config: FrontendConfig, guessed: bool) -> str:
+    parts = [f"colonslam {__version__} video front end from {source.path.name}"]
+    if source.crop:
+        parts.append("crop {},{},{},{}".format(*source.crop))
+    parts.append(f"stride {source.stride}, {config.tracking.matcher} ({config.tracking.max_keypoints} keypoints)")
+    if guessed:
+        parts.append(f"camera guessed: fisheye, {config.default_fov_deg:g} degrees diagonal")
+    return "; ".join(parts)
+
+
+def _report(source: FrameSource, config: FrontendConfig, camera: Camera, guessed: bool, state: RunState,
+            seconds: dict, total: float) -> dict:
+    c = state.counters
+    return {"format": "colonslam-frontend-report", "version": 1, "colonslam_version": __version__,
+            "input": source.path.name, "input_kind": source.kind, "fps": source.fps, "crop": source.crop,
+            "camera": camera.to_dict(), "camera_guessed": guessed, "config": to_dict(config),
+            "frames": {"input": source.num_frames, "processed": c.get("usable", 0) + sum(c.get("skipped", {}).values()),
+                       "usable": c.get("usable", 0), "skipped": c.get("skipped", {}), "tracked": c.get("tracked", 0),
+                       "lost": c.get("lost", 0)},
+            "tracking_losses": state.losses, "short_runs": state.short_runs,
+            "submaps": state.submaps,
+            "timings": {k: round(v, 3) for k, v in seconds.items()}, "seconds": round(total, 3),
+            "log": state.log}
+
