@@ -141,6 +141,40 @@ def _add_export(sub) -> None:
     p.set_defaults(entry="colonslam_explorer.command:export_command")
 
 
+def _add_video(sub) -> None:
+    p = sub.add_parser("video", help="turn a colonoscopy video (or a folder of frames) into a sequence of submaps")
+    p.add_argument("input", help="video file (mp4, avi, mov: what OpenCV reads) or a folder of frames")
+    p.add_argument("--out", required=True, help="sequence folder to write")
+    p.add_argument("--camera", help="camera JSON (sequence.json's camera object); default: a guessed fisheye")
+    p.add_argument("--fps", type=float, help="frame rate of a frame folder (default 25), or override the video's")
+    p.add_argument("--crop", metavar="X,Y,W,H", help="use only this rectangle of each frame (pixels)")
+    p.add_argument("--stride", type=int, help="process every n-th frame (default 2)")
+    p.add_argument("--max-frames", type=int, help="stop after this many input frames")
+    p.add_argument("--quality", action="store_true", help="every frame, 1024 keypoints at 640 px (slower)")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument("--restart", action="store_true", help="discard an interrupted run instead of resuming it")
+    p.add_argument("--config", help="TOML file overriding front-end defaults (a [video] table or top level)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one option, e.g. tracking.max_keypoints=1024 or triage.min_sharpness=0.4")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(entry="colonslam.frontend.command:video_command")
+
+
+def _add_simulate_video(sub) -> None:
+    p = sub.add_parser("simulate-video", help="simulate a continuous colonoscopy video with tracking ground truth")
+    p.add_argument("--out", required=True, help="output folder (video, ground truth, the simulated SLAM's sequence)")
+    p.add_argument("--profile", default="tiny", help="tiny | demo (default: tiny)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--submaps", type=int, help="length of the exploration in simulated-SLAM submaps")
+    p.add_argument("--fps", type=float, default=25.0, help="video frame rate (default 25)")
+    p.add_argument("--format", choices=["frames", "mp4"], default="frames", help="a frame folder or an mp4 file")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
+    p.add_argument("--config", help="TOML file overriding simulation defaults (a [sim] table or top level)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one simulation option")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
+    p.set_defaults(entry="colonslam.frontend.command:simulate_video_command")
+
+
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="summarise a sequence folder")
     p.add_argument("sequence")
@@ -154,7 +188,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_simulate, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore, _add_train,
-                _add_import_colmap, _add_export, _add_info):
+                _add_import_colmap, _add_export, _add_video, _add_simulate_video, _add_info):
         add(sub)
     return parser
 

@@ -10,13 +10,19 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Literal
 
+from colonslam.config import at_least, one_of, within
+
 
 @dataclass
 class SourceConfig:
-    stride: int = 2  # process every n-th frame of the input (triage still looks at each processed one)
+    stride: int | None = None  # process every n-th frame; None: the stride that comes closest to process_fps
+    process_fps: float = 12.5  # frames per second of video processed by default (25 fps video: every 2nd)
     fps: float | None = None  # frame rate of a frame folder (default 25), or override a video's
     max_frames: int | None = None  # stop after this many input frames (previews, benchmarks)
     fov_frames: int = 24  # frames sampled to find the optics' field of view
+
+    def __post_init__(self) -> None:
+        at_least(self, stride=1, process_fps=0.1, fps=1e-6, max_frames=1, fov_frames=1)
 
 
 @dataclass
@@ -32,9 +38,15 @@ class TriageConfig:
     contact_redness: float = 1.5  # ... dominated by red (mean red / mean green): the tip touches the wall
     max_specular: float = 0.06  # fraction of bright colourless pixels: water, bubbles on the lens
     bubble_sharpness: float = 0.8  # ... when the rest of the image is also soft
+    max_specular_sharp: float = 0.15  # ... or this many even in a sharp frame (bubbles have sharp rims)
     reference_quantile: float = 0.9  # the video's sharp frames: this quantile of the sampled frames' detail
     max_lumen: float = 0.75  # fraction of the field of view that is dark lumen
     min_texture: float = 0.12  # fraction of the field of view where keypoints may be found
+
+    def __post_init__(self) -> None:
+        at_least(self, analysis_size=32, min_sharpness=0, contact_sharpness=0, bubble_sharpness=0)
+        within(self, max_saturated=(0, 1), max_specular=(0, 1), max_specular_sharp=(0, 1), max_lumen=(0, 1), min_texture=(0, 1),
+               reference_quantile=(0, 1))
 
 
 @dataclass
@@ -55,7 +67,16 @@ class TrackingConfig:
     keyframe_min_interval_s: float = 0.2
     min_keyframes: int = 5  # shorter tracked runs never initialise a submap (reported, not written)
     min_submap_s: float = 1.0
-    max_keyframes: int = 40  # a very long stretch is split so each submap stays local (~10-20 keyframes)
+    max_keyframes: int = 24  # a very long stretch is split so each submap stays local (~10-20 keyframes)
+
+    def __post_init__(self) -> None:
+        from colonslam.features.matching import MATCHERS
+
+        one_of(self, matcher=MATCHERS)
+        at_least(self, max_keypoints=16, resize=32, min_matches=8, min_inliers=8, ransac_threshold_px=1e-3,
+                 lost_after_s=0, min_lost_frames=1, keyframe_min_interval_s=0, min_keyframes=2, min_submap_s=0)
+        within(self, keyframe_overlap=(0, 1), ransac_confidence=(0.5, 1 - 1e-9))
+        at_least(self, max_keyframes=self.min_keyframes)
 
 
 @dataclass
@@ -73,6 +94,11 @@ class ReconstructionConfig:
     threads: int = 1
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        at_least(self, window=1, min_inliers=8, init_min_inliers=8, init_min_tri_angle_deg=0, min_tri_angle_deg=0,
+                 max_reprojection_px=0.1, min_track_length=2, threads=1)
+        within(self, min_registered=(0, 1), init_max_forward_motion=(0, 1))
+
 
 @dataclass
 class FrontendConfig:
@@ -84,10 +110,14 @@ class FrontendConfig:
     image_format: Literal["png", "jpg"] = "png"  # keyframe images written into the sequence
     device: str | None = None  # torch device (None: cuda when available, else cpu)
 
+    def __post_init__(self) -> None:
+        within(self, default_fov_deg=(10, 200))
+        one_of(self, image_format=("png", "jpg"))
+
     @staticmethod
     def quality() -> "FrontendConfig":
         """Every frame, more keypoints at a higher resolution: slower than real time on a CPU."""
         config = FrontendConfig()
         return dataclasses.replace(
-            config, source=dataclasses.replace(config.source, stride=1),
+            config, source=dataclasses.replace(config.source, stride=1, process_fps=1000.0),
             tracking=dataclasses.replace(config.tracking, max_keypoints=1024, resize=640))

@@ -81,7 +81,8 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     log = log or (lambda _: None)
     out = Path(out)
     s = config.source
-    source = FrameSource(input_path, crop=crop, fps=s.fps, stride=s.stride, max_frames=s.max_frames)
+    source = FrameSource(input_path, crop=crop, fps=s.fps, stride=s.stride, max_frames=s.max_frames,
+                         process_fps=s.process_fps)
     cam, guessed = frontend_camera(source, camera, config)
     identity = {"input": source.fingerprint(), "config": to_dict(config), "camera": cam.to_dict(),
                 "colonslam_version": __version__}

@@ -47,14 +47,15 @@ def parse_crop(text: str | None) -> Crop | None:
 class FrameSource:
     """The input, opened and checked. ``frames(start)`` yields every ``stride``-th frame from ``start``."""
 
-    def __init__(self, path: str | Path, crop: Crop | None = None, fps: float | None = None, stride: int = 1,
-                 max_frames: int | None = None):
+    def __init__(self, path: str | Path, crop: Crop | None = None, fps: float | None = None,
+                 stride: int | None = 1, max_frames: int | None = None, process_fps: float | None = None):
+        """``stride`` None: the stride whose processed frame rate comes closest to ``process_fps``."""
         self.path = Path(path)
-        if stride < 1:
+        if stride is not None and stride < 1:
             raise SequenceError("--stride", f"must be at least 1, got {stride}")
         if fps is not None and not fps > 0:
             raise SequenceError("--fps", f"must be positive, got {fps}")
-        self.stride, self.max_frames, self.crop = stride, max_frames, crop
+        self.max_frames, self.crop = max_frames, crop
         if not self.path.exists():
             raise SequenceError(self.path, "input does not exist")
         if not os.access(self.path, os.R_OK):
@@ -75,6 +76,7 @@ class FrameSource:
             if x + w > size[0] or y + h > size[1]:
                 raise SequenceError(self.path, f"crop {x},{y},{w},{h} does not fit the {size[0]}x{size[1]} frames")
         self.size = (crop[2], crop[3]) if crop else size
+        self.stride = stride or max(1, int(round(self.fps / (process_fps or self.fps))))
 
     @property
     def num_processed(self) -> int:
@@ -153,6 +155,8 @@ def _probe_video(path: Path, fps: float | None) -> tuple[float, int, tuple[int, 
     capture = cv2.VideoCapture(str(path))
     try:
         if not capture.isOpened():
+            if _looks_like_a_container(path):
+                raise SequenceError(path, "video container holds no frames OpenCV can decode (empty or truncated)")
             raise SequenceError(path, "not a video OpenCV can read (expected mp4, avi, mov, ...)")
         ok, bgr = capture.read()
         if not ok or bgr is None:
@@ -164,6 +168,13 @@ def _probe_video(path: Path, fps: float | None) -> tuple[float, int, tuple[int, 
     if not rate > 0 or not np.isfinite(rate):
         raise SequenceError(path, "the video does not state its frame rate; pass --fps")
     return rate, max(count, 1), (bgr.shape[1], bgr.shape[0])
+
+
+def _looks_like_a_container(path: Path) -> bool:
+    """MP4/MOV (an 'ftyp' box), AVI (RIFF) or Matroska/WebM magic bytes."""
+    with open(path, "rb") as f:
+        head = f.read(12)
+    return head[4:8] == b"ftyp" or head[:4] in (b"RIFF", b"\x1a\x45\xdf\xa3")
 
 
 def _scan_folder(folder: Path) -> tuple[list[Path], list[int], tuple[int, int]]:

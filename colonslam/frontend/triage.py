@@ -95,7 +95,8 @@ def classify(m: Measures, config: TriageConfig, reference_detail: float) -> str 
         return "over_exposed"
     if sharpness < config.contact_sharpness and m.redness > config.contact_redness:
         return "lens_contact"
-    if m.specular > config.max_specular and sharpness < config.bubble_sharpness:
+    if m.specular > config.max_specular_sharp or (m.specular > config.max_specular
+                                                  and sharpness < config.bubble_sharpness):
         return "bubbles"
     if sharpness < config.min_sharpness:
         return "motion_blur"

@@ -12,6 +12,7 @@ that a front end's submaps can be scored against both.
 Output folder::
 
     video.mp4 | frames/f_000000.png ...   the video (mp4 or a frame folder)
+    camera.json                           its calibration (equidistant fisheye), for ``colonslam video --camera``
     ground_truth/video.json               per frame: time, trackable, cause, pose; losses; boundaries
     sequence/                             the simulated SLAM's sequence (labels.txt, ground_truth/)
 """
@@ -216,6 +217,7 @@ def simulate_video(out: str | Path, config: SimulationConfig, seed: int, video: 
             _render(tmp, config, seed, world, trajectory, lost, causes, frames, video, log)
             truth = video_truth(config, seed, trajectory, losses, plans, lost, causes, frames, video)
             atomic_write_text(tmp / "ground_truth" / VIDEO_TRUTH, json.dumps(truth, separators=(",", ":")) + "\n")
+            atomic_write_text(tmp / "camera.json", json.dumps(truth["camera"], indent=1) + "\n")
             if video.sequence:
                 log("the simulated SLAM's sequence of the same exploration")
                 simulate_sequence(tmp / "sequence", config, seed, world=world)

@@ -1,0 +1,98 @@
+"""``colonslam video`` (a video to a sequence) and ``colonslam simulate-video`` (a video with ground truth)."""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from colonslam.config import load_config
+from colonslam.errors import SequenceError
+from colonslam.frontend.config import FrontendConfig
+from colonslam.frontend.source import parse_crop
+from colonslam.frontend.workdir import work_dir_for
+from colonslam.progress import progress_bar
+
+
+def frontend_config(args) -> FrontendConfig:
+    """Defaults (or ``--quality``) < ``--config`` TOML ([video] table) < ``--set`` < flags."""
+    base = FrontendConfig.quality() if getattr(args, "quality", False) else FrontendConfig()
+    flags = {"--stride": {"source": {"stride": args.stride}} if args.stride is not None else {},
+             "--fps": {"source": {"fps": args.fps}} if args.fps is not None else {},
+             "--max-frames": {"source": {"max_frames": args.max_frames}} if args.max_frames is not None else {}}
+    return load_config(base, args.config, args.set, table="video", flags=flags)
+
+
+def video_command(args) -> int:
+    from colonslam.frontend.pipeline import run_frontend
+
+    config = frontend_config(args)
+    crop = parse_crop(args.crop)
+    out = Path(args.out)
+    start = time.perf_counter()
+    log = (lambda msg: None) if args.quiet else (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True))
+    try:
+        with progress_bar(disable=args.quiet) as progress:
+            task = progress.add_task(f"video {Path(args.input).name}", total=None, status="")
+
+            def show(done: int, total: int, facts: dict) -> None:
+                rate = done / max(time.perf_counter() - start, 1e-9)
+                progress.update(task, completed=done, total=max(total, done),
+                                status=f"{rate:.1f} frames/s · {facts['submaps']} submaps · "
+                                       f"{facts['usable']} usable, {facts['skipped']} skipped")
+
+            result = run_frontend(args.input, out, config, camera=args.camera, crop=crop, overwrite=args.overwrite,
+                                  restart=args.restart, progress=show, log=progress.console.log if not args.quiet
+                                  else log)
+    except KeyboardInterrupt:
+        print(f"colonslam video: interrupted; {out} was not written. Finished submaps are kept in "
+              f"{work_dir_for(out)}: rerun the same command to resume (or pass --restart)", file=sys.stderr)
+        return 130
+    print(format_report(result.report, out, result.resumed))
+    return 0
+
+
+def format_report(report: dict, out: Path, resumed: bool = False) -> str:
+    f = report["frames"]
+    skipped = {k: v for k, v in f["skipped"].items() if v}
+    submaps = report["submaps"]
+    posed = [s for s in submaps if s["posed"]]
+    keyframes = sum(s["keyframes"] for s in submaps)
+    duration = f["input"] / report["fps"] if report["fps"] else 0.0
+    lines = [f"wrote {out}{' (resumed)' if resumed else ''}: {len(submaps)} submaps, {keyframes} keyframes, "
+             f"{len(posed)} with poses and {sum(s['points'] for s in posed)} points",
+             f"  frames: {f['input']} in the input ({duration:.1f} s), {f['processed']} processed, {f['usable']} usable, "
+             f"{f['tracked']} tracked",
+             "  skipped: " + (", ".join(f"{v} {k.replace('_', ' ')}" for k, v in skipped.items()) or "none"),
+             f"  tracking lost {report['tracking_losses']} times; {len(report['short_runs'])} tracked runs too short "
+             f"for a submap"]
+    unposed = [s for s in submaps if not s["posed"]]
+    if unposed:
+        lines.append("  without poses: " + ", ".join(f"{s['name']} ({s['status']})" for s in unposed))
+    t = report["timings"]
+    lines.append(f"  time: {report['seconds']:.1f} s ({report['seconds'] / max(duration, 1e-9):.2f}x the video's "
+                 f"duration): " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
+    if report.get("camera_guessed"):
+        lines.append("  camera: guessed (a fisheye of the default field of view); pass --camera for metric accuracy")
+    return "\n".join(lines)
+
+
+def simulate_video_command(args) -> int:
+    from colonslam.sim.command import with_submaps
+    from colonslam.sim.profiles import profile_config
+    from colonslam.sim.video import VideoConfig, simulate_video
+
+    config = load_config(profile_config(args.profile), args.config, args.set, table="sim")
+    if args.submaps is not None:
+        if args.submaps < 1:
+            raise SequenceError("--submaps", f"must be at least 1, got {args.submaps}")
+        config = with_submaps(config, args.submaps)
+    else:
+        config = with_submaps(config, config.sequences[0])
+    video = VideoConfig(fps=args.fps, format=args.format)
+    log = None if args.quiet else (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True))
+    result = simulate_video(args.out, config, args.seed, video, overwrite=args.overwrite, log=log)
+    print(f"{result.root}: {result.num_frames} frames ({result.seconds:.1f} s at {args.fps:g} fps), "
+          f"{result.losses} tracking losses, {result.boundaries} submap boundaries; camera in "
+          f"{Path(result.root) / 'camera.json'}")
+    return 0

@@ -1,0 +1,162 @@
+"""A tiny simulated video through the whole front end: boundaries near the simulated tracking losses,
+poses that load, points in front of the cameras; interruption, resume and refusal."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from colonslam.cli import main
+from colonslam.errors import SequenceError
+from colonslam.frontend.config import FrontendConfig
+from colonslam.frontend.evaluation import (boundary_score, labels_by_time, predicted_gaps, submap_accuracy,
+                                           umeyama)
+from colonslam.frontend.pipeline import build_matcher, run_frontend
+from colonslam.frontend.workdir import work_dir_for
+from colonslam.io import read_sequence
+from colonslam.io.model import CovisibilityLabels
+from colonslam.sim.video import VideoConfig, read_video_truth, simulate_video
+
+FPS = 6.0
+
+
+def video_config():
+    from colonslam.sim.command import with_submaps
+    from colonslam.sim.profiles import profile_config
+
+    config = with_submaps(profile_config("tiny"), 3)
+    return dataclasses.replace(
+        config, render=dataclasses.replace(config.render, width=192, height=160, threads=1),
+        trajectory=dataclasses.replace(config.trajectory, explore_to_mm=170.0))
+
+
+def frontend_config(**source) -> FrontendConfig:
+    config = FrontendConfig()
+    return dataclasses.replace(config, source=dataclasses.replace(config.source, fps=FPS, stride=1, **source))
+
+
+@pytest.fixture(scope="module")
+def video(tmp_path_factory, one_torch_thread):
+    out = tmp_path_factory.mktemp("video") / "sim"
+    simulate_video(out, video_config(), seed=5, video=VideoConfig(fps=FPS, sequence=False))
+    return out
+
+
+@pytest.fixture(scope="module")
+def matcher(one_torch_thread):
+    return build_matcher(frontend_config())
+
+
+@pytest.fixture(scope="module")
+def frontend(video, matcher, tmp_path_factory):
+    out = tmp_path_factory.mktemp("frontend") / "seq"
+    result = run_frontend(video / "frames", out, frontend_config(), camera=video / "camera.json", matcher=matcher)
+    return out, result
+
+
+def test_video_ground_truth_is_consistent(video):
+    truth = read_video_truth(video)
+    frames = truth["frames"]
+    assert len(list((video / "frames").iterdir())) == truth["num_frames"] == len(frames["trackable"])
+    assert truth["boundaries"] and truth["losses"]
+    t = np.asarray(frames["t"])
+    for loss in truth["losses"]:
+        inside = (t >= loss["t_start"]) & (t <= loss["t_end"])
+        assert not np.asarray(frames["trackable"])[inside].any()
+    poses = np.asarray(frames["T_world_cam"]).reshape(-1, 4, 4)
+    assert np.allclose(poses[:, :3, :3] @ poses[:, :3, :3].transpose(0, 2, 1), np.eye(3), atol=1e-3)
+
+
+def test_boundaries_are_found_near_the_simulated_losses(frontend, video):
+    out, result = frontend
+    truth = read_video_truth(video)
+    spans = [(s["t_start"], s["t_end"]) for s in result.report["submaps"]]
+    score = boundary_score(predicted_gaps(spans), [(b["t_start"], b["t_end"]) for b in truth["boundaries"]])
+    assert score.recall == 1.0, (spans, truth["boundaries"])
+    assert score.precision >= 0.5, (spans, truth["boundaries"])
+    skipped = result.report["frames"]["skipped"]
+    assert sum(skipped.values()) > 0 and set(skipped) >= {"motion_blur", "lens_contact"}
+
+
+def test_the_sequence_loads_with_poses_and_points_in_front_of_the_cameras(frontend, video):
+    out, result = frontend
+    sequence = read_sequence(out, check_images=True)
+    assert sequence.camera is not None and sequence.camera.model == "kannala_brandt"
+    posed = [s for s in sequence.submaps if s.has_poses]
+    assert len(posed) >= 2
+    for submap in posed:
+        assert submap.has_points and len(submap.points) >= 50
+        in_front = np.zeros(len(submap.points), bool)
+        for kf in submap.keyframes:
+            camera_from_submap = np.linalg.inv(kf.pose)
+            z = submap.points @ camera_from_submap[2, :3] + camera_from_submap[2, 3]
+            in_front |= z > 0
+        assert in_front.mean() > 0.98
+    accuracy = submap_accuracy(sequence, read_video_truth(video))
+    assert accuracy and np.median([a.ate_relative for a in accuracy]) < 0.1
+    assert main(["info", str(out)]) == 0
+
+
+def test_interrupted_run_writes_nothing_then_resumes_to_the_same_result(frontend, video, matcher, tmp_path):
+    fresh = frontend[1].report["submaps"]
+    out = tmp_path / "seq"
+
+    def interrupt(done, total, facts):
+        if facts["submaps"] >= 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run_frontend(video / "frames", out, frontend_config(), camera=video / "camera.json", matcher=matcher,
+                     progress=interrupt)
+    assert not out.exists() and work_dir_for(out).is_dir()
+    with pytest.raises(SequenceError, match="different input or different settings"):
+        run_frontend(video / "frames", out, frontend_config(max_frames=50), camera=video / "camera.json",
+                     matcher=matcher)
+    result = run_frontend(video / "frames", out, frontend_config(), camera=video / "camera.json", matcher=matcher)
+    assert result.resumed and not work_dir_for(out).exists()
+    keys = ("first_frame", "last_frame", "keyframes", "posed")
+    assert [{k: s[k] for k in keys} for s in result.report["submaps"]] == [{k: s[k] for k in keys} for s in fresh]
+    assert result.report["frames"] == frontend[1].report["frames"]
+    with pytest.raises(SequenceError, match="already exists"):
+        run_frontend(video / "frames", out, frontend_config(), camera=video / "camera.json", matcher=matcher)
+    json.loads((out / "frontend.json").read_text())
+
+
+def test_restart_discards_an_unfinished_run(video, matcher, tmp_path):
+    out = tmp_path / "seq"
+    work = work_dir_for(out)
+    (work / "submaps").mkdir(parents=True)
+    (work / "state.json").write_text("{broken")
+    with pytest.raises(SequenceError, match="pass --restart"):
+        run_frontend(video / "frames", out, frontend_config(max_frames=12), camera=video / "camera.json",
+                     matcher=matcher)
+
+
+def test_boundary_matching_is_one_to_one_within_a_second():
+    true = [(10.0, 12.0), (30.0, 31.0)]
+    assert boundary_score([(9.5, 10.2), (12.5, 12.8)], true).matched == 1  # two gaps in one loss: one counts
+    score = boundary_score([(10.5, 11.0), (29.2, 29.4), (50.0, 51.0)], true)
+    assert (score.matched, score.precision, score.recall) == (2, 2 / 3, 1.0)
+    assert boundary_score([(13.5, 14.0)], true).matched == 0  # 1.5 s after the loss ended
+
+
+def test_umeyama_recovers_a_similarity():
+    rng = np.random.default_rng(0)
+    source = rng.normal(size=(20, 3))
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    rotation = q * np.sign(np.linalg.det(q))
+    target = 2.5 * source @ rotation.T + [1, 2, 3]
+    scale, r, t = umeyama(source, target)
+    assert scale == pytest.approx(2.5) and np.allclose(r, rotation) and np.allclose(t, [1, 2, 3])
+
+
+def test_labels_are_carried_to_the_front_end_submaps_by_time():
+    simulated = [(0, 5), (8, 12), (15, 20), (22, 26)]
+    labels = CovisibilityLabels([[0, 2]])
+    spans = [(0.5, 2.0), (2.5, 4.8), (8.2, 11.0), (15.5, 19.0), (21.0, 21.5), (22.5, 25.0)]
+    mapped, owner = labels_by_time(spans, simulated, labels)
+    assert owner == [0, 0, 1, 2, None, 3]
+    assert mapped.places == [[0, 1, 3]]  # submaps 0 and 1 lie in simulated 0, 3 in simulated 2 (same place)
