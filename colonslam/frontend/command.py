@@ -38,8 +38,7 @@ def video_command(args) -> int:
             def show(done: int, total: int, facts: dict) -> None:
                 rate = done / max(time.perf_counter() - start, 1e-9)
                 progress.update(task, completed=done, total=max(total, done),
-                                status=f"{rate:.1f} frames/s · {facts['submaps']} submaps · "
-                                       f"{facts['usable']} usable, {facts['skipped']} skipped")
+                                status=f"{rate:.1f} fps, {facts['submaps']} submaps")
 
             result = run_frontend(args.input, out, config, camera=args.camera, crop=crop, overwrite=args.overwrite,
                                   restart=args.restart, progress=show, log=progress.console.log if not args.quiet
@@ -58,10 +57,11 @@ def format_report(report: dict, out: Path, resumed: bool = False) -> str:
     submaps = report["submaps"]
     posed = [s for s in submaps if s["posed"]]
     keyframes = sum(s["keyframes"] for s in submaps)
-    duration = f["input"] / report["fps"] if report["fps"] else 0.0
+    duration = report["duration_s"]
     lines = [f"wrote {out}{' (resumed)' if resumed else ''}: {len(submaps)} submaps, {keyframes} keyframes, "
              f"{len(posed)} with poses and {sum(s['points'] for s in posed)} points",
-             f"  frames: {f['input']} in the input ({duration:.1f} s), {f['processed']} processed, {f['usable']} usable, "
+             f"  frames: {f['input']} in the input ({duration:.1f} s), {f['processed']} processed (stride "
+             f"{report['stride']}), {f['usable']} usable, "
              f"{f['tracked']} tracked",
              "  skipped: " + (", ".join(f"{v} {k.replace('_', ' ')}" for k, v in skipped.items()) or "none"),
              f"  tracking lost {report['tracking_losses']} times; {len(report['short_runs'])} tracked runs too short "

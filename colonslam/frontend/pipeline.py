@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import queue
+import shutil
 import threading
 import time
 from dataclasses import dataclass, field
@@ -18,7 +19,7 @@ from typing import Callable, Iterator
 
 from colonslam import __version__
 from colonslam.config import to_dict
-from colonslam.errors import SequenceError
+from colonslam.errors import ColonSLAMError, SequenceError
 from colonslam.frontend.camera import fit_camera, guess_camera, read_camera
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.reconstruct import Reconstruction, reconstruct_submap
@@ -30,7 +31,7 @@ from colonslam.io.images import write_image
 from colonslam.io.model import Camera, Keyframe
 
 Progress = Callable[[int, int, dict], None]  # (frames done, frames total, facts so far)
-STAGES = ("decode", "triage", "features", "tracking", "reconstruction", "writing")
+STAGES = ("decode", "triage", "features", "tracking", "pair_matching", "mapping", "writing")
 
 
 @dataclass
@@ -123,10 +124,15 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
         if closed is not None:
             _finish_submap(closed, state, work, cam, verify, config, clock, log)
         _checkpoint(work, state, source.num_frames, _snapshot(triage, tracker), tracker)
+    except ColonSLAMError:
+        if not state.submaps:  # nothing worth resuming
+            shutil.rmtree(work, ignore_errors=True)
+        raise
     finally:
         pycolmap.logging.minloglevel = level
     report = _report(source, config, cam, guessed, state, clock.seconds, time.perf_counter() - start)
     if not state.submaps:
+        shutil.rmtree(work, ignore_errors=True)
         raise SequenceError(source.path, f"no submap could be tracked ({_skipped_text(state.counters)}); "
                                          f"check --crop and the video")
     mark = time.perf_counter()
@@ -209,7 +215,8 @@ def _finish_submap(track: SubmapTrack, state: RunState, work: Path, camera: Came
         write_image(folder / "KeyFrames" / image_name, kf.rgb)
     mark = clock.add("writing", mark)
     result = reconstruct_submap(track, names, folder / "KeyFrames", camera, verify, config.reconstruction)
-    mark = clock.add("reconstruction", mark)
+    clock.seconds["pair_matching"] += result.matching_seconds
+    mark = clock.add("mapping", mark + result.matching_seconds)
     keep, info = _posed_keyframes(track, result, config)
     for i, image_name in enumerate(names):
         if i not in keep:
@@ -245,6 +252,7 @@ def _posed_keyframes(track: SubmapTrack, result: Reconstruction, config: Fronten
             "registered": len(registered), "tracked_keyframes": n, "points": int(len(result.points)) if posed else 0,
             "reprojection_px": None if result.reprojection_px is None else round(result.reprojection_px, 3),
             "pairs": result.pairs, "seconds": round(result.seconds, 3),
+            "matching_seconds": round(result.matching_seconds, 3),
             "dropped_keyframes": [track.keyframes[i].index for i in range(n) if i not in keep]}
     return keep, info
 
@@ -275,6 +283,7 @@ def _report(source: FrameSource, config: FrontendConfig, camera: Camera, guessed
     c = state.counters
     return {"format": "colonslam-frontend-report", "version": 1, "colonslam_version": __version__,
             "input": source.path.name, "input_kind": source.kind, "fps": source.fps, "crop": source.crop,
+            "duration_s": round(source.duration, 3), "stride": source.stride,
             "camera": camera.to_dict(), "camera_guessed": guessed, "config": to_dict(config),
             "frames": {"input": source.num_frames, "processed": c.get("usable", 0) + sum(c.get("skipped", {}).values()),
                        "usable": c.get("usable", 0), "skipped": c.get("skipped", {}), "tracked": c.get("tracked", 0),

@@ -34,7 +34,8 @@ class Reconstruction:
     status: str  # "reconstructed" | a short reason it was not
     reprojection_px: float | None = None
     pairs: int = 0
-    seconds: float = 0.0
+    seconds: float = 0.0  # all of it
+    matching_seconds: float = 0.0  # the extra keyframe pairs (the rest is COLMAP)
     observations: dict[int, int] = field(default_factory=dict)  # keyframe position -> observed points
 
     @property
@@ -87,6 +88,7 @@ def reconstruct_submap(track: SubmapTrack, names: list[str], image_dir: Path, ca
 
     start = time.perf_counter()
     pairs = {k: v for k, v in extra_pairs(track, verify, config.window).items() if v.inliers >= config.min_inliers}
+    matching = time.perf_counter() - start
     empty = np.zeros((0, 3), np.float32)
     if not pairs:
         return Reconstruction({}, empty, empty.astype(np.uint8), "no keyframe pair with enough matches",
@@ -118,7 +120,9 @@ def reconstruct_submap(track: SubmapTrack, names: list[str], image_dir: Path, ca
         return Reconstruction({}, empty, empty.astype(np.uint8), "COLMAP found no initial pair", pairs=len(pairs),
                               seconds=seconds)
     model = max(models.values(), key=lambda r: (r.num_reg_images(), r.num_points3D()))
-    return _convert(model, names, config, len(pairs), seconds)
+    result = _convert(model, names, config, len(pairs), seconds)
+    result.matching_seconds = matching
+    return result
 
 
 def _convert(model, names: list[str], config: ReconstructionConfig, pairs: int, seconds: float) -> Reconstruction:

@@ -76,7 +76,22 @@ class FrameSource:
             if x + w > size[0] or y + h > size[1]:
                 raise SequenceError(self.path, f"crop {x},{y},{w},{h} does not fit the {size[0]}x{size[1]} frames")
         self.size = (crop[2], crop[3]) if crop else size
-        self.stride = stride or max(1, int(round(self.fps / (process_fps or self.fps))))
+        self.stride = stride or max(1, int(round(self.image_rate / (process_fps or self.image_rate))))
+
+    @property
+    def image_rate(self) -> float:
+        """Images per second: the frame rate, or less for a folder of sparse frames (f_0100, f_0108, ...)."""
+        if self.kind == "folder" and len(self._numbers) > 1:
+            return self.fps / max(float(np.median(np.diff(self._numbers))), 1.0)
+        return self.fps
+
+    @property
+    def duration(self) -> float:
+        """Seconds of video the input covers (a folder of sparse frames: first to last frame number)."""
+        if self.kind == "folder":
+            numbers = self._numbers[:self.num_frames]
+            return (numbers[-1] - numbers[0] + 1) / self.fps
+        return self.num_frames / self.fps
 
     @property
     def num_processed(self) -> int:
