@@ -11,8 +11,10 @@ PORT      ?= 8080
 # The full method with the fast matcher and at most 6 LightGlue pairs per submap: ALIKED+LightGlue
 # at the paper's 2048 keypoints costs ~1 s per pair on 2 CPU cores (DEMO_FAST= for the paper's).
 DEMO_FAST ?= --set matcher=xfeat+lighterglue --set lg_max_pairs=6
+DEMO_VIDEO_DIR  ?= demo_video
+DEMO_VIDEO_SEED ?= 7
 
-.PHONY: install test demo bench clean-demo
+.PHONY: install test demo demo-video bench clean-demo
 
 install: $(STAMP)
 
@@ -45,5 +47,17 @@ demo: install
 bench: install
 	for b in bench/*.py; do $(PY) $$b || exit $$?; done
 
+# A simulated 25-fps video (six simulated-SLAM submaps long), the video front end on it, its map, the
+# explorer. Each step is cached in $(DEMO_VIDEO_DIR) and redone only when missing or older than its input.
+demo-video: install
+	@test -f $(DEMO_VIDEO_DIR)/video/camera.json || $(VENV)/bin/colonslam simulate-video --profile demo \
+	  --seed $(DEMO_VIDEO_SEED) --submaps 6 --fps 25 --format mp4 --out $(DEMO_VIDEO_DIR)/video --overwrite
+	@test $(DEMO_VIDEO_DIR)/sequence/sequence.json -nt $(DEMO_VIDEO_DIR)/video/camera.json || \
+	  $(VENV)/bin/colonslam video $(DEMO_VIDEO_DIR)/video/video.mp4 --camera $(DEMO_VIDEO_DIR)/video/camera.json \
+	  --out $(DEMO_VIDEO_DIR)/sequence --overwrite
+	@test $(DEMO_VIDEO_DIR)/map/map.json -nt $(DEMO_VIDEO_DIR)/sequence/sequence.json || \
+	  $(VENV)/bin/colonslam run $(DEMO_VIDEO_DIR)/sequence --out $(DEMO_VIDEO_DIR)/map --mode full $(DEMO_FAST)
+	$(VENV)/bin/colonslam explore $(DEMO_VIDEO_DIR)/map --port $(PORT)
+
 clean-demo:
-	rm -rf $(DEMO_DIR)
+	rm -rf $(DEMO_DIR) $(DEMO_VIDEO_DIR)
