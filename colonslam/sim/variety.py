@@ -29,7 +29,7 @@ def _rng(seed: int) -> np.random.Generator:
 def varied_config(config: SimulationConfig, seed: int) -> SimulationConfig:
     """``config`` with appearance, optics, anatomy and pace drawn for ``seed`` (deterministic)."""
     rng = _rng(seed)
-    u = lambda lo, hi: float(round(rng.uniform(lo, hi), 3))  # noqa: E731
+    u = lambda lo, hi: float(round(rng.uniform(lo, hi), 3))
     a, ap, r, t = config.anatomy, config.appearance, config.render, config.trajectory
     width, height = RESOLUTIONS[int(rng.integers(len(RESOLUTIONS)))]
     scale = width / r.width  # blur and motion blur are in pixels: keep them proportional to resolution
