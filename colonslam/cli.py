@@ -110,8 +110,13 @@ def _add_explore(sub) -> None:
 
 def _add_train(sub) -> None:
     p = sub.add_parser("train", help="train the localization network L")
-    p.add_argument("--sequences", nargs="+", required=True, help="labelled training sequences")
-    p.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
+    p.add_argument("--sequences", nargs="+", help="labelled training sequences")
+    p.add_argument("--self-supervised", nargs="+", metavar="SEQUENCE",
+                   help="instead: fine-tune on unlabelled sequences, one exploration each (pairs from the SLAM "
+                        "structure: same submap = same place, other exploration = other place)")
+    p.add_argument("--init", help="checkpoint to start from with --self-supervised (default: the shipped one)")
+    p.add_argument("--val", nargs="+", required=True,
+                   help="validation sequences (labelled; with --self-supervised labels are optional)")
     p.add_argument("--out", required=True, help="checkpoint file to write")
     p.add_argument("--cache-dir", help="folder keeping the frozen trunk's activations across runs")
     _add_executor_flags(p, "the sequences' trunk activations", ray_by_default=False)

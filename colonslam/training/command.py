@@ -27,6 +27,7 @@ from colonslam.training.checkpoint import PlaceNetwork, save_checkpoint
 from colonslam.training.data import TrainingSequence, find_sequences, load_training_sequence
 from colonslam.training.evaluate import calibrate, metrics, score_split
 from colonslam.training.loop import PairSet, TrainConfig, Trainer, describe
+from colonslam.training.threshold import LoopCalibration, PrecomputedScorer, calibrate_in_loop
 
 Log = Callable[[dict], None]
 
@@ -55,6 +56,27 @@ def evaluate_modes(network_head, backbone: Backbone, pretrained: Backbone, pairs
     return {"network": score_split(seqs, tuned, mlp_similarity(network_head), w, seed, k),
             "retrieval": score_split(seqs, tuned, cosine_similarity, w, seed, k),
             "retrieval-pretrained": score_split(seqs, base, cosine_similarity, w, seed, k)}
+
+
+def calibrate_modes(head, backbone: Backbone, pretrained: Backbone, pairs: PairSet, paths: list[Path],
+                    config: TrainConfig) -> dict[str, LoopCalibration]:
+    """Each scoring mode's th_sim from the real loop on the validation sequences (``threshold.py``)."""
+    from colonslam.io.sequence import read_sequence
+    from colonslam.topo.config import SLAMConfig
+
+    sequences = [read_sequence(p) for p in paths]
+    modes = {"network": (backbone, mlp_similarity(head), "network"),
+             "retrieval": (backbone, cosine_similarity, "retrieval"),
+             "retrieval-pretrained": (pretrained, cosine_similarity, "retrieval")}
+    out = {}
+    for mode, (net, similarity, loop_mode) in modes.items():
+        per_sequence = split_descriptors(net, pairs)
+        table = {str(kf.image_path): d for seq, ds in zip(pairs.sequences, per_sequence)
+                 for kf, d in zip(seq.keyframes, ds)}
+        base = SLAMConfig(mode=loop_mode, prior=config.calibration_prior, m=config.calibration_m)
+        out[mode] = calibrate_in_loop(sequences, PrecomputedScorer(table, similarity), base,
+                                      beta=config.calibration_beta, precision_floor=config.precision_floor)
+    return out
 
 
 def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainConfig,
@@ -94,8 +116,13 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
 
     scores = evaluate_modes(result.head, result.backbone, result.pretrained, val, config, config.seed)
     calibration = {mode: calibrate(s, config.calibration_beta) for mode, s in scores.items()}
+    in_loop = calibrate_modes(result.head, result.backbone, result.pretrained, val, val_paths, config)
+    for mode, c in in_loop.items():
+        calibration[mode] |= {"emulated_threshold": calibration[mode]["threshold"], "threshold": c.threshold,
+                              "in_loop": c.as_dict()}
     validation = {mode: metrics(s, calibration[mode]["threshold"], calibration[mode]["pair_threshold"],
-                                config.calibration_beta) for mode, s in scores.items()}
+                                config.calibration_beta) | {"in_loop": in_loop[mode].as_dict()}
+                  for mode, s in scores.items()}
     log({"event": "calibration", **{m: c["threshold"] for m, c in calibration.items()}})
     info = {
         "config": asdict(config),
@@ -119,7 +146,12 @@ def train_command(args) -> int:
     from colonslam.progress import progress_bar
 
     config = load_config(TrainConfig(), getattr(args, "config", None), getattr(args, "set", []) or [], table="train")
-    train_paths = find_sequences(args.sequences)
+    unlabelled = getattr(args, "self_supervised", None)
+    if bool(unlabelled) == bool(args.sequences):
+        from colonslam.errors import ConfigError
+
+        raise ConfigError("--sequences", "give either --sequences (labelled) or --self-supervised (unlabelled)")
+    train_paths = find_sequences(unlabelled or args.sequences)
     val_paths = find_sequences(args.val)
     overlap = {p.resolve() for p in train_paths} & {p.resolve() for p in val_paths}
     if overlap:
@@ -150,10 +182,22 @@ def train_command(args) -> int:
     with progress_bar(console=console) as progress, prefilled_trunk_cache(
             train_paths + val_paths, config, getattr(args, "cache_dir", None), executor, out.parent,
             console.print) as cache_dir:
-        network = train_network(train_paths, val_paths, config, cache_dir, log, progress)
+        if unlabelled:
+            from colonslam.training.adapt import train_self_supervised
+
+            network = train_self_supervised(train_paths, val_paths, config, getattr(args, "init", None), cache_dir,
+                                            log, progress)
+        else:
+            network = train_network(train_paths, val_paths, config, cache_dir, log, progress)
     save_checkpoint(out, network, half=config.half)
-    for mode, m in network.info["validation"].items():
-        console.print(f"{mode:>21}: threshold {m['threshold']:.3f}  validation keyframe AUC {m['keyframe_auc']:.3f}"
-                      f"  submap AUC {m['submap_auc']:.3f}  loop P {m['loop_precision']:.2f} R {m['loop_recall']:.2f}")
+    for mode, m in network.info.get("validation", {}).items():
+        loop = m["in_loop"]
+        console.print(f"{mode:>21}: th_sim {m['threshold']:.3f} ({loop['rule']}, loop with prior={loop['prior']}: "
+                      f"P {loop['precision']:.2f} R {loop['recall']:.2f})  validation keyframe AUC "
+                      f"{m['keyframe_auc']:.3f}  submap AUC {m['submap_auc']:.3f}")
+    if "validation" not in network.info:
+        console.print("th_sim " + ", ".join(f"{m} {t:.3f}" for m, t in network.thresholds.items())
+                      + (" (calibrated in the loop on the validation sequences)"
+                         if "kept_from" not in network.info["calibration"] else " (kept from the starting checkpoint)"))
     console.print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and {log_path}")
     return 0

@@ -47,7 +47,11 @@ class TrainConfig:
     random_negative_weight: float = 0.5  # share of the negative loss on a random negative (0: hardest only)
     negative_max_overlap: float = 0.05  # ground truth: submap pairs overlapping more are never negatives
     top_k: int = 3  # the loop's top-k mean per submap, used by calibration
-    calibration_beta: float = 0.5  # thresholds maximise F_beta of the emulated loop decisions
+    calibration_beta: float = 0.5  # th_sim maximises F_beta of the loop run on the validation sequences
+    calibration_prior: bool = True  # ... with the topological prior, as `colonslam run` uses it
+    calibration_m: int = 5  # ... and its window radius
+    precision_floor: float | None = None  # instead: the most recall whose pooled precision reaches this
+    far_seconds: float = 0.0  # self-supervised: same-exploration keyframes this far apart are negatives (0: off)
     seed: int = 0
     half: bool = True  # store the checkpoint's tensors in float16
     trunk_batch: int = 8
@@ -55,8 +59,11 @@ class TrainConfig:
     def __post_init__(self) -> None:
         at_least(self, queries_per_epoch=1, remine_every=1, batch_size=1, max_epochs=1, patience=0, lr_head=0.0,
                  lr_backbone=0.0, weight_decay=0.0, same_submap_window=0, positives_per_submap=0, top_k=1,
-                 calibration_beta=0.0, trunk_batch=1)
+                 calibration_beta=0.0, trunk_batch=1, calibration_m=0,
+                 far_seconds=0.0)
         within(self, random_negative_weight=(0.0, 1.0), negative_max_overlap=(0.0, 1.0))
+        if self.precision_floor is not None:
+            within(self, precision_floor=(0.0, 1.0))
 
 
 @dataclass
@@ -71,10 +78,17 @@ class PairSet:
     queries: np.ndarray  # global indices of keyframes with a positive and a negative
 
     @classmethod
-    def build(cls, sequences: list[TrainingSequence], config: "TrainConfig") -> "PairSet":
+    def build(cls, sequences: list[TrainingSequence], config: "TrainConfig",
+              masks_of: Callable[[TrainingSequence], PairMasks] | None = None) -> "PairSet":
+        """``masks_of``: another pair rule than the labels' (self-supervised training)."""
         offsets = np.concatenate([[0], np.cumsum([len(s) for s in sequences])]).astype(np.int64)
         masks_list, queries = [], []
         for s, off in zip(sequences, offsets):
+            if masks_of is not None:
+                m = masks_of(s)
+                masks_list.append(m)
+                queries.append(valid_queries(m.positives, m.negatives) + off)
+                continue
             overlap = s.overlap if config.use_ground_truth else None
             m = pair_masks(s.submap, s.index, s.labels, config.same_submap_window, overlap, s.overlap_threshold,
                            config.negative_max_overlap)
@@ -182,12 +196,13 @@ class TrainResult:
 class Trainer:
     def __init__(self, backbone: Backbone, train: PairSet, val: PairSet, config: TrainConfig,
                  log: Callable[[dict], None] = lambda event: None,
-                 on_queries: Callable[[int], None] = lambda n: None):
+                 on_queries: Callable[[int], None] = lambda n: None, head: PlaceMLP | None = None):
+        """``head``: start from this trained head (fine-tuning a checkpoint) instead of a fresh one."""
         self.backbone, self.train_set, self.val_set, self.config = backbone, train, val, config
         self.log, self.on_queries = log, on_queries
         self.pretrained = copy.deepcopy(backbone).eval()
         torch.manual_seed(config.seed)
-        self.head = PlaceMLP((backbone.dim, *HIDDEN, 2))
+        self.head = head if head is not None else PlaceMLP((backbone.dim, *HIDDEN, 2))
         self.rng = np.random.default_rng(config.seed)
         self.optimizer = torch.optim.AdamW(
             [{"params": backbone.tail_parameters(), "lr": config.lr_backbone},

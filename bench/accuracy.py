@@ -1,0 +1,116 @@
+"""Accuracy bench: the ceiling and the CPU-cheap rows of the paper's Table 1 on held-out colons.
+
+Prints one row per method with the mean and the spread (standard deviation, min-max) of P, R and
+F0.5 over the sequences, beside the paper's figures on real Endomapper data:
+
+- ceiling: the loop (L + prior) with the simulator's ground truth as its scorer, at its best
+  threshold: what a perfect L scores on these labels (anything below ~0.95 is a label problem);
+- retrieval (cosine) and L (network), each without and with the topological prior, at the
+  checkpoint's calibrated thresholds;
+- LightGlue alone and the full method (L + prior + LightGlue), with the matcher settings given by
+  ``--set`` (on a CPU: ``--set matcher=xfeat+lighterglue --set lg_max_pairs=6``).
+
+    .venv/bin/python bench/accuracy.py data/heldout/seed_* --cache-dir cache \\
+        --set matcher=xfeat+lighterglue --set lg_max_pairs=6 [--checkpoint L.pt] [--markdown out.md]
+
+Use colons never used for training or calibration (the checkpoint records its seeds; the bench
+refuses a sequence whose simulation seed is among them).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from colonslam.config import load_config  # noqa: E402
+from colonslam.evaluation.ablation import PAPER, Variant, run_ablation  # noqa: E402
+from colonslam.evaluation.command import machine_description  # noqa: E402
+from colonslam.features.network import DEFAULT_CHECKPOINT  # noqa: E402
+from colonslam.io.sequence import read_sequence  # noqa: E402
+from colonslam.sim.groundtruth import read_simulation_seed  # noqa: E402
+from colonslam.topo.config import SLAMConfig  # noqa: E402
+from colonslam.topo.models import Models  # noqa: E402
+from colonslam.training.checkpoint import read_checkpoint  # noqa: E402
+
+ROWS = (
+    Variant("Retrieval (cosine)", "retrieval", False),
+    Variant("  + prior", "retrieval", True),
+    Variant("L (network)", "network", False),
+    Variant("  + prior", "network", True),
+    Variant("LightGlue", "lightglue", False),
+    Variant("  + prior + LightGlue (full)", "full", True),
+)
+
+
+def spread(values: list[float]) -> str:
+    v = [x for x in values if not math.isnan(x)]
+    if not v:
+        return "–"
+    return f"{np.mean(v):.2f} ± {np.std(v):.2f} ({min(v):.2f}–{max(v):.2f})"
+
+
+def ceiling_rows(sequences, base: SLAMConfig) -> list[tuple[str, list]]:
+    from colonslam.evaluation.oracle import CeilingVariant, ceiling
+
+    variant = CeilingVariant("ceiling: ground truth as L, + prior", "network", True)
+    evaluations = [ceiling(s, base, (0.0,), (variant,)).rows[0].evaluation for s in sequences]
+    return [(variant.label, evaluations)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("sequences", nargs="+", help="labelled held-out sequences")
+    parser.add_argument("--checkpoint", help="localization network (default: the shipped one)")
+    parser.add_argument("--cache-dir", help="descriptor / feature cache")
+    parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="loop / matcher option")
+    parser.add_argument("--no-lightglue", action="store_true", help="only the scorer rows (no matcher at all)")
+    parser.add_argument("--markdown", help="also write the table here")
+    args = parser.parse_args(argv)
+    base = load_config(SLAMConfig(), None, args.set, table="slam")
+    base = dataclasses.replace(base, checkpoint=args.checkpoint or base.checkpoint, cache_dir=args.cache_dir)
+    sequences = [read_sequence(p) for p in args.sequences]
+    for i, s in enumerate(sequences):
+        s.name = f"{s.name}#{i}"
+    info = read_checkpoint(base.checkpoint or DEFAULT_CHECKPOINT).get("info", {})
+    used = set(info.get("train_seeds", [])) | set(info.get("val_seeds", []))
+    for path in args.sequences:
+        if read_simulation_seed(Path(path)) in used:
+            print(f"error: {path}: simulated with seed {read_simulation_seed(Path(path))}, which trained or "
+                  f"calibrated this checkpoint", file=sys.stderr)
+            return 2
+    models = Models(base)
+    rows = [r for r in ROWS if not (args.no_lightglue and r.mode in ("lightglue", "full"))]
+    t0 = time.perf_counter()
+    table: list[tuple[str, str, list]] = [(label, "", ev) for label, ev in ceiling_rows(sequences, base)]
+    result = run_ablation(sequences, base, models, rows)
+    for variant in rows:
+        table.append((variant.label, variant.key, [r.evaluation for r in result.rows if r.variant == variant]))
+    lines = [f"{len(sequences)} held-out sequences ({', '.join(s.root.name for s in sequences)}); matcher "
+             f"{base.matcher}, lg_max_pairs {base.lg_max_pairs}; {machine_description()}; "
+             f"{time.perf_counter() - t0:.0f} s", "",
+             "| Method | P (mean ± sd, min–max) | R | F0.5 | paper P / R (real, GPU) |", "|---|---|---|---|---|"]
+    for label, key, evaluations in table:
+        mode, prior = (key.split("+")[0], "+prior" in key) if key else (None, None)
+        paper = PAPER.get((mode, prior))
+        paper_text = f"{paper[0]:.2f} / {paper[1]:.2f}" if paper and paper[0] is not None else ""
+        lines.append(f"| {label.replace('  + ', '+ ')} | {spread([e.precision for e in evaluations])} | "
+                     f"{spread([e.recall for e in evaluations])} | {spread([e.f05 for e in evaluations])} | "
+                     f"{paper_text} |")
+    text = "\n".join(lines) + "\n"
+    print(text)
+    if args.markdown:
+        Path(args.markdown).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
