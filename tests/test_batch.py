@@ -19,7 +19,7 @@ ray = pytest.importorskip("ray")
 
 from colonslam.batch.executor import RayExecutor, Resources, SequentialExecutor, TaskError, start_ray  # noqa: E402
 from colonslam.batch.runner import plan, run_batch  # noqa: E402
-from colonslam.batch.sequences import SequenceJob, fingerprint, map_sequence, previous_result  # noqa: E402
+from colonslam.batch.sequences import SequenceJob, fingerprint, map_job, previous_result  # noqa: E402
 from colonslam.cli import main  # noqa: E402
 from colonslam.topo.config import SLAMConfig  # noqa: E402
 
@@ -159,7 +159,7 @@ def die_once(marker: Path, job: SequenceJob):
     if not marker.exists():
         marker.touch()
         os._exit(1)
-    return map_sequence(job)
+    return map_job(job)
 
 
 def always_die(_item):
@@ -197,7 +197,7 @@ def test_interrupted_batch_finishes_on_rerun(sequences, reference, tmp_path):
     def interrupted_at_second(job):
         if job.name == sequences[1].name:
             raise KeyboardInterrupt
-        return map_sequence(job)
+        return map_job(job)
 
     with pytest.raises(KeyboardInterrupt):
         run_batch(jobs, SequentialExecutor(), task=interrupted_at_second)

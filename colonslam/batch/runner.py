@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from colonslam.batch.executor import Resources, TaskError
-from colonslam.batch.sequences import SequenceJob, SequenceResult, map_sequence, previous_result
+from colonslam.batch.sequences import SequenceJob, SequenceResult, map_job, previous_result
 from colonslam.errors import ColonSLAMError, ConfigError
 from colonslam.io.atomic import atomic_write_text
 from colonslam.topo.config import SLAMConfig
@@ -73,7 +73,7 @@ class BatchRun:
 
 
 def run_batch(jobs: Sequence[SequenceJob], executor, resources: Resources = Resources(),
-              task: Callable[[SequenceJob], SequenceResult] = map_sequence,
+              task: Callable[[SequenceJob], SequenceResult] = map_job,
               on_skip: Callable[[SequenceResult], None] | None = None,
               on_start: Callable[[SequenceJob], None] | None = None,
               on_done: Callable[[SequenceResult], None] | None = None,

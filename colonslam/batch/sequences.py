@@ -147,7 +147,7 @@ def device_description() -> str:
     return f"cpu, {threads} thread{'s' if threads != 1 else ''}"
 
 
-def map_sequence(job: SequenceJob) -> SequenceResult:
+def map_job(job: SequenceJob) -> SequenceResult:
     """The task: read, map, score, write; bad input becomes a failed row with its one-line error."""
     start = time.perf_counter()
     result = SequenceResult(job.name, job.sequence, "failed", worker=f"{socket.gethostname()}:{os.getpid()}")
@@ -172,7 +172,7 @@ def map_sequence(job: SequenceJob) -> SequenceResult:
 def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: float) -> None:
     from colonslam.io.sequence import read_sequence
     from colonslam.topo.map import export_graphml, save_map
-    from colonslam.topo.slam import ColonSLAM
+    from colonslam.topo.slam import map_sequence
 
     config = job.config
     stamp = fingerprint(job)
@@ -182,10 +182,8 @@ def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: flo
     scorer, matcher, result.models_loaded = worker_models(config)
     log.write(f"{config.label()}: {len(sequence)} submaps, {sequence.num_keyframes} keyframes, {result.device}, "
               f"models {'loaded' if result.models_loaded else 'already loaded in this worker'}\n")
-    slam = ColonSLAM(config, scorer, matcher)
-    tmap = slam.run(sequence.submaps, on_decision=lambda d: log.write(
+    tmap = map_sequence(sequence, config, scorer, matcher, on_decision=lambda d: log.write(
         f"submap {d.submap} -> node {d.node} ({d.trigger}, {d.elapsed_ms:.0f} ms)\n"))
-    tmap.sequence_root = sequence.root
     result.nodes, result.edges = len(tmap.nodes), len(tmap.edges)
     report = None
     if sequence.labels is not None:
