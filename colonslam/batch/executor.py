@@ -79,7 +79,7 @@ class SequentialExecutor:
                 value = fn(item)
             except (KeyboardInterrupt, SystemExit):
                 raise
-            except Exception as exc:  # noqa: BLE001 - handed to the caller, which decides
+            except Exception as exc:  # handed to the caller, which decides
                 value = TaskError(one_line(exc), exc)
             yield i, value
 

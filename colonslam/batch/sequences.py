@@ -160,7 +160,7 @@ def map_job(job: SequenceJob) -> SequenceResult:
         except ColonSLAMError as exc:
             result.error = " ".join(str(exc).split())
             log.write(f"error: {result.error}\n")
-        except Exception as exc:  # noqa: BLE001 - a bug: one line in the summary, the traceback in the log
+        except Exception as exc:  # a bug: one line in the summary, the traceback in the log
             result.error = f"internal error {type(exc).__name__}: {' '.join(str(exc).split())} (traceback in " \
                            f"{job.log_path})"
             log.write(traceback.format_exc())
