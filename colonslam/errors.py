@@ -31,3 +31,7 @@ class ConfigError(ColonSLAMError):
 
 class WeightsError(ColonSLAMError):
     """A model weight file is missing; the reason carries the exact install command."""
+
+
+class OutputError(ColonSLAMError):
+    """An output path that cannot be written (read-only, under a file) or must not be (the input)."""

@@ -54,7 +54,8 @@ def test_graphml_export(built_map, tmp_path):
 @pytest.mark.parametrize("edit, reason", [
     (lambda d: d.update(format="other"), "not a ColonSLAM map"),
     (lambda d: d.update(version=99), "version 99"),
-    (lambda d: d["nodes"][0]["submaps"].append(6), "disagree"),
+    (lambda d: d["nodes"][0]["submaps"].append(99), "disagree"),
+    (lambda d: d["nodes"][0]["submaps"].append(6), "exactly one node"),
     (lambda d: d["decisions"][1].update(trigger="magic"), "unknown trigger"),
     (lambda d: d.pop("decisions"), "malformed"),
 ])

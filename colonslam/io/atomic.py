@@ -1,10 +1,13 @@
-"""Atomic writes: a crash or a bad input never leaves a half-written file behind."""
+"""Atomic writes: a crash or a bad input never leaves a half-written file or folder behind."""
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import functools
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterator
@@ -38,12 +41,56 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+@functools.cache
+def _libc():
+    try:
+        return ctypes.CDLL(None, use_errno=True)  # the C library this process already loaded
+    except OSError:  # pragma: no cover - no C library to ask
+        return None
+
+
+def exchange(a: Path, b: Path) -> bool:
+    """Swap two existing paths in one atomic step (Linux renameat2, macOS renamex_np).
+
+    Returns False where the system or the file system cannot, so the caller falls back to two renames.
+    """
+    libc = _libc()
+    try:
+        if sys.platform.startswith("linux") and libc is not None and hasattr(libc, "renameat2"):
+            at_fdcwd, rename_exchange = -100, 2
+            ok = libc.renameat2(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0
+        elif sys.platform == "darwin" and libc is not None and hasattr(libc, "renamex_np"):
+            ok = libc.renamex_np(os.fsencode(a), os.fsencode(b), 0x2) == 0  # RENAME_SWAP
+        else:
+            return False
+    except (AttributeError, TypeError, ValueError):  # pragma: no cover
+        return False
+    return ok
+
+
+def _replace_folder(tmp: Path, path: Path) -> None:
+    """Put the finished ``tmp`` at ``path``; at every instant ``path`` is the old folder or the new one."""
+    if not path.exists():
+        os.replace(tmp, path)
+        return
+    if exchange(tmp, path):
+        shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous folder
+        return
+    # No atomic swap here: two renames, with a short window in which ``path`` is missing and the
+    # previous folder waits beside it under a name that says so.
+    old = path.with_name(f".{path.name}.previous-{os.getpid()}")
+    os.replace(path, old)
+    os.replace(tmp, path)
+    shutil.rmtree(old, ignore_errors=True)
+
+
 @contextlib.contextmanager
 def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path]:
     """Build a whole folder under a temporary name and move it into place only when complete.
 
     An existing ``path`` is replaced only when ``overwrite`` is set, and only after the new one
-    is finished, so a failed run never destroys the previous output.
+    is finished (in one atomic swap where the system allows it), so a failed or killed run never
+    destroys the previous output nor leaves a mix of old and new files.
     """
     path = Path(path)
     if path.exists() and not overwrite:
@@ -52,13 +99,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
     try:
         yield tmp
-        if path.exists():
-            old = path.with_name(f".{path.name}.old-{os.getpid()}")
-            os.replace(path, old)
-            os.replace(tmp, path)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, path)
+        _replace_folder(tmp, path)
     finally:
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)

@@ -7,14 +7,17 @@ colours; the model's scale and frame stay the model's own.
 
 from __future__ import annotations
 
-from pathlib import Path
+import math
+import os
+from pathlib import Path, PurePosixPath
 
 import cv2  # noqa: F401  -- before pycolmap (ENVIRONMENT.md)
 import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.io.model import Camera, Keyframe, Sequence, Submap
-from colonslam.io.sequence import frame_from_name, natural_key, write_sequence
+from colonslam.io.layout import frame_from_name, is_sequence_folder, natural_key
+from colonslam.io.sequence import write_sequence
 
 _MODEL_FILES = ("cameras.bin", "cameras.txt")
 _FISHEYE = {"OPENCV_FISHEYE"}
@@ -38,6 +41,10 @@ def _read_model(path: Path):
     import pycolmap
 
     try:
+        os.fsencode(path).decode("utf-8")
+    except UnicodeDecodeError:
+        raise SequenceError(path, "COLMAP cannot open a folder whose name is not valid UTF-8 (rename it)") from None
+    try:
         return pycolmap.Reconstruction(str(path))
     except Exception as exc:  # pycolmap raises RuntimeError / ValueError on broken files
         raise SequenceError(path, f"cannot read COLMAP model ({' '.join(str(exc).split())[:200]})") from None
@@ -55,13 +62,36 @@ def camera_from_colmap(cam) -> tuple[Camera, str | None]:
     return Camera("pinhole", int(cam.width), int(cam.height), fx, fy, cx, cy, []), note
 
 
-def submap_from_model(submap_id: int, name: str, rec, images_dir: Path, fps: float | None) -> Submap:
+def _where(model_dir: Path, image) -> tuple[Path, str]:
+    """The file and line that register ``image``: what a user opens to fix a bad name."""
+    text = model_dir / "images.txt"
+    if text.is_file():
+        with open(text, encoding="utf-8", errors="replace") as handle:
+            for line_no, line in enumerate(handle, start=1):
+                fields = line.split()
+                if len(fields) >= 10 and fields[0] == str(image.image_id) and not line.startswith("#"):
+                    return text, f"line {line_no}"
+    return model_dir / "images.bin", f"image {image.image_id}"
+
+
+def image_source(images_dir: Path, model_dir: Path, image) -> Path:
+    """Where the image COLMAP registers lies; names must stay inside the images folder."""
+    name = PurePosixPath(image.name.replace("\\", "/"))
+    if not image.name or name.is_absolute() or ".." in name.parts or Path(image.name).is_absolute():
+        path, where = _where(model_dir, image)
+        raise SequenceError(path, f"{where}: image name {image.name!r} is not inside the images folder "
+                                  f"(names must be relative to {images_dir}, without '..')")
+    return images_dir.joinpath(*name.parts)
+
+
+def submap_from_model(submap_id: int, name: str, rec, images_dir: Path, fps: float | None,
+                      model_dir: Path | None = None) -> Submap:
     images = [im for im in rec.images.values() if im.has_pose]
     if not images:
         raise SequenceError(images_dir, f"COLMAP model {name} registers no images")
     keyframes, seen = [], {}
     for order, image in enumerate(sorted(images, key=lambda im: natural_key(im.name))):
-        source = images_dir / image.name
+        source = image_source(images_dir, model_dir or images_dir, image)
         if not source.is_file():
             raise SequenceError(source, f"image registered by COLMAP model {name} is missing")
         base = Path(image.name).name
@@ -86,16 +116,25 @@ def submap_from_model(submap_id: int, name: str, rec, images_dir: Path, fps: flo
 
 def import_colmap(sparse_dir: str | Path, images_dir: str | Path, out: str | Path, link: bool = False,
                   fps: float | None = None, overwrite: bool = False) -> Sequence:
+    """Validate everything first (models, names, images, camera), then write ``out`` in one step."""
+    from colonslam.io.paths import check_new_output
+
     sparse_dir, images_dir, out = Path(sparse_dir), Path(images_dir), Path(out)
+    if fps is not None and not (math.isfinite(fps) and fps > 0):
+        raise SequenceError(None, f"--fps must be a positive frame rate, got {fps}")
     if not images_dir.is_dir():
         raise SequenceError(images_dir, "images folder does not exist")
+    check_new_output(out, overwrite=overwrite, inputs=[sparse_dir, images_dir], is_ours=is_sequence_folder,
+                     what="sequence")
     submaps, camera, notes = [], None, []
     for model_dir in find_models(sparse_dir):
         rec = _read_model(model_dir)
         name = model_dir.name if model_dir != sparse_dir else "0"
-        submaps.append(submap_from_model(len(submaps), name, rec, images_dir, fps))
+        submaps.append(submap_from_model(len(submaps), name, rec, images_dir, fps, model_dir))
         if camera is None and rec.cameras:
             camera, note = camera_from_colmap(next(iter(rec.cameras.values())))
+            if camera.problem():
+                raise SequenceError(model_dir, f"COLMAP camera: {camera.problem()}")
             notes += [note] if note else []
     source = "; ".join([f"imported from COLMAP models in {sparse_dir.resolve()}"] + notes)
     sequence = Sequence(name=out.name, root=out, submaps=submaps, camera=camera, fps=fps, source=source)

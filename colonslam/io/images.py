@@ -1,30 +1,110 @@
-"""Image files in and out, RGB uint8 everywhere inside the engine."""
+"""Image files in and out, RGB uint8 everywhere inside the engine.
+
+Keyframes are decoded with Pillow from bytes read by Python: it reports a broken file as an
+exception instead of printing to the terminal, it reads any path the operating system can name
+(OpenCV's ``imread`` crashes on file names that are not valid UTF-8), and it gives the declared
+size before decoding, so that a small file declaring an enormous image is refused before it takes
+gigabytes of memory. Encoding (our own output) stays with OpenCV.
+"""
 
 from __future__ import annotations
 
+import io
+import warnings
 from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
 from colonslam.errors import SequenceError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+# A keyframe larger than this is refused before decoding: 40 megapixels (e.g. 8000x5000) is far
+# above any endoscope (1-8 MP) and decodes to 120 MB; a hostile 16000x16000 PNG would take 768 MB.
+MAX_IMAGE_PIXELS = 40_000_000
+# Smaller keyframes carry no usable place information (and break local-feature extraction).
+MIN_IMAGE_SIDE = 16
+_FORMATS = ("PNG", "JPEG")
+# Pillow's own, looser limit would print a warning line for images the check below refuses anyway.
+warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
+
+
+def _too_large(path: Path, declared: str) -> SequenceError:
+    return SequenceError(path, f"image declares {declared}, more than the limit of "
+                               f"{MAX_IMAGE_PIXELS // 1_000_000} megapixels per keyframe")
+
+
+def _open(data: bytes, path: Path) -> Image.Image:
+    try:
+        image = Image.open(io.BytesIO(data), formats=_FORMATS)
+    except Image.DecompressionBombError:
+        raise _too_large(path, "hundreds of megapixels") from None
+    except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
+        raise SequenceError(path, "image cannot be decoded (corrupt, or not a PNG or JPEG image)") from None
+    width, height = image.size
+    if width * height > MAX_IMAGE_PIXELS:
+        image.close()
+        raise _too_large(path, f"{width}x{height} pixels")
+    if min(width, height) < MIN_IMAGE_SIDE:
+        image.close()
+        raise SequenceError(path, f"image is {width}x{height} pixels; keyframes need at least "
+                                  f"{MIN_IMAGE_SIDE} pixels on each side")
+    return image
+
+
+def _read_bytes(path: Path, limit: int | None = None) -> bytes:
+    try:
+        with open(path, "rb") as handle:
+            return handle.read() if limit is None else handle.read(limit)
+    except FileNotFoundError:
+        raise SequenceError(path, "image file does not exist") from None
+    except IsADirectoryError:
+        raise SequenceError(path, "is a folder, not an image file") from None
+    except OSError as exc:
+        raise SequenceError(path, f"cannot read image ({exc.strerror or exc})") from None
+
+
+def image_size(path: str | Path) -> tuple[int, int]:
+    """(width, height) from the file's header, checked against the size limits, without decoding."""
+    path = Path(path)
+    # The header sits in the first bytes for PNG; JPEG metadata (EXIF, ICC) may push the frame
+    # header further, so read on when the first block was not enough.
+    data = _read_bytes(path, 1 << 16)
+    try:
+        image = _open(data, path)
+    except SequenceError:
+        if len(data) < 1 << 16:
+            raise
+        image = _open(_read_bytes(path), path)
+    with image:
+        return image.size
+
+
+def decode_image(data: bytes, path: str | Path = "<bytes>") -> np.ndarray:
+    """RGB uint8 (H, W, 3) from PNG or JPEG bytes; 16-bit images keep their 8 most significant bits."""
+    path = Path(path)
+    with _open(data, path) as image:
+        try:
+            image.load()
+        except (OSError, ValueError, SyntaxError, EOFError):
+            raise SequenceError(path, "image cannot be decoded (truncated or corrupt)") from None
+        if image.mode.startswith("I"):  # 16-bit grey (Pillow opens it as I;16 or I)
+            grey = (np.clip(np.asarray(image, dtype=np.int64), 0, 65535) >> 8).astype(np.uint8)
+            return np.repeat(grey[:, :, None], 3, axis=2)
+        return np.ascontiguousarray(np.asarray(image.convert("RGB"), dtype=np.uint8))
 
 
 def read_image(path: str | Path) -> np.ndarray:
     path = Path(path)
-    if not path.is_file():
-        raise SequenceError(path, "image file does not exist")
-    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if image is None:
-        raise SequenceError(path, "image cannot be decoded (corrupt or not an image)")
-    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+    return decode_image(_read_bytes(path), path)
 
 
 def encode_image(rgb: np.ndarray, suffix: str = ".png", jpeg_quality: int = 90) -> bytes:
+    """PNG/JPEG bytes of an RGB image, or of a single-channel one (8- or 16-bit grey, e.g. depth)."""
     params = [cv2.IMWRITE_JPEG_QUALITY, jpeg_quality] if suffix in (".jpg", ".jpeg") else []
-    ok, buf = cv2.imencode(suffix, cv2.cvtColor(np.ascontiguousarray(rgb), cv2.COLOR_RGB2BGR), params)
+    pixels = np.ascontiguousarray(rgb)
+    ok, buf = cv2.imencode(suffix, pixels if pixels.ndim == 2 else cv2.cvtColor(pixels, cv2.COLOR_RGB2BGR), params)
     if not ok:
         raise ValueError(f"cannot encode image as {suffix}")
     return buf.tobytes()

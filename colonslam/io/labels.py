@@ -19,7 +19,7 @@ def parse_labels(text: str, num_submaps: int | None = None, source: str | Path =
             continue
         place = []
         for token in line.split("-"):
-            if not token.isdigit():
+            if not (token.isascii() and token.isdigit()):  # '¹' passes isdigit() but is no id
                 raise SequenceError(source, f"line {line_no}: {token!r} is not a submap id")
             submap = int(token)
             if num_submaps is not None and submap >= num_submaps:

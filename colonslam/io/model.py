@@ -6,6 +6,7 @@ geometrically. Images are read only when asked for.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,6 +15,7 @@ import numpy as np
 from colonslam.io.images import read_image
 
 CAMERA_MODELS = ("pinhole", "kannala_brandt")
+DISTORTION_COEFFICIENTS = {"pinhole": 0, "kannala_brandt": 4}
 
 
 @dataclass
@@ -30,6 +32,34 @@ class Camera:
     def to_dict(self) -> dict:
         return {"model": self.model, "width": self.width, "height": self.height, "fx": self.fx,
                 "fy": self.fy, "cx": self.cx, "cy": self.cy, "k": list(self.k)}
+
+    def problem(self) -> str | None:
+        """What makes these intrinsics unusable (every later stage divides by fx, fy), or None."""
+        if self.model not in CAMERA_MODELS:
+            return f"camera model {self.model!r} unknown (use one of {', '.join(CAMERA_MODELS)})"
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
+                return f"camera {name} must be a positive whole number of pixels, got {value!r}"
+        for name in ("fx", "fy", "cx", "cy"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
+                return f"camera {name} must be a finite number, got {value!r}"
+        if self.fx <= 0 or self.fy <= 0:
+            return f"camera focal lengths must be positive, got fx {self.fx!r}, fy {self.fy!r}"
+        if not (0 <= self.cx <= self.width and 0 <= self.cy <= self.height):
+            return (f"camera principal point ({self.cx!r}, {self.cy!r}) lies outside the "
+                    f"{self.width}x{self.height} image")
+        needed = DISTORTION_COEFFICIENTS[self.model]
+        k = list(self.k)
+        if any(not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) for v in k):
+            return f"camera distortion coefficients k must be finite numbers, got {k!r}"
+        if needed and len(k) != needed:
+            return f"camera model {self.model} needs {needed} distortion coefficients k1..k{needed}, got {len(k)}"
+        if not needed and any(k):
+            return (f"camera model {self.model} has no distortion, but k holds {k!r} "
+                    f"(use kannala_brandt for fisheye distortion)")
+        return None
 
 
 @dataclass

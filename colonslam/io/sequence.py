@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import json
 import math
-import re
 import shutil
 from pathlib import Path
 
@@ -16,42 +15,33 @@ import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
-from colonslam.io.images import IMAGE_SUFFIXES, read_image
+from colonslam.io.images import image_size, read_image
 from colonslam.io.labels import read_labels, write_labels
-from colonslam.io.model import CAMERA_MODELS, Camera, Keyframe, Sequence, Submap
+from colonslam.io.layout import (KEYFRAME_DIR, MAX_FRAME, RESERVED_DIRS, find_submap_dirs, frame_from_name,
+                                 keyframe_images, natural_key)
+from colonslam.io.model import Camera, Keyframe, Sequence, Submap
 from colonslam.io.ply import read_points_ply, write_points_ply
 
 SEQUENCE_FORMAT = "colonslam-sequence"
 SEQUENCE_VERSION = 1
-KEYFRAME_DIR = "KeyFrames"
-RESERVED_DIRS = {"ground_truth"}
 ROTATION_TOLERANCE = 1e-3
-
-
-def natural_key(text: str) -> tuple:
-    """Order '2' before '10' and 'f_9' before 'f_10'."""
-    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
-
-
-def frame_from_name(name: str) -> int | None:
-    digits = re.findall(r"\d+", Path(name).stem)
-    return int(digits[-1]) if digits else None
+__all__ = ["KEYFRAME_DIR", "RESERVED_DIRS", "frame_from_name", "natural_key", "read_sequence", "write_sequence",
+           "write_sequence_metadata"]
 
 
 def read_sequence(root: str | Path, check_images: bool = False) -> Sequence:
-    """Load a sequence; ``check_images`` also decodes every keyframe image to catch corrupt files."""
+    """Load a sequence; ``check_images`` also decodes every keyframe image to catch corrupt files.
+
+    Every keyframe's header is always read (sizes within limits, a PNG or JPEG at all), so that a
+    bad image stops a run before it starts rather than halfway through.
+    """
     root = Path(root)
     if not root.is_dir():
         raise SequenceError(root, "sequence folder does not exist" if not root.exists() else "not a folder")
     meta = _read_sequence_json(root / "sequence.json")
     camera = _parse_camera(meta.get("camera"), root / "sequence.json")
     fps = meta.get("fps")
-    submap_dirs = sorted((d for d in root.iterdir() if d.is_dir() and not d.name.startswith(".")
-                          and d.name not in RESERVED_DIRS and (d / KEYFRAME_DIR).is_dir()),
-                         key=lambda d: natural_key(d.name))
-    if not submap_dirs:
-        raise SequenceError(root, f"no submap folders found (expected <submap>/{KEYFRAME_DIR}/*.png)")
-    submaps = [_read_submap(i, d, fps) for i, d in enumerate(submap_dirs)]
+    submaps = [_read_submap(i, d, fps) for i, d in enumerate(find_submap_dirs(root))]
     sequence = Sequence(name=meta.get("name") or root.name, root=root, submaps=submaps, camera=camera,
                         fps=fps, source=meta.get("source"))
     labels_path = root / "labels.txt"
@@ -73,8 +63,14 @@ def _read_json(path: Path):
         return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise SequenceError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise SequenceError(path, "not valid JSON (nested too deeply)") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise SequenceError(path, f"cannot read ({exc})") from None
+        raise SequenceError(path, f"cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
 def _read_sequence_json(path: Path) -> dict:
@@ -86,44 +82,67 @@ def _read_sequence_json(path: Path) -> dict:
     if meta.get("format", SEQUENCE_FORMAT) != SEQUENCE_FORMAT:
         raise SequenceError(path, f"format is {meta.get('format')!r}, expected {SEQUENCE_FORMAT!r}")
     version = meta.get("version", SEQUENCE_VERSION)
-    if version != SEQUENCE_VERSION:
+    if version != SEQUENCE_VERSION or isinstance(version, bool):
         raise SequenceError(path, f"version {version!r} is not supported (this ColonSLAM reads version "
                                   f"{SEQUENCE_VERSION})")
     fps = meta.get("fps")
-    if fps is not None and (not isinstance(fps, (int, float)) or not fps > 0):
+    if fps is not None and (not _is_number(fps) or not math.isfinite(fps) or not fps > 0):
         raise SequenceError(path, f"fps must be a positive number, got {fps!r}")
+    for key in ("name", "source"):
+        if meta.get(key) is not None and not isinstance(meta[key], str):
+            raise SequenceError(path, f"{key!r} must be text, got {meta[key]!r}")
     return meta
+
+
+def _whole(value):
+    """256.0 -> 256 (some writers emit floats); anything else is left for the check to judge."""
+    return int(value) if isinstance(value, float) and value.is_integer() else value
 
 
 def _parse_camera(data, path: Path) -> Camera | None:
     if data is None:
         return None
-    try:
-        camera = Camera(model=str(data["model"]), width=int(data["width"]), height=int(data["height"]),
-                        fx=float(data["fx"]), fy=float(data["fy"]), cx=float(data["cx"]),
-                        cy=float(data["cy"]), k=[float(v) for v in data.get("k", [])])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise SequenceError(path, f"camera: missing or bad field ({exc})") from None
-    if camera.model not in CAMERA_MODELS:
-        raise SequenceError(path, f"camera model {camera.model!r} unknown (use one of {', '.join(CAMERA_MODELS)})")
+    if not isinstance(data, dict):
+        raise SequenceError(path, f"camera must be a JSON object, got {data!r}")
+    missing = [k for k in ("model", "width", "height", "fx", "fy", "cx", "cy") if k not in data]
+    if missing:
+        raise SequenceError(path, f"camera: missing field(s) {', '.join(missing)}")
+    k = data.get("k", [])
+    if not isinstance(k, list):
+        raise SequenceError(path, f"camera k must be a list of distortion coefficients, got {k!r}")
+    camera = Camera(model=data["model"], width=_whole(data["width"]), height=_whole(data["height"]),
+                    fx=data["fx"], fy=data["fy"], cx=data["cx"], cy=data["cy"], k=list(k))
+    problem = camera.problem()
+    if problem:
+        raise SequenceError(path, problem)
+    for name in ("fx", "fy", "cx", "cy"):
+        setattr(camera, name, float(getattr(camera, name)))
+    camera.k = [float(v) for v in camera.k]
     return camera
+
+
+def _check_frame(frame, source: Path, where: str) -> int:
+    if not isinstance(frame, int) or isinstance(frame, bool):
+        raise SequenceError(source, f"{where}: 'frame' must be an integer, got {frame!r}")
+    if not 0 <= frame <= MAX_FRAME:
+        raise SequenceError(source, f"{where}: frame number {frame} is out of range (0 to 2^53)")
+    return frame
 
 
 def _read_submap(submap_id: int, folder: Path, fps: float | None) -> Submap:
     keyframe_dir = folder / KEYFRAME_DIR
-    images = {p.name: p for p in keyframe_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES}
-    if not images:
-        raise SequenceError(keyframe_dir, "submap has no keyframe images (*.png, *.jpg)")
+    images = keyframe_images(folder)
+    for path in images.values():
+        image_size(path)
     json_path = folder / "keyframes.json"
     if json_path.exists():
         keyframes = _parse_keyframes_json(json_path, images, fps)
     else:
-        keyframes = [Keyframe(image_path=p, frame=frame_from_name(name) if frame_from_name(name) is not None
-                              else i, timestamp=None)
-                     for i, (name, p) in enumerate(sorted(images.items(), key=lambda kv: natural_key(kv[0])))]
-        if fps:
-            for kf in keyframes:
-                kf.timestamp = kf.frame / fps
+        keyframes = []
+        for i, (name, p) in enumerate(sorted(images.items(), key=lambda kv: natural_key(kv[0]))):
+            frame = frame_from_name(name)
+            frame = i if frame is None else _check_frame(frame, p, "file name")
+            keyframes.append(Keyframe(image_path=p, frame=frame, timestamp=frame / fps if fps else None))
     frames: dict[int, str] = {}
     for kf in keyframes:
         if kf.frame in frames:
@@ -142,19 +161,23 @@ def _parse_keyframes_json(path: Path, images: dict[str, Path], fps: float | None
     entries = _read_json(path)
     if not isinstance(entries, list) or not entries:
         raise SequenceError(path, "must hold a non-empty JSON list of keyframes")
-    keyframes = []
+    keyframes, listed = [], {}
     for i, entry in enumerate(entries):
         where = f"entry {i}"
         if not isinstance(entry, dict) or "image" not in entry:
             raise SequenceError(path, f"{where}: needs an 'image' field")
-        name = str(entry["image"])
+        name = entry["image"]
+        if not isinstance(name, str):
+            raise SequenceError(path, f"{where}: 'image' must be a file name, got {name!r}")
         if name not in images:
             raise SequenceError(path, f"{where}: image {name!r} is not in {KEYFRAME_DIR}/")
+        if name in listed:
+            raise SequenceError(path, f"{where}: image {name!r} is listed twice (also entry {listed[name]})")
+        listed[name] = i
         frame = entry.get("frame", frame_from_name(name))
-        if not isinstance(frame, int) or isinstance(frame, bool):
-            raise SequenceError(path, f"{where}: 'frame' must be an integer, got {frame!r}")
+        frame = _check_frame(frame, path, where)
         t = entry.get("t")
-        if t is not None and (not isinstance(t, (int, float)) or not math.isfinite(t)):
+        if t is not None and (not _is_number(t) or not math.isfinite(t)):
             raise SequenceError(path, f"{where}: 't' must be a finite number, got {t!r}")
         if t is None and fps:
             t = frame / fps
@@ -162,15 +185,24 @@ def _parse_keyframes_json(path: Path, images: dict[str, Path], fps: float | None
         keyframes.append(Keyframe(image_path=images[name], frame=frame,
                                   timestamp=None if t is None else float(t),
                                   pose=None if pose is None else parse_pose(pose, path, where)))
+    unlisted = sorted(set(images) - set(listed), key=natural_key)
+    if unlisted:
+        raise SequenceError(path, f"lists {len(listed)} of the {len(images)} images in {KEYFRAME_DIR}/; not "
+                                  f"listed: {', '.join(unlisted[:3])}{' ...' if len(unlisted) > 3 else ''} "
+                                  f"(list every keyframe, or move the others out of {KEYFRAME_DIR}/)")
     return keyframes
 
 
 def parse_pose(value, path: Path, where: str) -> np.ndarray:
     """A 4x4 rigid transform (nested rows or 16 numbers, row-major); rejects anything else."""
+    flat = value if not isinstance(value, list) or not all(isinstance(r, list) for r in value) else \
+        [v for row in value for v in row]
+    if not isinstance(flat, list) or len(flat) != 16 or not all(_is_number(v) for v in flat):
+        raise SequenceError(path, f"{where}: T_submap_cam must be 4x4 (16 numbers, row-major)")
     try:
-        pose = np.asarray(value, dtype=np.float64).reshape(4, 4)
-    except (TypeError, ValueError):
-        raise SequenceError(path, f"{where}: T_submap_cam must be 4x4 (16 numbers, row-major)") from None
+        pose = np.asarray(flat, dtype=np.float64).reshape(4, 4)
+    except OverflowError:
+        raise SequenceError(path, f"{where}: T_submap_cam holds non-finite values") from None
     if not np.isfinite(pose).all():
         raise SequenceError(path, f"{where}: T_submap_cam holds non-finite values")
     if not np.allclose(pose[3], [0, 0, 0, 1], atol=1e-6):
@@ -239,9 +271,19 @@ def write_sequence(sequence: Sequence, out: str | Path, overwrite: bool = False,
                 for kf in submap.keyframes:
                     _place_file(kf.image_path, target / kf.name, link_images)
             write_sequence_metadata(sequence, tmp)
+            _check_written(tmp, out)
     except FileExistsError:
         raise SequenceError(out, "output folder already exists (choose another or remove it)") from None
     return read_sequence(out)
+
+
+def _check_written(tmp: Path, out: Path) -> None:
+    """Read the finished folder back before it takes the place of ``out``: nothing invalid is left behind."""
+    try:
+        read_sequence(tmp)
+    except SequenceError as exc:
+        where = out / exc.path.relative_to(tmp) if exc.path is not None and exc.path.is_relative_to(tmp) else out
+        raise SequenceError(where, f"{exc.reason} (nothing was written)") from None
 
 
 def _place_file(src: Path, dst: Path, link: bool) -> None:

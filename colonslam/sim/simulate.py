@@ -265,11 +265,9 @@ def _image_motion(poses: np.ndarray, f: int, fps: float, focal: float, exposure:
 
 def _write_depth(folder: Path, keyframes: list[Keyframe], rendered: list) -> None:
     folder.mkdir(parents=True, exist_ok=True)
-    import cv2
-
     for kf, r in zip(keyframes, rendered):
         depth = np.where(np.isfinite(r.range_mm), np.clip(r.range_mm * 100.0, 0, 65535), 0).astype(np.uint16)
-        cv2.imwrite(str(folder / kf.image_path.name), depth)
+        write_image(folder / kf.image_path.name, depth)  # not cv2.imwrite: it crashes on non-UTF-8 paths
 
 
 def _json(path: Path, data) -> None:

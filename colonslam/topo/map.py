@@ -1,7 +1,7 @@
 """The topological map: places (nodes) holding submaps, traversability edges, per-submap decisions.
 
-Saved as a folder (DESIGN.md §3.4): ``map.json`` (everything) and ``results.txt`` (ColonSLAM's
-result format). The decisions alone determine the map, which is what makes replay possible.
+Saved as a folder: ``map.json`` (everything), ``results.txt`` (ColonSLAM's
+result format) and ``map.graphml`` (for graph tools). The decisions alone determine the map, which is what makes replay possible.
 """
 
 from __future__ import annotations
@@ -16,11 +16,13 @@ import networkx as nx
 
 from colonslam import __version__
 from colonslam.errors import MapError
-from colonslam.io.atomic import atomic_path, atomic_write_text
+from colonslam.io.atomic import atomic_directory, atomic_path, atomic_write_text
+from colonslam.topo.map_schema import TRIGGERS, check_map_document
 
 MAP_FORMAT = "colonslam-map"
 MAP_VERSION = 1
-TRIGGERS = ("first", "lightglue", "network", "none")
+__all__ = ["Decision", "MAP_FORMAT", "MAP_VERSION", "TRIGGERS", "TopologicalMap", "export_graphml", "is_map_folder",
+           "load_map", "replay", "save_map"]
 
 
 @dataclass
@@ -137,41 +139,59 @@ def replay(decisions: list[Decision], k: int | None = None, config: dict | None 
     return tmap
 
 
+MAP_FILES = ("map.json", "results.txt", "map.graphml")
+
+
+def is_map_folder(path: str | Path) -> bool:
+    """True for a folder holding a saved map (what ``--overwrite`` may replace)."""
+    return (Path(path) / "map.json").is_file()
+
+
 def save_map(tmap: TopologicalMap, map_dir: str | Path) -> Path:
+    """Write map.json, results.txt and map.graphml as one folder that replaces ``map_dir`` whole.
+
+    The folder is built beside ``map_dir`` and swapped in only when complete, so a crash at any
+    point leaves either the previous map or the new one, never new map.json beside old results.
+    A non-empty folder that holds no map is never replaced.
+    """
     map_dir = Path(map_dir)
-    map_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(map_dir / "map.json", json.dumps(tmap.to_json(map_dir), indent=1) + "\n")
-    atomic_write_text(map_dir / "results.txt", tmap.results_text())
+    if map_dir.is_dir() and any(map_dir.iterdir()) and not is_map_folder(map_dir):
+        raise MapError(map_dir, "is a non-empty folder that holds no map; refusing to replace it")
+    document = json.dumps(tmap.to_json(map_dir), indent=1) + "\n"
+    with atomic_directory(map_dir, overwrite=True) as tmp:
+        atomic_write_text(tmp / "map.json", document)
+        atomic_write_text(tmp / "results.txt", tmap.results_text())
+        export_graphml(tmap, tmp / "map.graphml")
     return map_dir
 
 
-def load_map(map_dir: str | Path) -> TopologicalMap:
-    map_dir = Path(map_dir)
-    path = map_dir / "map.json" if map_dir.is_dir() else map_dir
+def _read_document(path: Path):
     if not path.exists():
+        folder = path.parent
+        siblings = folder.parent.iterdir() if folder.parent.is_dir() else []
+        interrupted = sorted(p for p in siblings if p.name.startswith(f".{folder.name}.previous-"))
+        if path.name == "map.json" and interrupted:
+            raise MapError(path.parent, f"missing: an interrupted save left the previous map at {interrupted[0]} "
+                                        f"(rename it back to {path.parent.name})")
         raise MapError(path, "map file does not exist (expected a map folder holding map.json)")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        return json.loads(path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:
         raise MapError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise MapError(path, "not valid JSON for a map (nested too deeply)") from None
     except (OSError, UnicodeDecodeError) as exc:
-        raise MapError(path, f"cannot read ({exc})") from None
-    if not isinstance(data, dict) or data.get("format") != MAP_FORMAT:
-        raise MapError(path, f"not a ColonSLAM map (format {data.get('format') if isinstance(data, dict) else None!r},"
-                             f" expected {MAP_FORMAT!r})")
-    if data.get("version") != MAP_VERSION:
-        raise MapError(path, f"map version {data.get('version')!r} is not supported (this ColonSLAM reads "
-                             f"version {MAP_VERSION})")
-    try:
-        decisions = [Decision.from_dict(d) for d in data["decisions"]]
-        for d in decisions:
-            if d.trigger not in TRIGGERS:
-                raise ValueError(f"unknown trigger {d.trigger!r} for submap {d.submap}")
-        tmap = replay(decisions, config=data.get("config") or {})
-        stored_nodes = [list(n["submaps"]) for n in data["nodes"]]
-        stored_edges = sorted(tuple(sorted(e)) for e in data["edges"])
-    except (KeyError, TypeError, ValueError) as exc:
-        raise MapError(path, f"malformed map ({exc})") from None
+        raise MapError(path, f"cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+
+
+def load_map(map_dir: str | Path) -> TopologicalMap:
+    """Load and check a saved map: every field, then the replayed decisions against nodes and edges."""
+    map_dir = Path(map_dir)
+    path = map_dir / "map.json" if map_dir.is_dir() or not map_dir.suffix else map_dir
+    data = _read_document(path)
+    stored_nodes, stored_edges = check_map_document(data, path, MAP_FORMAT, MAP_VERSION)
+    decisions = [Decision.from_dict(d) for d in data["decisions"]]
+    tmap = replay(decisions, config=data.get("config") or {})
     if stored_nodes != tmap.nodes or stored_edges != tmap.edges:
         raise MapError(path, "nodes/edges disagree with the recorded decisions (file edited or corrupt)")
     sequence = data.get("sequence")
