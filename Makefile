@@ -41,7 +41,7 @@ demo: install
 	@test -f $(DEMO_DIR)/sequence/labels.txt || $(VENV)/bin/colonslam simulate --profile demo \
 	  --seed $(DEMO_SEED) --out $(DEMO_DIR)/sequence --overwrite
 	@test $(DEMO_DIR)/map/map.json -nt $(DEMO_DIR)/sequence/labels.txt || \
-	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --mode full $(DEMO_FAST)
+	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --overwrite --mode full $(DEMO_FAST)
 	$(VENV)/bin/colonslam explore $(DEMO_DIR)/map --labels $(DEMO_DIR)/sequence/labels.txt --port $(PORT)
 
 bench: install

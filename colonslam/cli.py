@@ -11,7 +11,7 @@ import importlib
 import sys
 
 from colonslam import __version__
-from colonslam.errors import ColonSLAMError
+from colonslam.errors import ColonSLAMError, ConfigError
 
 
 def _add_simulate(sub) -> None:
@@ -46,6 +46,7 @@ def _add_run(sub) -> None:
     p = sub.add_parser("run", help="build the topological map of a sequence")
     p.add_argument("sequence")
     p.add_argument("--out", required=True, help="map folder to write")
+    p.add_argument("--overwrite", action="store_true", help="replace the map already in --out")
     p.add_argument("--mode", default=None,
                    help="full | network | retrieval | lightglue | voting (default: full, or the config file's)")
     p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
@@ -203,9 +204,21 @@ def _resolve(entry: str):
     return getattr(importlib.import_module(module_name), function)
 
 
+def _tolerate_any_path() -> None:
+    """Print file names that are not valid UTF-8 (an old Latin-1 disk) escaped, instead of crashing."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError, OSError):  # not a text file (a test's capture, a closed pipe)
+            pass
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    _tolerate_any_path()
     try:
+        if args.threads is not None and args.threads < 1:
+            raise ConfigError("--threads", f"must be a positive number of CPU threads, got {args.threads}")
         if args.threads:
             import torch
 

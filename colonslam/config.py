@@ -95,9 +95,28 @@ def at_least(config: Any, **minimums: float) -> None:
     """ConfigError naming the first option below its minimum; an option set to None is unset and passes."""
     for name, minimum in minimums.items():
         value = getattr(config, name)
-        if value is not None and value < minimum:
+        if value is not None and not value >= minimum:  # 'not >=' also refuses nan
             unset = " or unset" if _optional(type(config), name) else ""
             raise ConfigError(None, f"{name} must be >= {minimum}{unset}, got {value}")
+
+
+def above(config: Any, **minimums: float) -> None:
+    """ConfigError naming the first option not strictly above its bound (sizes, rates, lengths); None passes."""
+    for name, minimum in minimums.items():
+        value = getattr(config, name)
+        if value is not None and not (value > minimum and value != float("inf")):
+            raise ConfigError(None, f"{name} must be a finite number > {minimum}, got {value}")
+
+
+def ordered_range(config: Any, *names: str, minimum: float = 0.0) -> None:
+    """ConfigError for a (low, high) option that is not two numbers with minimum <= low <= high."""
+    for name in names:
+        value = getattr(config, name)
+        ok = (isinstance(value, (tuple, list)) and len(value) == 2
+              and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
+              and minimum <= value[0] <= value[1] < float("inf"))
+        if not ok:
+            raise ConfigError(None, f"{name} must be [low, high] with {minimum} <= low <= high, got {value}")
 
 
 def within(config: Any, **ranges: tuple[float, float]) -> None:

@@ -5,6 +5,7 @@ The CLI prints ``str(error)`` and exits with code 2; anything else is a bug and 
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 
@@ -35,3 +36,8 @@ class WeightsError(ColonSLAMError):
 
 class OutputError(ColonSLAMError):
     """An output path that cannot be written (read-only, under a file) or must not be (the input)."""
+
+
+def warn(path: str | Path | None, reason: str) -> None:
+    """One line on stderr for input that is legal but probably not what the user meant."""
+    print(f"warning: {path}: {reason}" if path is not None else f"warning: {reason}", file=sys.stderr, flush=True)

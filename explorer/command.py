@@ -8,6 +8,7 @@ import threading
 from pathlib import Path
 
 from colonslam.errors import ConfigError, MapError
+from colonslam.io.paths import check_output_file, check_output_folder
 from colonslam.io.ply import write_points_ply
 from colonslam_explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
 from colonslam_explorer.data import load_explorer_data
@@ -90,6 +91,10 @@ def export_command(args) -> int:
         raise ConfigError(None, "give either --node N --out FILE.ply or --all DIR")
     if args.node is not None and not args.out:
         raise ConfigError(None, "--node needs --out FILE.ply")
+    if args.node is not None:
+        check_output_file(args.out)
+    else:
+        check_output_folder(args.all)
     data = load_explorer_data(args.map)
     tmap, sequence = data.tmap, data.sequence
     where = Path(args.map)

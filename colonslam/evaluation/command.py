@@ -12,10 +12,11 @@ import platform
 from pathlib import Path
 
 from colonslam.config import apply_overrides, load_config
-from colonslam.errors import ConfigError, MapError
+from colonslam.errors import ConfigError, MapError, warn
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.atomic import atomic_write_text
-from colonslam.io.labels import read_labels
+from colonslam.io.labels import labels_for_map
+from colonslam.io.paths import check_output_folder
 from colonslam.io.model import CovisibilityLabels
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import SLAMConfig, config_from_map
@@ -38,11 +39,9 @@ def _fmt(value: float) -> str:
 
 
 def map_labels(tmap: TopologicalMap, map_dir: str | Path, labels_path: str | None) -> CovisibilityLabels:
-    if labels_path:
-        return read_labels(labels_path, num_submaps=tmap.num_submaps)
-    if tmap.sequence_root is not None and (Path(tmap.sequence_root) / "labels.txt").exists():
-        return read_labels(Path(tmap.sequence_root) / "labels.txt", num_submaps=tmap.num_submaps)
-    raise MapError(map_dir, "no ground truth: the map's sequence has no labels.txt (pass --labels FILE)")
+    map_file = Path(map_dir) / "map.json" if Path(map_dir).is_dir() else Path(map_dir)
+    used = [s for members in tmap.nodes for s in members]
+    return labels_for_map(map_file, tmap.sequence_root, used, labels_path)
 
 
 def evaluation_report(tmap: TopologicalMap, evaluation: Evaluation) -> dict:
@@ -67,6 +66,8 @@ def evaluate_maps(args) -> int:
     from colonslam.evaluation.figures import plot_chain_and_graph
 
     out = Path(args.out) if args.out else None
+    if out is not None:
+        check_output_folder(out)
     rows, reports, notes = [], {}, []
     for map_dir in args.maps:
         tmap = load_map(map_dir)
@@ -107,6 +108,18 @@ def relevant(config: SLAMConfig) -> dict:
     return {k: v for k, v in dataclasses.asdict(config).items() if k not in ignore}
 
 
+def _read_warmup(path: Path) -> dict:
+    """Warm-up times of earlier runs into the same --out; a damaged file only loses them."""
+    try:
+        known = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        known = None
+    if not isinstance(known, dict) or not all(isinstance(v, (int, float)) for v in known.values()):
+        warn(path, "unreadable; the warm-up times it held are measured again")
+        return {}
+    return known
+
+
 def ablation(args) -> int:
     from rich.console import Console
 
@@ -117,6 +130,7 @@ def ablation(args) -> int:
     if not args.out:
         raise ConfigError("--out", "the ablation needs --out DIR for its CSV and Markdown tables")
     out = Path(args.out)
+    check_output_folder(out)
     sequences = [read_sequence(path) for path in args.ablation]
     names = [s.name for s in sequences]
     if len(set(names)) != len(names):  # two sequences with one name would share a column
@@ -137,7 +151,7 @@ def ablation(args) -> int:
                                  evaluate_nodes(tmap.nodes, sequence.labels), title=f"{sequence.name} · full")
 
     warmup_file = out / "warmup.json"
-    known = json.loads(warmup_file.read_text()) if warmup_file.exists() else {}
+    known = _read_warmup(warmup_file)
 
     def reuse(variant, sequence, config):
         """A row already computed into --out with this exact configuration is scored, not re-run."""
@@ -185,6 +199,7 @@ def sweep(args) -> int:
     if not args.out:
         raise ConfigError("--out", "the sweep needs --out DIR for its PNG and CSV")
     out = Path(args.out)
+    check_output_folder(out)
     modes = [m.strip() for m in args.sweep_modes.split(",") if m.strip()]
     base = load_config(SLAMConfig(), args.config, args.set, table="slam")
     models = Models(base)

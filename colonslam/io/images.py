@@ -10,6 +10,7 @@ gigabytes of memory. Encoding (our own output) stays with OpenCV.
 from __future__ import annotations
 
 import io
+import re
 import warnings
 from pathlib import Path
 
@@ -38,8 +39,10 @@ def _too_large(path: Path, declared: str) -> SequenceError:
 def _open(data: bytes, path: Path) -> Image.Image:
     try:
         image = Image.open(io.BytesIO(data), formats=_FORMATS)
-    except Image.DecompressionBombError:
-        raise _too_large(path, "hundreds of megapixels") from None
+    except Image.DecompressionBombError as exc:  # beyond even Pillow's limit: it states the pixel count
+        count = re.search(r"\((\d+) pixels\)", str(exc))
+        raise _too_large(path, f"{int(count.group(1)) / 1e6:.0f} megapixels" if count else "hundreds of megapixels") \
+            from None
     except (UnidentifiedImageError, OSError, ValueError, SyntaxError):
         raise SequenceError(path, "image cannot be decoded (corrupt, or not a PNG or JPEG image)") from None
     width, height = image.size

@@ -9,6 +9,8 @@ from pathlib import Path
 from colonslam.config import load_config
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.atomic import atomic_directory
+from colonslam.io.layout import is_sequence_folder
+from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.profiles import profile_config
 from colonslam.sim.simulate import SimulationResult, World, _simulate_into, simulate_sequence
@@ -41,7 +43,26 @@ def configure(args, seed: int) -> SimulationConfig:
     base = profile_config(args.profile)
     if getattr(args, "vary", False):
         base = varied_config(base, seed)
-    return load_config(base, getattr(args, "config", None), getattr(args, "set", []) or [], table="sim")
+    return submap_counts(base, load_config(base, getattr(args, "config", None), getattr(args, "set", []) or [],
+                                           table="sim"))
+
+
+def submap_counts(profile: SimulationConfig, config: SimulationConfig) -> SimulationConfig:
+    """Honour ``trajectory.num_submaps`` for one-sequence profiles (``sequences`` is what is simulated)."""
+    wanted = config.trajectory.num_submaps
+    if wanted == profile.trajectory.num_submaps:
+        return config
+    if config.sequences != profile.sequences and config.sequences != [wanted]:
+        raise ConfigError("--set", f"trajectory.num_submaps={wanted} disagrees with sequences={config.sequences}; "
+                                   f"set one of them")
+    if len(config.sequences) != 1:
+        raise ConfigError("--set", f"the {config.profile} profile simulates {len(config.sequences)} sequences: set "
+                                   f"sequences=[...] (submaps per sequence) instead of trajectory.num_submaps")
+    return dataclasses.replace(config, sequences=[wanted])
+
+
+def _holds_sequences(path: Path) -> bool:
+    return is_sequence_folder(path) or any(is_sequence_folder(d) for d in path.iterdir() if d.is_dir())
 
 
 def simulate_command(args) -> int:
@@ -49,7 +70,10 @@ def simulate_command(args) -> int:
     log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if not getattr(args, "quiet", False) else None
     out = Path(args.out)
     if getattr(args, "seeds", None):
+        check_output_folder(out)  # a folder of seed_<n> sequences, filled (and resumed) one by one
         return _simulate_seeds(args, config)
+    check_new_output(out, overwrite=args.overwrite, inputs=[*(args.mesh or []), args.centerline],
+                     is_ours=_holds_sequences, what="simulated sequence")
     if len(config.sequences) == 1:
         config = with_submaps(config, config.sequences[0])
         world = load_world(config, args.seed, args.mesh, args.centerline)

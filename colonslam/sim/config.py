@@ -8,6 +8,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from colonslam.config import above, at_least, ordered_range, within
+from colonslam.errors import ConfigError
+from colonslam.io.images import MAX_IMAGE_PIXELS, MIN_IMAGE_SIDE
+
 
 @dataclass
 class AnatomyConfig:
@@ -22,6 +26,12 @@ class AnatomyConfig:
     num_polyps: int = 3
     num_diverticula: int = 5
 
+    def __post_init__(self) -> None:
+        above(self, length_mm=0, fold_width_mm=0, ring_step_mm=0)
+        at_least(self, angular_steps=8, num_polyps=0, num_diverticula=0)
+        within(self, length_jitter=(0.0, 0.5), triangular_lumen=(0.0, 0.9))
+        ordered_range(self, "fold_spacing_mm", minimum=1e-3)
+
 
 @dataclass
 class AppearanceConfig:
@@ -32,6 +42,12 @@ class AppearanceConfig:
     deformation_mm: float = 1.6  # std of the smooth radial wall displacement between passes
     insufflation: float = 0.06  # relative slow global change of the lumen radius
     mucosa_tint: tuple[float, float, float] = (1.0, 1.0, 1.0)  # RGB factors on the mucosa's base colour
+
+    def __post_init__(self) -> None:
+        above(self, texel_mm=0)
+        at_least(self, vessel_contrast=0.0, num_fluid_patches=0, deformation_mm=0.0)
+        within(self, insufflation=(0.0, 0.5))
+        ordered_range(self, "illumination_gain_range", minimum=1e-3)
 
 
 @dataclass
@@ -56,6 +72,19 @@ class RenderConfig:
     look_behind_mm: float = 150.0  # a looping sigmoid shows wall far behind in arc length; a shorter cut leaves holes
     threads: int = 2  # frames (and texture strips) rendered in parallel threads; output does not depend on it
 
+    def __post_init__(self) -> None:
+        at_least(self, width=MIN_IMAGE_SIDE, height=MIN_IMAGE_SIDE, threads=1, light_power=0.0, ambient=0.0,
+                 specular=0.0, bump=0.0, glint=0.0, glint_bump=0.0, vignetting=0.0, blur_sigma_px=0.0,
+                 noise_sigma=0.0, max_motion_blur_px=0.0, look_behind_mm=0.0)
+        above(self, shininess=0, look_ahead_mm=0)
+        within(self, fov_deg=(1.0, 250.0), border_grey=(0, 255))
+        if self.width * self.height > MAX_IMAGE_PIXELS:
+            raise ConfigError(None, f"width x height must be at most {MAX_IMAGE_PIXELS} pixels (what the "
+                                    f"sequence reader accepts), got {self.width}x{self.height}")
+        ordered_range(self, "octagon_cut")
+        if max(self.octagon_cut) >= 0.5:
+            raise ConfigError(None, f"octagon_cut fractions must be below 0.5, got {self.octagon_cut}")
+
 
 @dataclass
 class TrajectoryConfig:
@@ -74,6 +103,14 @@ class TrajectoryConfig:
     explore_to_mm: float | None = None  # deepest point reached (None: the cecum)
     start_mm: float = 35.0
 
+    def __post_init__(self) -> None:
+        above(self, fps=0, explore_to_mm=0)
+        at_least(self, num_submaps=1, long_term_revisits=0, start_mm=0.0)
+        within(self, insertion_fraction=(0.0, 1.0), local_revisit_probability=(0.0, 1.0),
+               wall_look_probability=(0.0, 1.0))
+        ordered_range(self, "submap_seconds", "insertion_speed_mm_s", "withdrawal_speed_mm_s", minimum=1e-3)
+        ordered_range(self, "withdrawal_gap_seconds", "local_revisit_mm", "long_term_revisit_mm")
+
 
 @dataclass
 class SlamConfig:
@@ -90,6 +127,14 @@ class SlamConfig:
     point_noise: float = 0.01  # relative depth noise
     outlier_fraction: float = 0.02
     max_point_depth_mm: float = 70.0
+
+    def __post_init__(self) -> None:
+        ordered_range(self, "keyframes_per_submap", minimum=1)
+        ordered_range(self, "scale_range", minimum=1e-6)
+        at_least(self, min_keyframes=1, min_views=1, points_per_submap=0, min_wall_distance_mm=0.0,
+                 drift_rotation_deg=0.0, drift_translation=0.0, point_noise=0.0)
+        above(self, max_speed_mm_s=0, max_angular_speed_deg_s=0, max_point_depth_mm=0)
+        within(self, outlier_fraction=(0.0, 1.0))
 
 
 @dataclass
@@ -114,3 +159,8 @@ class SimulationConfig:
     slam: SlamConfig = field(default_factory=SlamConfig)
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
     sequences: list[int] = field(default_factory=lambda: [35])  # submaps per sequence (paper: five)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.sequences, list) or not self.sequences or not all(
+                isinstance(n, int) and not isinstance(n, bool) and n >= 1 for n in self.sequences):
+            raise ConfigError(None, f"sequences must be a non-empty list of submap counts >= 1, got {self.sequences}")

@@ -9,10 +9,11 @@ from pathlib import Path
 
 from colonslam.config import load_config
 from colonslam.errors import MapError
+from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
 from colonslam.topo.config import SLAMConfig, config_from_map
-from colonslam.topo.map import Decision, export_graphml, load_map, save_map
+from colonslam.topo.map import Decision, is_map_folder, load_map, save_map
 from colonslam.topo.models import Models
 from colonslam.topo.reuse import localize, save_localization
 from colonslam.topo.slam import map_sequence
@@ -25,15 +26,17 @@ def slam_config(args, base: SLAMConfig | None = None) -> SLAMConfig:
     return load_config(base or SLAMConfig(), args.config, args.set, table="slam", flags=flags)
 
 
-def _check_out(path: Path) -> None:
-    if path.exists() and not path.is_dir():
-        raise MapError(path, "output exists and is not a folder")
+def check_cache_dir(config: SLAMConfig) -> None:
+    if config.cache_dir:
+        check_output_folder(config.cache_dir)
 
 
 def run_command(args) -> int:
     out = Path(args.out)
-    _check_out(out)
     config = slam_config(args)
+    check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
+                     what="map")
+    check_cache_dir(config)
     sequence = read_sequence(args.sequence)
     scorer, matcher = Models(config).for_config(config)
     start = time.perf_counter()
@@ -48,7 +51,6 @@ def run_command(args) -> int:
 
         tmap = map_sequence(sequence, config, scorer, matcher, on_decision=show)
     save_map(tmap, out)
-    export_graphml(tmap, out / "map.graphml")
     triggers = Counter(d.trigger for d in tmap.decisions)
     print(f"{sequence.name}: {len(sequence)} submaps -> {len(tmap.nodes)} nodes, {len(tmap.edges)} edges in "
           f"{time.perf_counter() - start:.1f} s ({config.label()}; localized by LightGlue "
@@ -65,13 +67,14 @@ def run_command(args) -> int:
 
 def localize_command(args) -> int:
     out = Path(args.out)
-    _check_out(out)
+    check_output_folder(out)
     tmap = load_map(args.map)
     if tmap.sequence_root is None:
         raise MapError(args.map, "the map does not name its sequence; map reuse needs the map's keyframes")
     map_sequence = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
     config = slam_config(args, base=config_from_map(tmap.config))
+    check_cache_dir(config)
     start_node = getattr(args, "start_node", None)
     scorer, matcher = Models(config).for_config(config)
     with progress_bar() as progress:

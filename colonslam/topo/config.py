@@ -14,6 +14,9 @@ from colonslam.config import apply_overrides, at_least, one_of, within
 from colonslam.errors import ConfigError
 
 MODES = ("full", "network", "retrieval", "lightglue", "voting")
+# The names colonslam.features.matching.MATCHERS defines (kept here so that checking a config loads no
+# torch; a test keeps the two equal). Checked in every mode, so a typo is never recorded in a map.
+MATCHERS = ("aliked+lightglue", "xfeat+lighterglue")
 Mode = Literal["full", "network", "retrieval", "lightglue", "voting"]
 
 
@@ -73,7 +76,7 @@ class SLAMConfig:
 
 def validate(config: SLAMConfig) -> None:
     """ConfigError (naming the option) for a value the loop cannot run with."""
-    one_of(config, mode=MODES)
+    one_of(config, mode=MODES, matcher=MATCHERS)
     at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=1, vote_candidates=1, max_keypoints=1,
              lost_after=0)
     within(config, th_sim=(0.0, 1.0))

@@ -22,6 +22,7 @@ from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.network import cosine_similarity
 from colonslam.io.atomic import atomic_write_text
+from colonslam.io.paths import check_output_file, check_output_folder
 from colonslam.sim.groundtruth import read_simulation_seed
 from colonslam.training.checkpoint import PlaceNetwork, save_checkpoint
 from colonslam.training.data import TrainingSequence, find_sequences, load_training_sequence
@@ -159,6 +160,9 @@ def train_command(args) -> int:
 
         raise ConfigError(sorted(overlap)[0], "a sequence is in both --sequences and --val")
     out = Path(args.out)
+    check_output_file(out)
+    if getattr(args, "cache_dir", None):
+        check_output_folder(args.cache_dir)
     log_path = out.with_name(out.name + ".log.jsonl")
     console = Console(stderr=True)
     events: list[str] = []

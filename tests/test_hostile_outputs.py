@@ -1,0 +1,296 @@
+"""Hostile maps, options and output paths: refused in one line, before any long computation.
+
+Same contract as test_hostile_inputs: exit code 2, one stderr line naming the file and the
+problem, no traceback, and nothing on disk changed (no partial output, nothing replaced). None of
+these cases may load a model: every refusal happens before the work starts.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from colonslam.cli import main
+from colonslam.io.images import write_image
+from colonslam.topo.config import MATCHERS
+from colonslam.topo.map import load_map, save_map
+from hostile import Case, edited_map, other_map, sequence, snapshot, tiny_map
+from test_colmap_import import _write_model
+
+
+def _file(tmp: Path) -> Path:
+    (tmp / "a_file").write_text("not a folder\n")
+    return tmp / "a_file"
+
+
+def _nonempty(tmp: Path, name: str) -> Path:
+    (tmp / name).mkdir()
+    (tmp / name / "thesis.tex").write_text("precious\n")
+    return tmp / name
+
+
+def _run(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
+    root = sequence(tmp / "seq") if not (tmp / "seq").exists() else tmp / "seq"
+    return ["run", str(root), "--out", str(out or tmp / "map"), "--mode", "network", *extra]
+
+
+def _deep(data: dict) -> str:
+    return json.dumps(data)[:-1] + ', "x": ' + "[" * 100000 + "]" * 100000 + "}"
+
+
+def _colmap(tmp: Path, names=("frame_0001.png", "frame_0002.png"), fx: float = 30.0) -> tuple[Path, Path]:
+    import pycolmap
+
+    rng = np.random.default_rng(0)
+    for name in ("frame_0001.png", "frame_0002.png"):
+        write_image(tmp / "images" / name, rng.integers(0, 255, (24, 32, 3), dtype=np.uint8))
+    _write_model(tmp / "sparse" / "0", list(names), 4, rng, binary=False)
+    if fx != 30.0:
+        rec = pycolmap.Reconstruction(str(tmp / "sparse" / "0"))
+        rec.cameras[1].params = [fx, fx, 16.0, 12.0]
+        rec.write_text(str(tmp / "sparse" / "0"))
+    return tmp / "sparse", tmp / "images"
+
+
+def _import(tmp: Path, *extra: str, out: Path | None = None, **model) -> list[str]:
+    sparse, images = _colmap(tmp, **model)
+    return ["import-colmap", str(sparse), str(images), str(out or tmp / "imported"), *extra]
+
+
+def _labels_elsewhere(tmp: Path) -> list[str]:
+    map_dir = tiny_map(tmp)
+    other = sequence(tmp / "other_seq")
+    (other / "labels.txt").write_text("0\n1-2\n")
+    return ["evaluate", str(map_dir), "--labels", str(other / "labels.txt")]
+
+
+def _missing_sequence(tmp: Path) -> list[str]:
+    map_dir = tiny_map(tmp)
+    os.rename(tmp / "seq", tmp / "moved")
+    return ["evaluate", str(map_dir)]
+
+
+def _beyond_sequence(tmp: Path) -> list[str]:
+    map_dir = tiny_map(tmp, submaps=5)
+    for name in ("03", "04"):
+        os.rename(tmp / "seq" / name, tmp / name)
+    return ["evaluate", str(map_dir)]
+
+
+def _simulate(tmp: Path, *sets: str, out: Path | None = None) -> list[str]:
+    return ["simulate", "--profile", "tiny", "--quiet", "--out", str(out or tmp / "sim"),
+            *[a for s in sets for a in ("--set", s)]]
+
+
+CASES = {
+    # map.json
+    "decision joining a node that does not exist": Case(lambda t: edited_map(
+        t, lambda d: d["decisions"][2].update(node=7)), "map.json", "joins node 7, which does not exist"),
+    "string submap id": Case(lambda t: edited_map(t, lambda d: d["decisions"][1].update(submap="1")), "map.json",
+                             "'submap' must be a non-negative integer"),
+    "sequence 5": Case(lambda t: edited_map(t, lambda d: d.update(sequence=5)), "map.json", "'sequence' must be"),
+    "deep nesting": Case(lambda t: edited_map(t, _deep), "map.json", "nested too deeply"),
+    "submap in two nodes": Case(lambda t: edited_map(t, lambda d: d["nodes"][1]["submaps"].append(0)), "map.json",
+                                "submap 0 is listed in node 0 and in node 1"),
+    "elapsed_ms fast": Case(lambda t: edited_map(t, lambda d: d["decisions"][0].update(elapsed_ms="fast")),
+                            "map.json", "'elapsed_ms' must be a duration"),
+    "new_node 1": Case(lambda t: edited_map(t, lambda d: d["decisions"][1].update(new_node=1)), "map.json",
+                       "'new_node' must be true or false"),
+    "submap placed twice": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(submap=1)), "map.json",
+                                "already placed"),
+    "edge to a missing node": Case(lambda t: edited_map(t, lambda d: d["edges"].append([0, 9])), "map.json",
+                                   "does not join two different existing nodes"),
+    "node ids out of order": Case(lambda t: edited_map(t, lambda d: d["nodes"][0].update(id=3)), "map.json",
+                                  "node ids must be 0, 1, 2"),
+    "version true": Case(lambda t: edited_map(t, lambda d: d.update(version=True)), "map.json", "not supported"),
+    "map.json a list": Case(lambda t: edited_map(t, lambda d: "[1, 2]"), "map.json", "not a ColonSLAM map"),
+    "candidates not objects": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(candidates=[3])),
+                                   "map.json", "'candidates' must be"),
+    "submap id beyond the sequence": Case(_beyond_sequence, "map.json", "has only 3 submaps"),
+    "sequence folder missing": Case(_missing_sequence, "map.json", "does not exist (moved or deleted?)"),
+    "export of a map with a bad decision": Case(lambda t: edited_map(
+        t, lambda d: d["decisions"][0].update(trigger="magic"), command="export") + ["--all", str(t / "ply")],
+        "map.json", "unknown trigger"),
+    # evaluate --labels
+    "labels of another sequence": Case(_labels_elsewhere, "labels.txt", "labels of the sequence"),
+    "labels beyond the sequence": Case(lambda t: (tiny_map(t), (t / "l.txt").write_text("0-7\n"),
+                                                  ["evaluate", str(t / "map"), "--labels", str(t / "l.txt")])[-1],
+                                       "l.txt", "submap 7 is not in the sequence"),
+    "labels file missing": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "nope.txt")],
+                                "nope.txt", "does not exist"),
+    # configuration
+    "--config a folder": Case(lambda t: _run(t, "--config", str(t)), "{tmp}", "config file is a folder"),
+    "--threads -1": Case(lambda t: ["--threads", "-1", *_run(t)], "--threads", "positive number of CPU threads"),
+    "--set cache_dir= a file": Case(lambda t: _run(t, "--set", f"cache_dir=\"{_file(t)}\""), "a_file",
+                                    "exists and is not a folder"),
+    "--set matcher=bogus in retrieval mode": Case(lambda t: _run(t, "--set", "matcher=\"bogus\"", "--mode",
+                                                                 "retrieval"), "--set matcher", "matcher must be one of"),
+    "--set m=-1": Case(lambda t: _run(t, "--set", "m=-1"), "--set m=-1", "m must be >= 0"),
+    "simulate render.width=-5": Case(lambda t: _simulate(t, "render.width=-5"), "--set render.width=-5",
+                                     "width must be >= 16"),
+    "simulate trajectory.num_submaps=0": Case(lambda t: _simulate(t, "trajectory.num_submaps=0"),
+                                              "trajectory.num_submaps=0", "num_submaps must be >= 1"),
+    "simulate render.fov_deg=nan": Case(lambda t: _simulate(t, "render.fov_deg=nan"), "fov_deg", "fov_deg must be in"),
+    "simulate one-number range": Case(lambda t: _simulate(t, "anatomy.fold_spacing_mm=[5.0]"), "fold_spacing_mm",
+                                      "must be [low, high]"),
+    "simulate sequences=[]": Case(lambda t: _simulate(t, "sequences=[]"), "sequences", "non-empty list"),
+    "simulate num_submaps for the paper profile": Case(
+        lambda t: ["simulate", "--profile", "paper", "--out", str(t / "sim"), "--set", "trajectory.num_submaps=4"],
+        "--set", "set sequences=[...]"),
+    # run --out
+    "run --out the sequence itself": Case(lambda t: _run(t, out=t / "seq"), "seq", "would replace the input"),
+    "run --out a folder holding the sequence": Case(lambda t: _run(t, out=t), "{tmp}", "would replace the input"),
+    "run --out an unrelated non-empty folder": Case(lambda t: _run(t, out=_nonempty(t, "notes")), "notes",
+                                                    "holds no map; refusing to replace it"),
+    "run --out an existing map without --overwrite": Case(lambda t: (tiny_map(t), _run(t))[-1], "map",
+                                                          "pass --overwrite"),
+    "run --out under a file": Case(lambda t: _run(t, out=_file(t) / "map"), "a_file", "is a file, not a folder"),
+    "run --out a file": Case(lambda t: _run(t, out=_file(t)), "a_file", "exists and is not a folder"),
+    # other outputs under a file
+    "export --out under a file": Case(lambda t: ["export", str(tiny_map(t)), "--node", "0", "--out",
+                                                 str(_file(t) / "n.ply")], "a_file", "is a file"),
+    "export --all under a file": Case(lambda t: ["export", str(tiny_map(t)), "--all", str(_file(t) / "d")], "a_file",
+                                      "is a file"),
+    "export --out a folder": Case(lambda t: ["export", str(tiny_map(t)), "--node", "0", "--out", str(t)], "{tmp}",
+                                  "is a folder"),
+    "evaluate --out under a file": Case(lambda t: ["evaluate", str(tiny_map(t)), "--out", str(_file(t) / "e")],
+                                        "a_file", "is a file"),
+    "simulate --out under a file": Case(lambda t: _simulate(t, out=_file(t) / "sim"), "a_file", "is a file"),
+    "simulate --overwrite of an unrelated folder": Case(lambda t: _simulate(t, out=_nonempty(t, "docs")) +
+                                                        ["--overwrite"], "docs", "refusing to replace it"),
+    "import-colmap under a file": Case(lambda t: _import(t, out=_file(t) / "seq"), "a_file", "is a file"),
+    # COLMAP import
+    "import-colmap --fps 0": Case(lambda t: _import(t, "--fps", "0"), "--fps", "positive frame rate"),
+    "import-colmap --fps -1": Case(lambda t: _import(t, "--fps", "-1"), "--fps", "positive frame rate"),
+    "COLMAP image name ../../": Case(lambda t: _import(t, names=("frame_0001.png", "../../../../etc/hostname")),
+                                     "images.txt", "line "),
+    "COLMAP absolute image name": Case(lambda t: _import(t, names=("frame_0001.png", "/etc/hostname")),
+                                       "images.txt", "not inside the images folder"),
+    "COLMAP camera fx 0": Case(lambda t: _import(t, fx=0.0), "sparse/0", "focal lengths must be positive"),
+    "import-colmap into its own images folder's parent": Case(lambda t: _import(t, out=t), "{tmp}",
+                                                              "would replace the input"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
+    import colonslam.topo.models
+
+    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
+                        lambda self, config: pytest.fail("a hostile case reached model loading"))
+    case = CASES[name]
+    argv = case.build(tmp_path)
+    capfd.readouterr()
+    before = snapshot(tmp_path)
+    code = main(argv)
+    out, err = capfd.readouterr()
+    lines = err.strip().splitlines()
+    assert code == 2, (out, err)
+    assert len(lines) == 1, err
+    assert case.where.replace("{tmp}", str(tmp_path)) in lines[0] and case.reason in lines[0], lines[0]
+    assert "Traceback" not in err and out == ""
+    assert snapshot(tmp_path) == before
+
+
+def test_matcher_names_are_the_matchers_module_names():
+    from colonslam.features.matching import MATCHERS as DEFINED
+
+    assert set(MATCHERS) == set(DEFINED)
+
+
+def test_labels_that_cannot_be_checked_are_scored_with_a_warning(tmp_path, capfd):
+    map_dir = tiny_map(tmp_path)
+    (tmp_path / "lone.txt").write_text("0-2\n1\n")
+    assert main(["evaluate", str(map_dir), "--labels", str(tmp_path / "lone.txt")]) == 0
+    assert capfd.readouterr().err == ""  # the same places as the sequence's own labels.txt
+    (tmp_path / "lone.txt").write_text("0\n1-2\n")
+    assert main(["evaluate", str(map_dir), "--labels", str(tmp_path / "lone.txt")]) == 0
+    err = capfd.readouterr().err
+    assert err.startswith("warning:") and "differs from the sequence's own" in err
+    (tmp_path / "seq" / "labels.txt").unlink()
+    assert main(["evaluate", str(map_dir), "--labels", str(tmp_path / "lone.txt")]) == 0
+    out, err = capfd.readouterr()
+    assert err.startswith("warning:") and "cannot be checked" in err and len(err.splitlines()) == 1
+    assert "0.000" in out  # scored with the given labels: node 0 merges 0 and 2, which they call different
+
+
+def test_run_out_empty_folder_is_accepted_before_the_work(tmp_path):
+    from colonslam.io.paths import check_new_output
+    from colonslam.topo.map import is_map_folder
+
+    (tmp_path / "empty").mkdir()
+    check_new_output(tmp_path / "empty", inputs=[tmp_path / "seq"], is_ours=is_map_folder)
+    check_new_output(tiny_map(tmp_path), overwrite=True, inputs=[tmp_path / "seq"], is_ours=is_map_folder)
+
+
+def test_save_map_replaces_a_map_whole_and_never_a_foreign_folder(tmp_path):
+    map_dir = tiny_map(tmp_path)
+    (map_dir / "stale.txt").write_text("from the old map\n")
+    save_map(other_map(), map_dir)
+    assert sorted(p.name for p in map_dir.iterdir()) == ["map.graphml", "map.json", "results.txt"]
+    assert load_map(map_dir).nodes == [[0, 1, 2]]
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "thesis.tex").write_text("precious\n")
+    with pytest.raises(Exception, match="holds no map"):
+        save_map(other_map(), tmp_path / "mine")
+    assert (tmp_path / "mine" / "thesis.tex").read_text() == "precious\n"
+
+
+@contextlib.contextmanager
+def _read_only_folder(tmp: Path):
+    """A folder no write can enter: chmod for a normal user, a read-only tmpfs for root (else skip)."""
+    folder = tmp / "ro"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        try:
+            yield folder
+        finally:
+            folder.chmod(0o755)
+        return
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot make a read-only folder here (root without mount rights)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=False)
+
+
+@contextlib.contextmanager
+def _immutable_folder(tmp: Path):
+    folder = tmp / "immutable"
+    folder.mkdir()
+    if subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode != 0:
+        pytest.skip("chattr +i is not available here (needs root and a file system that supports it)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["chattr", "-i", str(folder)], check=False)
+
+
+@pytest.mark.parametrize("kind", ["read-only", "immutable"])
+@pytest.mark.parametrize("command", ["run", "export", "import-colmap", "simulate", "evaluate"])
+def test_unwritable_output_is_refused_before_the_work(kind, command, tmp_path, capfd, monkeypatch):
+    import colonslam.topo.models
+
+    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
+                        lambda self, config: pytest.fail("reached model loading"))
+    maker = _read_only_folder if kind == "read-only" else _immutable_folder
+    with maker(tmp_path) as folder:
+        argv = {"run": lambda: _run(tmp_path, out=folder / "map"),
+                "export": lambda: ["export", str(tiny_map(tmp_path)), "--all", str(folder / "ply")],
+                "import-colmap": lambda: _import(tmp_path, out=folder / "seq"),
+                "simulate": lambda: _simulate(tmp_path, out=folder / "sim"),
+                "evaluate": lambda: ["evaluate", str(tiny_map(tmp_path)), "--out", str(folder / "eval")]}[command]()
+        capfd.readouterr()
+        assert main(argv) == 2
+        err = capfd.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "cannot be written" in err and str(folder) in err, err
+        assert not any(folder.iterdir())

@@ -1,0 +1,111 @@
+"""A map save killed at any step leaves the previous map or the new one, never a mix.
+
+A forked child replaces map A by map B and is killed (SIGKILL, no cleanup) just before or just
+after its k-th file-system step; k runs over every step of the save. After each kill the folder
+must load and be exactly A or exactly B in all three files.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import tempfile
+from pathlib import Path
+
+import networkx as nx
+import pytest
+
+import colonslam.io.atomic as atomic
+from colonslam.errors import MapError
+from colonslam.topo.map import Decision, load_map, replay, save_map
+
+STEPS = [(tempfile, "mkdtemp"), (tempfile, "mkstemp"), (os, "replace"), (os, "rename"), (shutil, "rmtree"), (Path, "write_bytes"),
+         (nx, "write_graphml"), (atomic, "exchange")]
+
+
+def _maps():
+    a = replay([Decision(0, 0, True, "first"), Decision(1, 1, True, "none"), Decision(2, 0, False, "network")])
+    b = replay([Decision(0, 0, True, "first"), Decision(1, 0, False, "lightglue", lg_matches=300),
+                Decision(2, 1, True, "none")])
+    return a, b
+
+
+def _state(map_dir: Path) -> tuple:
+    tmap = load_map(map_dir)
+    graph = nx.read_graphml(map_dir / "map.graphml")
+    return (tmap.nodes, tmap.edges, (map_dir / "results.txt").read_text(),
+            sorted(graph.nodes[n]["submaps"] for n in graph.nodes), sorted(p.name for p in map_dir.iterdir()))
+
+
+def _killed_save(map_dir: Path, tmap, kill_at: int, after: bool, swap: bool) -> bool:
+    """Save in a forked child killed at step ``kill_at``; True when the kill happened before the save ended."""
+    pid = os.fork()
+    if pid == 0:  # the child: count steps, die at the chosen one
+        count = [0]
+
+        def wrap(owner, name):
+            real = getattr(owner, name)
+
+            def step(*args, **kwargs):
+                count[0] += 1
+                if count[0] == kill_at and not after:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                result = real(*args, **kwargs)
+                if count[0] == kill_at and after:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                return result
+            setattr(owner, name, step)
+
+        code = 3
+        try:
+            if not swap:
+                atomic.exchange = lambda a, b: False
+            for owner, name in STEPS:
+                wrap(owner, name)
+            save_map(tmap, map_dir)
+            code = 0
+        finally:
+            os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status) or os.WEXITSTATUS(status) == 0, "the save failed in the child"
+    return os.WIFSIGNALED(status)
+
+
+@pytest.mark.parametrize("swap", [True, False], ids=["atomic swap", "two renames"])
+def test_killed_save_leaves_old_or_new_map(tmp_path, swap):
+    a, b = _maps()
+    save_map(b, tmp_path / "expected_b")
+    new = _state(tmp_path / "expected_b")
+    kills, finished = 0, False
+    for kill_at in range(1, 100):
+        for after in (False, True):
+            map_dir = tmp_path / f"map_{kill_at}_{after}"
+            save_map(a, map_dir)
+            old = _state(map_dir)
+            if not _killed_save(map_dir, b, kill_at, after, swap):
+                assert _state(map_dir) == new
+                finished = finished or not after
+                continue
+            kills += 1
+            if not map_dir.exists():  # only between the two renames, without an atomic swap
+                assert not swap
+                with pytest.raises(MapError, match="interrupted save left the previous map"):
+                    load_map(map_dir)
+                previous = next(p for p in tmp_path.iterdir() if p.name.startswith(f".{map_dir.name}.previous-"))
+                os.rename(previous, map_dir)
+                assert _state(map_dir) == old
+                continue
+            assert _state(map_dir) in (old, new), (kill_at, after)
+        if finished:
+            break  # the save has fewer than kill_at steps: every step has been killed, before and after
+    assert finished and kills >= 10
+
+
+def test_exchange_swaps_two_folders(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    (tmp_path / "a" / "from_a").touch()
+    if not atomic.exchange(tmp_path / "a", tmp_path / "b"):
+        pytest.skip("no atomic exchange on this system (the two-rename path is tested above)")
+    assert [p.name for p in (tmp_path / "b").iterdir()] == ["from_a"] and not any((tmp_path / "a").iterdir())
