@@ -65,6 +65,8 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(path, "config file is a folder") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
+    except RecursionError:
+        raise ConfigError(path, "not valid TOML for a configuration (nested too deeply)") from None
 
 
 def apply_overrides(config: T, overrides: dict[str, Any], source: str | Path = "config", prefix: str = "") -> T:
@@ -183,6 +185,8 @@ def parse_assignment(text: str) -> dict:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
+    except RecursionError:
+        raise ConfigError("--set", f"value of {key.strip()!r} is nested too deeply") from None
     result: dict = {}
     node = result
     parts = key.strip().split(".")

@@ -113,6 +113,8 @@ CASES = {
     "candidates not objects": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(candidates=[3])),
                                    "map.json", "'candidates' must be"),
     "submap id beyond the sequence": Case(_beyond_sequence, "map.json", "has only 3 submaps"),
+    "explore a map whose ids exceed the sequence": Case(lambda t: ["explore", *_beyond_sequence(t)[1:]], "seq",
+                                                        "has only 3 submaps"),
     "sequence folder missing": Case(_missing_sequence, "map.json", "does not exist (moved or deleted?)"),
     "export of a map with a bad decision": Case(lambda t: edited_map(
         t, lambda d: d["decisions"][0].update(trigger="magic"), command="export") + ["--all", str(t / "ply")],
@@ -126,6 +128,11 @@ CASES = {
                                 "nope.txt", "does not exist"),
     # configuration
     "--config a folder": Case(lambda t: _run(t, "--config", str(t)), "{tmp}", "config file is a folder"),
+    "--config nested 5000 deep": Case(lambda t: (_file(t).write_text("v = " + "[" * 5000 + "]" * 5000),
+                                                 _run(t, "--config", str(t / "a_file")))[-1], "a_file",
+                                      "nested too deeply"),
+    "--set nested 5000 deep": Case(lambda t: _run(t, "--set", "m=" + "[" * 5000 + "]" * 5000), "--set",
+                                   "nested too deeply"),
     "--threads -1": Case(lambda t: ["--threads", "-1", *_run(t)], "--threads", "positive number of CPU threads"),
     "--set cache_dir= a file": Case(lambda t: _run(t, "--set", f"cache_dir=\"{_file(t)}\""), "a_file",
                                     "exists and is not a folder"),
@@ -196,6 +203,17 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
     assert case.where.replace("{tmp}", str(tmp_path)) in lines[0] and case.reason in lines[0], lines[0]
     assert "Traceback" not in err and out == ""
     assert snapshot(tmp_path) == before
+
+
+def test_num_submaps_is_honoured_for_one_sequence_profiles():
+    from colonslam.config import load_config
+    from colonslam.sim.command import submap_counts
+    from colonslam.sim.profiles import profile_config
+
+    profile = profile_config("tiny")
+    config = submap_counts(profile, load_config(profile, None, ["trajectory.num_submaps=4"], table="sim"))
+    assert config.sequences == [4]
+    assert submap_counts(profile, profile).sequences == [10]
 
 
 def test_matcher_names_are_the_matchers_module_names():
