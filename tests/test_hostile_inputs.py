@@ -258,6 +258,8 @@ def test_binary_ply_round_trip_keeps_attributes(tmp_path):
 def test_sequence_with_ascii_points_and_odd_folder_names_loads(tmp_path, capfd):
     root = sequence(tmp_path / "seq", names=["2", "1²", "10"])
     (root / "10" / "points.ply").write_bytes(ASCII_HEADER % 1 + b"1 2 3\n")
+    (root / "notes").mkdir()  # unrelated folders and a dangling link to a video are not submaps
+    os.symlink("/unmounted/disk/video.mp4", root / "video.mp4")
     assert main(["info", str(root)]) == 0
     out = capfd.readouterr().out
     assert "1/3 submaps, 1 points" in out

@@ -92,7 +92,7 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     is finished (in one atomic swap where the system allows it), so a failed or killed run never
     destroys the previous output nor leaves a mix of old and new files.
     """
-    path = Path(path)
+    path = Path(os.path.abspath(path))  # "." or "out/" must still have a name and a parent
     if path.exists() and not overwrite:
         raise FileExistsError(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -23,6 +23,7 @@ OTHER_IMAGE_SUFFIXES = (".bmp", ".tif", ".tiff", ".webp", ".gif", ".jp2", ".exr"
 # Frame numbers beyond this cannot be turned into timestamps exactly (2^53: float precision).
 MAX_FRAME = 2**53
 _DIGITS = re.compile(r"([0-9]+)")
+_SHIFT = "fix it or move it out of the sequence (skipping it would shift the ids of the submaps after it)"
 
 
 def natural_key(text: str) -> tuple:
@@ -79,27 +80,27 @@ def _not_a_submap(folder: Path) -> str | None:
 
 def find_submap_dirs(root: Path) -> list[Path]:
     """The submap folders of a sequence in id order; refuses folders that only look like submaps."""
-    submaps, others = [], []
+    submaps, others, broken = [], [], []
     for entry in _entries(root):
         if entry.name.startswith(".") or entry.name in RESERVED_DIRS:
             continue
-        problem = _unreadable(entry) if entry.is_symlink() else None
-        if problem is None and not entry.is_dir():
+        if entry.is_symlink() and _unreadable(entry):
+            broken.append(entry)
             continue
-        if problem is None and (entry / KEYFRAME_DIR).is_dir():
+        if not entry.is_dir():
+            continue
+        if (entry / KEYFRAME_DIR).is_dir():
             submaps.append(entry)
             continue
-        problem = problem or _not_a_submap(entry)
+        problem = _not_a_submap(entry)
         if problem is not None:
-            raise SequenceError(entry, f"looks like a submap but {problem}; fix it or move it out of the sequence "
-                                       f"(skipping it would shift the ids of the submaps after it)")
+            raise SequenceError(entry, f"looks like a submap but {problem}; {_SHIFT}")
         others.append(entry)
     patterns = {_skeleton(d.name) for d in submaps}
-    for entry in others:
-        if entry.is_dir() and _skeleton(entry.name) in patterns:
-            raise SequenceError(entry, f"named like the submap folders but has no {KEYFRAME_DIR}/ folder; fix it or "
-                                       f"move it out of the sequence (skipping it would shift the ids of the "
-                                       f"submaps after it)")
+    for entry in broken + others:
+        if _skeleton(entry.name) in patterns:
+            problem = _unreadable(entry) if entry in broken else f"has no {KEYFRAME_DIR}/ folder"
+            raise SequenceError(entry, f"named like the submap folders but {problem}; {_SHIFT}")
     if not submaps:
         raise SequenceError(root, f"no submap folders found (expected <submap>/{KEYFRAME_DIR}/*.png)")
     return sorted(submaps, key=lambda d: natural_key(d.name))
