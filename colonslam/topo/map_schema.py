@@ -127,14 +127,15 @@ def check_decisions(decisions, path: Path) -> None:
             num_nodes += 1
 
 
-def check_header(data, path: Path, map_format: str, map_version: int) -> None:
+def check_header(data, path: Path, map_format: str, map_version: int | tuple[int, ...]) -> None:
     if not isinstance(data, dict) or data.get("format") != map_format:
         found = data.get("format") if isinstance(data, dict) else None
         raise MapError(path, f"not a ColonSLAM map (format {_short(found)}, expected {map_format!r})")
+    versions = (map_version,) if isinstance(map_version, int) else tuple(map_version)
     version = data.get("version")
-    if version != map_version or isinstance(version, bool):
+    if version not in versions or isinstance(version, bool):
         raise MapError(path, f"map version {_short(version)} is not supported (this ColonSLAM reads "
-                             f"version {map_version})")
+                             f"version {' and '.join(map(str, versions))})")
     for key in ("nodes", "edges", "decisions"):
         if key not in data:
             raise MapError(path, f"malformed map (no '{key}')")
@@ -147,7 +148,7 @@ def check_header(data, path: Path, map_format: str, map_version: int) -> None:
         raise MapError(path, f"'created' must be a date (text), got {_short(data['created'])}")
 
 
-def check_map_document(data, path: Path, map_format: str, map_version: int
+def check_map_document(data, path: Path, map_format: str, map_version: int | tuple[int, ...]
                        ) -> tuple[list[list[int]], list[tuple[int, int]]]:
     """Validate a parsed ``map.json``; returns its stored (nodes, edges) for the replay to match."""
     check_header(data, path, map_format, map_version)
