@@ -268,7 +268,8 @@ def test_sequence_with_ascii_points_and_odd_folder_names_loads(tmp_path, capfd):
 
 def _run_cli(*args: str) -> subprocess.CompletedProcess:
     env = dict(os.environ, PYTHONPATH=str(REPO))
-    return subprocess.run([sys.executable, "-m", "colonslam.cli", *args], capture_output=True, env=env, timeout=120)
+    return subprocess.run([sys.executable, "-m", "colonslam.cli", *args], capture_output=True, env=env, timeout=120,
+                          check=False)
 
 
 def test_latin1_paths_do_not_crash(tmp_path):

@@ -272,7 +272,7 @@ def _read_only_folder(tmp: Path):
         finally:
             folder.chmod(0o755)
         return
-    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)],
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(folder)], check=False,
                       capture_output=True).returncode != 0:
         pytest.skip("cannot make a read-only folder here (root without mount rights)")
     try:
@@ -285,7 +285,7 @@ def _read_only_folder(tmp: Path):
 def _immutable_folder(tmp: Path):
     folder = tmp / "immutable"
     folder.mkdir()
-    if subprocess.run(["chattr", "+i", str(folder)], capture_output=True).returncode != 0:
+    if subprocess.run(["chattr", "+i", str(folder)], capture_output=True, check=False).returncode != 0:
         pytest.skip("chattr +i is not available here (needs root and a file system that supports it)")
     try:
         yield folder

@@ -16,8 +16,8 @@ from pathlib import Path
 import networkx as nx
 import pytest
 
-import colonslam.io.atomic as atomic
 from colonslam.errors import MapError
+from colonslam.io import atomic
 from colonslam.topo.map import Decision, load_map, replay, save_map
 
 STEPS = [(tempfile, "mkdtemp"), (tempfile, "mkstemp"), (os, "replace"), (os, "rename"), (shutil, "rmtree"), (Path, "write_bytes"),

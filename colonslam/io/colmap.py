@@ -15,8 +15,8 @@ import cv2  # noqa: F401  -- before pycolmap (ENVIRONMENT.md)
 import numpy as np
 
 from colonslam.errors import SequenceError
-from colonslam.io.model import Camera, Keyframe, Sequence, Submap
 from colonslam.io.layout import frame_from_name, is_sequence_folder, natural_key
+from colonslam.io.model import Camera, Keyframe, Sequence, Submap
 from colonslam.io.sequence import write_sequence
 
 _MODEL_FILES = ("cameras.bin", "cameras.txt")

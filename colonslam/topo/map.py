@@ -21,8 +21,8 @@ from colonslam.topo.map_schema import TRIGGERS, check_map_document
 
 MAP_FORMAT = "colonslam-map"
 MAP_VERSION = 1
-__all__ = ["Decision", "MAP_FORMAT", "MAP_VERSION", "TRIGGERS", "TopologicalMap", "export_graphml", "is_map_folder",
-           "load_map", "replay", "save_map"]
+__all__ = ["MAP_FORMAT", "MAP_VERSION", "TRIGGERS", "Decision", "TopologicalMap", "export_graphml",
+           "is_map_folder", "load_map", "replay", "save_map"]
 
 
 @dataclass
@@ -45,7 +45,7 @@ class Decision:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Decision":
+    def from_dict(cls, data: dict) -> Decision:
         return cls(**{k: data[k] for k in cls.__dataclass_fields__ if k in data})
 
 
