@@ -34,10 +34,10 @@ def check_cache_dir(config: SLAMConfig) -> None:
 def run_command(args) -> int:
     out = Path(args.out)
     config = slam_config(args)
+    sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
     check_cache_dir(config)
-    sequence = read_sequence(args.sequence)
     scorer, matcher = Models(config).for_config(config)
     start = time.perf_counter()
     with progress_bar() as progress:
