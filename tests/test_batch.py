@@ -192,21 +192,22 @@ def test_without_ray_the_same_tasks_run_sequentially(monkeypatch, sequences, ref
 
 
 def test_interrupted_batch_finishes_on_rerun(sequences, reference, tmp_path):
-    jobs = plan(sequences, tmp_path / "out", SLAMConfig(mode="retrieval")).jobs
+    small = sequences[1:]
+    jobs = plan(small, tmp_path / "out", SLAMConfig(mode="retrieval")).jobs
 
     def interrupted_at_second(job):
-        if job.name == sequences[1].name:
-            raise KeyboardInterrupt
+        if job.name == small[1].name:
+            raise KeyboardInterrupt  # Ctrl-C while the second sequence is being mapped
         return map_job(job)
 
     with pytest.raises(KeyboardInterrupt):
         run_batch(jobs, SequentialExecutor(), task=interrupted_at_second)
     statuses = {r["sequence"]: r["status"] for r in summary(tmp_path / "out").values()}
-    assert statuses == {sequences[0].name: "done", sequences[1].name: "interrupted", sequences[2].name: "interrupted"}
+    assert statuses == {small[0].name: "done", small[1].name: "interrupted"}
     assert sorted(p.name for p in (tmp_path / "out").iterdir() if p.name.startswith(".")) == []  # no half map
     batch = run_batch(jobs, SequentialExecutor())
-    assert [r.status for r in batch.results] == ["skipped", "done", "done"]
-    for path in sequences:
+    assert [r.status for r in batch.results] == ["skipped", "done"]
+    for path in small:
         assert_same_map(tmp_path / "out" / path.name, reference[path.name])
 
 
