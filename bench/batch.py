@@ -63,7 +63,7 @@ def run_batch(paths: list[Path], mode: str, extra: list[str], out: Path) -> tupl
     command = [sys.executable, "-m", "colonslam.cli", *threads, "batch", *map(str, paths), "--out", str(out),
                "--mode", mode, *extra[len(threads):]]
     start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True)
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
     wall = time.perf_counter() - start
     if done.returncode != 0:
         sys.exit(f"bench/batch.py: {' '.join(command)} failed ({done.returncode}):\n{done.stderr[-2000:]}")

@@ -63,7 +63,7 @@ def cluster():
 def test_batch_joins_an_existing_cluster(cluster, tiny_sequence, tmp_path):
     out = tmp_path / "maps"
     done = subprocess.run([sys.executable, "-m", "colonslam.cli", "batch", str(tiny_sequence), "--out", str(out),
-                           "--mode", "retrieval", "--address", cluster], capture_output=True, text=True, timeout=600,
+                           "--mode", "retrieval", "--address", cluster], capture_output=True, text=True, timeout=600, check=False,
                           env=os.environ | {"PYTHONPATH": str(Path(__file__).resolve().parents[1])})
     assert done.returncode == 0, done.stderr[-2000:]
     assert f"cluster at {cluster}" in done.stderr
