@@ -63,3 +63,18 @@ def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
     scorer = load_scorer()
     d = scorer.describe(sequence.submaps[0].keyframes[:3])
     assert np.abs(d - tuned[:3]).max() < 1e-4 and np.all((d @ tuned[:3].T).diagonal() > 0.9999)
+
+
+def test_shipped_network_beats_cosine_in_the_loop(heldout_colon):
+    """The loop (L + prior vs cosine retrieval + prior, each at its calibrated th_sim) on the fresh
+    held-out colon: the F0.5 of the maps, not a pair statistic."""
+    from colonslam.evaluation.metrics import evaluate_nodes
+    from colonslam.topo.config import SLAMConfig
+    from colonslam.topo.slam import map_sequence
+
+    sequence = read_sequence(heldout_colon)
+    f05 = {}
+    for mode in ("network", "retrieval"):
+        tmap = map_sequence(sequence, SLAMConfig(mode=mode, prior=True), load_scorer(mode), None)
+        f05[mode] = evaluate_nodes(tmap.nodes, sequence.labels).f05
+    assert f05["network"] > f05["retrieval"], f05

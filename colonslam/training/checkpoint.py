@@ -16,7 +16,7 @@ import torch
 
 from colonslam import __version__
 from colonslam.errors import WeightsError
-from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone, file_digest
+from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone
 from colonslam.io.atomic import atomic_path
 
 CHECKPOINT_FORMAT = "colonslam-place-network"
@@ -75,6 +75,22 @@ def read_checkpoint(path: str | Path) -> dict:
     return payload
 
 
+def weights_digest(payload: dict) -> str:
+    """What a checkpoint's descriptors depend on: base weights, backbone settings and the stored
+    tail. Thresholds, logs and the head do not change a descriptor, so a re-calibrated checkpoint
+    keeps its descriptor caches."""
+    import hashlib
+    import json
+
+    h = hashlib.blake2b(digest_size=8)
+    h.update(json.dumps(payload["backbone"], sort_keys=True, default=str).encode())
+    for name in sorted(payload["tail"]):
+        tensor = payload["tail"][name]
+        h.update(name.encode() + str(tensor.dtype).encode() + tensor.contiguous().view(-1).view(torch.uint8).numpy()
+                 .tobytes())
+    return h.hexdigest()
+
+
 def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> PlaceNetwork:
     """Rebuild the network: base weights from their source, then the stored tail and head."""
     from colonslam.features.network import PlaceMLP
@@ -98,7 +114,7 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
         head.load_state_dict({k: v.float() for k, v in payload["head"].items()})
     except (ValueError, RuntimeError) as exc:
         raise WeightsError(path, f"checkpoint does not fit its own architecture ({str(exc)[:200]})") from None
-    model_id = f"checkpoint:{file_digest(path)}"
+    model_id = f"weights:{weights_digest(payload)}"
     return PlaceNetwork(backbone, head.eval(), dict(payload.get("thresholds", {})), dict(payload.get("info", {})),
                         model_id)
 

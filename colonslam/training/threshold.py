@@ -109,3 +109,74 @@ def calibrate_in_loop(sequences: Seq[Sequence], scorer, base: SLAMConfig, *, thr
 
 def _nan_none(x: float) -> float | None:
     return None if math.isnan(x) else round(float(x), 4)
+
+
+def recalibrate_checkpoint(checkpoint, val_paths, out, cache_dir=None, precision_floor: float | None = None,
+                           prior: bool = True, m: int = 5) -> dict:
+    """Re-calibrate a checkpoint's thresholds in the loop on ``val_paths`` (weights unchanged) and
+    write it to ``out``; returns {mode: calibration dict}."""
+    from dataclasses import replace
+
+    from colonslam.features.backbones import build_backbone
+    from colonslam.features.cache import ArrayCache
+    from colonslam.sim.groundtruth import read_simulation_seed
+    from colonslam.training.checkpoint import load_checkpoint, save_checkpoint
+    from colonslam.training.command import calibrate_modes
+    from colonslam.training.data import load_training_sequence
+    from colonslam.training.loop import PairSet, TrainConfig
+
+    network = load_checkpoint(checkpoint)
+    stored = {k: v for k, v in network.info.get("config", {}).items()
+              if k in TrainConfig.__dataclass_fields__ and k != "backbone"}
+    config = replace(TrainConfig(**stored), calibration_prior=prior, calibration_m=m, precision_floor=precision_floor)
+    cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
+    pairs = PairSet.build([load_training_sequence(p, network.backbone, cache) for p in val_paths], config)
+    result = calibrate_modes(network.head, network.backbone, build_backbone(network.backbone.config), pairs,
+                             list(val_paths), config)
+    network.thresholds = {mode: c.threshold for mode, c in result.items()}
+    info = dict(network.info)
+    info["calibration_previous"] = info.get("calibration")
+    info["calibration"] = {mode: {"threshold": c.threshold, "in_loop": c.as_dict()} for mode, c in result.items()}
+    info["val_sequences"] = [str(p) for p in val_paths]
+    info["val_seeds"] = [s for s in map(read_simulation_seed, val_paths) if s is not None]
+    network.info = info
+    save_checkpoint(out, network, half=True)
+    return info["calibration"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+    import sys
+    from pathlib import Path
+
+    import torch
+
+    from colonslam.errors import ColonSLAMError
+    from colonslam.features.network import DEFAULT_CHECKPOINT
+    from colonslam.training.data import find_sequences
+
+    parser = argparse.ArgumentParser(description="re-calibrate a checkpoint's th_sim by running the loop")
+    parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
+    parser.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
+    parser.add_argument("--out", required=True, help="checkpoint to write (same weights, new thresholds)")
+    parser.add_argument("--cache-dir")
+    parser.add_argument("--precision-floor", type=float)
+    parser.add_argument("--no-prior", action="store_true")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    try:
+        result = recalibrate_checkpoint(args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir,
+                                        args.precision_floor, prior=not args.no_prior)
+    except ColonSLAMError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    for mode, c in result.items():
+        loop = c["in_loop"]
+        print(f"{mode:>21}: th_sim {c['threshold']:.4f}  P {loop['precision']:.3f} R {loop['recall']:.3f} "
+              f"F0.5 {loop['f_beta']:.3f}  ({loop['rule']}, prior {loop['prior']})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
