@@ -73,6 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--cache-dir", help="descriptor / feature cache")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="loop / matcher option")
     parser.add_argument("--no-lightglue", action="store_true", help="only the scorer rows (no matcher at all)")
+    parser.add_argument("--no-ceiling", action="store_true", help="skip the ground-truth ceiling row")
     parser.add_argument("--markdown", help="also write the table here")
     args = parser.parse_args(argv)
     base = load_config(SLAMConfig(), None, args.set, table="slam")
@@ -90,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
     models = Models(base)
     rows = [r for r in ROWS if not (args.no_lightglue and r.mode in ("lightglue", "full"))]
     t0 = time.perf_counter()
-    table: list[tuple[str, str, list]] = [(label, "", ev) for label, ev in ceiling_rows(sequences, base)]
+    table: list[tuple[str, str, list]] = [] if args.no_ceiling else [
+        (label, "", ev) for label, ev in ceiling_rows(sequences, base)]
     result = run_ablation(sequences, base, models, rows)
     for variant in rows:
         table.append((variant.label, variant.key, [r.evaluation for r in result.rows if r.variant == variant]))
