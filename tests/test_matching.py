@@ -245,11 +245,16 @@ def test_released_lightglue_names_are_mapped_to_kornia():
 
 
 def _simulated(tiny_sequence: Path):
-    import json
+    """The sequence and, per submap pair, whether any of their keyframes saw a common wall."""
+    from colonslam.sim.groundtruth import keyframe_covisibility_of
 
     sequence = read_sequence(tiny_sequence)
-    overlap = np.asarray(json.loads((tiny_sequence / "ground_truth" / "covisibility.json").read_text())["overlap"])
-    return sequence, overlap
+    keyframes = [kf for s in sequence.submaps for kf in s.keyframes]
+    owner = np.array([s.id for s in sequence.submaps for _ in s.keyframes])
+    covis, _ = keyframe_covisibility_of(tiny_sequence, keyframes)
+    shared = np.zeros((len(sequence), len(sequence)))
+    np.maximum.at(shared, (owner[:, None], owner[None, :]), covis)
+    return sequence, shared
 
 
 def test_simulated_same_place_matches_distinct_places_do_not(tiny_sequence):

@@ -12,7 +12,7 @@ from colonslam.io import read_sequence
 from colonslam.sim.command import simulate_profile
 from colonslam.sim.profiles import profile_config
 from colonslam.sim.geometry import FisheyeCamera, angle_between_rotations, look_rotation, make_pose
-from colonslam.sim.groundtruth import places_from_overlap, read_ground_truth
+from colonslam.sim.groundtruth import read_ground_truth
 from colonslam.sim.mesh import Deformation
 from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.simulate import procedural_world, stream
@@ -69,7 +69,9 @@ def test_long_term_revisit_overlaps_in_geometry(tiny_sequence):
     long_term = [r for r in covis["revisits"] if r["kind"] == "long_term"]
     assert long_term
     r = long_term[0]
-    assert gt.covisibility[r["submap"], r["previous"]] >= covis["threshold"]
+    place = next(p for p in covis["places"] if r["submap"] in p)
+    earlier = [m for m in place if m < r["submap"]]
+    assert max(gt.covisibility[r["submap"], m] for m in earlier) >= covis["place_threshold"]
     a = {k["frame"]: k for k in gt.keyframes if k["submap"] == r["previous"]}
     b = {k["frame"]: k for k in gt.keyframes if k["submap"] == r["submap"]}
     gap = min(abs(ka["centerline_s"] - kb["centerline_s"]) for ka in a.values() for kb in b.values())
@@ -109,15 +111,6 @@ def test_a_place_revisited_later_looks_different_but_is_the_same_wall():
     scene = ChunkScene(world.surface.chunk(210.0, 450.0, 20.0, deformation))
     again = renderer.render(scene, pose, atlas, appearance.state(20.0), np.random.default_rng(0))
     assert np.array_equal(again.rgb, a.rgb)
-
-
-def test_places_come_from_complete_linkage_of_a_non_transitive_relation():
-    overlap = np.eye(5)
-    for i, j, v in [(0, 1, 0.8), (1, 2, 0.8), (0, 2, 0.1), (3, 0, 0.5), (3, 1, 0.6), (4, 2, 0.9)]:
-        overlap[i, j] = overlap[j, i] = v
-    # 2 overlaps 1 but not 0, so it cannot join {0, 1}; 4 joins 2; 3 overlaps both 0 and 1
-    assert places_from_overlap(overlap, 0.3) == [[0, 1, 3], [2, 4]]
-    assert places_from_overlap(overlap, 0.95) == [[0], [1], [2], [3], [4]]
 
 
 def test_ct_colon_loads_and_the_camera_sees_down_the_lumen(gca_colon):

@@ -44,12 +44,11 @@ def test_labels_are_chronological_places_with_both_revisit_kinds(tiny_sequence):
     kinds = {r["kind"] for r in json.loads((tiny_sequence / "ground_truth" / "covisibility.json").read_text())["revisits"]}
     assert kinds == {"local", "long_term"}
     assert gt.statistics["local_revisits"] >= 1 and gt.statistics["long_term_revisits"] >= 1
-    # every pair on a line overlaps geometrically (complete linkage)
-    threshold = json.loads((tiny_sequence / "ground_truth" / "covisibility.json").read_text())["threshold"]
+    # every later member of a place shares most of its wall with an earlier one (single linkage)
+    threshold = json.loads((tiny_sequence / "ground_truth" / "covisibility.json").read_text())["place_threshold"]
     for place in places:
-        for i in place:
-            for j in place:
-                assert gt.covisibility[i, j] >= threshold
+        for k, s in enumerate(place[1:], start=1):
+            assert max(gt.covisibility[s, e] for e in place[:k]) >= threshold
 
 
 def _lumen_contrast(image: np.ndarray) -> float:

@@ -16,7 +16,7 @@ from colonslam.cli import main
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.reuse import evaluate_reuse
 from colonslam.io.labels import read_labels
-from colonslam.sim.groundtruth import read_ground_truth
+from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import load_map, save_map
 from colonslam.topo.reuse import load_localization
 
@@ -86,10 +86,8 @@ def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_pa
     assert main(["localize", str(tmp_path / "map"), str(second), "--out", str(tmp_path / "loc")]) == 0
     _, decisions = load_localization(tmp_path / "loc")
     tmap = load_map(tmp_path / "map")
-    truth = read_ground_truth(tiny_sequence)
-    threshold = json.loads((truth.root / "covisibility.json").read_text())["threshold"]
-    positives = {j: {i for i in range(split) if truth.covisibility[split + j, i] >= threshold}
-                 for j in range(len(folders) - split)}
+    labels = read_sequence(tiny_sequence).labels  # one place definition for both explorations
+    positives = {j: {i for i in range(split) if labels.covisible(split + j, i)} for j in range(len(folders) - split)}
     assert all(positives.values())  # every submap of the second pass sees a mapped place
     ev = evaluate_reuse(decisions, tmap.nodes, positives)
     assert len(decisions) == 4 and all(not d.new_node for d in decisions)

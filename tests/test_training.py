@@ -112,14 +112,17 @@ def test_pair_rule_positives_and_negatives():
     assert not pos.diagonal().any() and not neg.diagonal().any()
     assert (pos == pos.T).all() and not (pos & neg).any()
     assert list(valid_queries(pos, neg)) == list(range(8))  # a one-keyframe submap has no positive
-    # simulator ground truth: 1 and 3 overlap (a positive the partition lost), 1 and 2 a little
-    overlap = np.eye(4)
-    overlap[1, 3] = overlap[3, 1] = 0.6
-    overlap[1, 2] = overlap[2, 1] = 0.1
-    g = pair_masks(submap, index, labels, 1, overlap, overlap_threshold=0.3, negative_max_overlap=0.05)
-    assert g.cross[4, 8] and not g.negatives[4, 8]
-    assert not g.negatives[4, 6] and not g.cross[4, 6]  # some overlap: neither
-    assert g.negatives[0, 4] and g.cross[0, 6]
+    # simulator ground truth per keyframe: of the labelled pair (0, 2) only keyframes 0 and 6 saw a
+    # common wall; keyframes 4 (submap 1) and 8 (submap 3) saw a common wall across a place boundary
+    overlap = np.eye(9)
+    for i, j, v in [(0, 6, 0.6), (1, 7, 0.05), (4, 8, 0.4)]:
+        overlap[i, j] = overlap[j, i] = v
+    g = pair_masks(submap, index, labels, 1, overlap, keyframe_threshold=0.1)
+    assert g.cross[0, 6] and not g.cross[1, 7] and not g.cross[0, 7]  # same place and a common wall
+    assert not g.negatives[1, 7]  # same place, no common wall: neither
+    assert not g.negatives[4, 8] and not g.cross[4, 8]  # a common wall across places: neither
+    assert g.negatives[0, 4] and g.negatives[4, 6]
+    assert g.near[0, 1] and g.near[4, 5]  # the same submap keeps its window rule
 
 
 def test_positives_are_the_nearest_keyframes_of_each_labelled_submap():

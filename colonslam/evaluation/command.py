@@ -228,7 +228,43 @@ def sweep(args) -> int:
     return 0
 
 
+def ceiling_command(args) -> int:
+    from colonslam.evaluation.oracle import ceiling
+
+    try:
+        noises = [float(x) for x in str(args.noise).split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError("--noise", f"expected comma-separated numbers, got {args.noise!r}") from None
+    if not noises or any(not 0 <= n <= 1 for n in noises):
+        raise ConfigError("--noise", f"noise levels must be in [0, 1], got {args.noise!r}")
+    base = load_config(SLAMConfig(), args.config, args.set, table="slam")
+    header = ["Ground truth as", "Sequence", "Noise", "AUC", "th_sim", "Nodes", "P", "R", "F0.5"]
+    rows, csv_rows = [], []
+    for path in args.ceiling:
+        sequence = read_sequence(path)
+        for row in ceiling(sequence, base, noises).rows:
+            s = row.evaluation.summary()
+            th = "–" if row.th_sim is None else f"{row.th_sim:.2f}"
+            rows.append([row.variant.label, row.sequence, f"{row.noise:g}", _fmt(row.auc), th, str(row.nodes),
+                         _fmt(s["precision"]), _fmt(s["recall"]), _fmt(s["f05"])])
+            csv_rows.append([row.key, row.sequence, row.noise, row.auc, row.th_sim, row.nodes, s["TP"], s["FP"],
+                             s["TN"], s["FN"], s["precision"], s["recall"], s["f05"]])
+    _print_table("Perfect-knowledge ceiling: the loop with the simulator's ground truth as L and LightGlue",
+                 header, rows)
+    if args.out:
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(["variant", "sequence", "noise", "pair_auc", "th_sim", "nodes", "TP", "FP", "TN", "FN", "precision",
+                         "recall", "f05"])
+        writer.writerows(csv_rows)
+        atomic_write_text(Path(args.out) / "ceiling.csv", buffer.getvalue())
+        print(f"written to {Path(args.out) / 'ceiling.csv'}")
+    return 0
+
+
 def evaluate_command(args) -> int:
+    if getattr(args, "ceiling", None):
+        return ceiling_command(args)
     if args.ablation:
         return ablation(args)
     if getattr(args, "sweep", None):

@@ -123,3 +123,19 @@ def _report(result: SimulationResult) -> None:
           f"(rendering {result.render_seconds:.1f} s, {result.num_keyframes / max(result.render_seconds, 1e-9):.1f} "
           f"frames/s)")
     print(f"  labels: {s.format()}")
+
+
+def relabel_command(args) -> int:
+    from colonslam.sim.config import GroundTruthConfig
+    from colonslam.sim.relabel import recorded_simulation, relabel_sequence
+
+    ground_truth = load_config(GroundTruthConfig(), args.config, args.set, table="ground_truth")
+    root = Path(args.sequence)
+    world = None
+    if args.mesh or args.centerline:
+        config, seed, _ = recorded_simulation(root)
+        world = load_world(config, seed, args.mesh, args.centerline)
+    statistics = relabel_sequence(root, ground_truth, world)
+    print(f"{root}: labels rewritten")
+    print(f"  labels: {statistics.format()}")
+    return 0

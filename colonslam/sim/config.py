@@ -139,11 +139,12 @@ class SlamConfig:
 
 @dataclass
 class GroundTruthConfig:
-    cell_s_mm: float = 6.0  # surface cells: bins of arc length x angle
+    cell_s_mm: float = 6.0  # surface cells: bins of arc length x angle, attached to the tissue
     cell_angle_bins: int = 16
-    max_depth_mm: float = 60.0  # wall farther than this is too dark to count as observed
-    min_pixels_per_cell: int = 25
-    overlap_threshold: float = 0.3  # overlap coefficient |A n B| / min(|A|, |B|) for covisibility
+    max_range_mm: float = 150.0  # wall farther than this is lost in the dark lumen
+    min_pixels_per_cell: int = 16  # a keyframe observes a cell that covers this many of its pixels
+    place_threshold: float = 0.5  # Jaccard index of two submaps' walls at which they image one place
+    keyframe_threshold: float = 0.1  # overlap coefficient at which two keyframes saw a common wall
     local_revisit_seconds: float = 60.0  # a revisit is "local" when the place was last seen this recently
     local_revisit_submaps: int = 3  # ... and at most this many submaps before
     write_depth: bool = False

@@ -1,18 +1,24 @@
-"""Ground truth from geometry: which wall each submap saw, covisibility, places, label statistics.
+"""Ground truth from geometry: the wall each keyframe saw, covisibility, places, label statistics.
 
-The wall is cut into cells of ``cell_s_mm`` along the colon x ``cell_angle_bins`` around it. A
-submap *observes* a cell when its keyframes saw it (closer than ``max_depth_mm``, where the wall
-is lit well enough to image) in at least ``min_pixels_per_cell`` pixels in total. Two submaps are
-covisible when the overlap coefficient of their cell sets, |A n B| / min(|A|, |B|), reaches
-``overlap_threshold`` (0.3 by default).
+The wall is cut into cells of ``cell_s_mm`` along the colon x ``cell_angle_bins`` around it; cells
+are attached to the tissue, so deformation between passes does not move them. A keyframe
+*observes* a cell when the cell covers at least ``min_pixels_per_cell`` of its pixels no farther
+than ``max_range_mm``: far wall that is still imaged with some texture counts, a sliver of wall at
+the edge of the lumen does not. A submap observes the union of what its keyframes observed.
 
-Places (lines of labels.txt) come from that non-transitive relation by chronological complete
-linkage: submaps are taken in order; each joins the existing place all of whose members it is
-covisible with (the one with the highest mean overlap when several qualify), else it starts a new
-place. So every pair of submaps on one line images a common piece of wall, and each submap is on
-at most one line. A revisit (a later member of a place) is *local* when the place was last seen
-less than ``local_revisit_seconds`` before and at most ``local_revisit_submaps`` submaps earlier,
-*long-term* otherwise.
+Two notions of "same place", one definition (docs/simulator.md has the measurements behind it):
+
+- **keyframes** are covisible when they observed a common piece of wall: the overlap coefficient
+  |A n B| / min(|A|, |B|) of their cell sets reaches ``keyframe_threshold``. This is what image
+  matching can see; it is what the LightGlue checks and the training pairs are measured against.
+- **submaps** image the same place when the Jaccard index |A n B| / |A u B| of their walls reaches
+  ``place_threshold``: they share most of what they saw, not only a strip at the boundary.
+
+Places (the lines of labels.txt) are the submaps grouped by chronological single linkage: each
+submap joins the place of the earlier submap it overlaps most when that overlap reaches the
+threshold, else it starts a new place. That is exactly the map a perfect localizer builds with the
+ColonSLAM rule (a node scores as its best submap), so a correct map scores precision and recall 1
+under the paper's protocol; the Jaccard index keeps chaining along a slow withdrawal short.
 """
 
 from __future__ import annotations
@@ -28,50 +34,121 @@ from colonslam.io.model import CovisibilityLabels
 from colonslam.sim.config import GroundTruthConfig
 
 GROUND_TRUTH_DIR = "ground_truth"
+KEYFRAME_CELLS = "keyframe_cells.npz"
 
 
-def observed_cells(s_maps: list[np.ndarray], theta_maps: list[np.ndarray], range_maps: list[np.ndarray],
-                   config: GroundTruthConfig, stride: int = 2) -> dict[int, int]:
-    """Cell id -> number of pixels (at ``stride``, rescaled to full resolution) that saw it."""
-    counts: dict[int, int] = {}
+@dataclass
+class KeyframeCells:
+    """Per keyframe, the wall cells it observed and how many pixels each covered (a ragged array)."""
+
+    offsets: np.ndarray  # (K + 1,) int64: keyframe k owns cells[offsets[k]:offsets[k + 1]]
+    cells: np.ndarray  # (N,) int64 cell ids: s_bin * angle_bins + angle_bin
+    pixels: np.ndarray  # (N,) int32
+
+    def __len__(self) -> int:
+        return len(self.offsets) - 1
+
+    def of(self, k: int) -> np.ndarray:
+        return self.cells[self.offsets[k]:self.offsets[k + 1]]
+
+    @classmethod
+    def from_lists(cls, per_keyframe: list[tuple[np.ndarray, np.ndarray]]) -> "KeyframeCells":
+        sizes = [len(ids) for ids, _ in per_keyframe]
+        offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+        cells = np.concatenate([ids for ids, _ in per_keyframe]) if per_keyframe else np.zeros(0)
+        pixels = np.concatenate([n for _, n in per_keyframe]) if per_keyframe else np.zeros(0)
+        return cls(offsets, cells.astype(np.int64), pixels.astype(np.int32))
+
+    def incidence(self) -> np.ndarray:
+        """(K, C) boolean: keyframe k observed cell c, over the C distinct cells any keyframe saw."""
+        distinct, column = np.unique(self.cells, return_inverse=True)
+        out = np.zeros((len(self), len(distinct)), bool)
+        rows = np.repeat(np.arange(len(self)), np.diff(self.offsets))
+        out[rows, column] = True
+        return out
+
+    def save(self, path: Path) -> None:
+        from colonslam.io.atomic import atomic_path
+
+        with atomic_path(path) as tmp:
+            with open(tmp, "wb") as handle:
+                np.savez_compressed(handle, offsets=self.offsets, cells=self.cells, pixels=self.pixels)
+
+    @classmethod
+    def load(cls, path: Path) -> "KeyframeCells":
+        try:
+            with np.load(path) as data:
+                return cls(data["offsets"], data["cells"], data["pixels"])
+        except FileNotFoundError:
+            raise SequenceError(path, "missing ground-truth file (simulate the sequence again)") from None
+        except (OSError, ValueError, KeyError) as exc:
+            raise SequenceError(path, f"unreadable ground-truth keyframe cells ({exc})") from None
+
+
+def observed_cells(s: np.ndarray, theta: np.ndarray, range_mm: np.ndarray, config: GroundTruthConfig
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """One keyframe's observed cells and their pixel counts, from its per-pixel wall coordinates."""
+    ok = np.isfinite(range_mm) & (range_mm <= config.max_range_mm) & np.isfinite(s) & np.isfinite(theta)
     bins = config.cell_angle_bins
-    for s, theta, rng in zip(s_maps, theta_maps, range_maps):
-        s, theta, rng = s[::stride, ::stride], theta[::stride, ::stride], rng[::stride, ::stride]
-        ok = np.isfinite(rng) & (rng < config.max_depth_mm) & np.isfinite(s)
-        cell = (np.floor(s[ok] / config.cell_s_mm).astype(np.int64) * bins
-                + np.floor(theta[ok] / (2 * np.pi) * bins).astype(np.int64) % bins)
-        ids, n = np.unique(cell, return_counts=True)
-        for i, c in zip(ids.tolist(), n.tolist()):
-            counts[i] = counts.get(i, 0) + c * stride * stride
-    return counts
+    cell = (np.floor(s[ok] / config.cell_s_mm).astype(np.int64) * bins
+            + np.floor(np.mod(theta[ok], 2 * np.pi) / (2 * np.pi) * bins).astype(np.int64) % bins)
+    ids, counts = np.unique(cell, return_counts=True)
+    keep = counts >= config.min_pixels_per_cell
+    return ids[keep], counts[keep]
 
 
-def cell_set(counts: dict[int, int], config: GroundTruthConfig) -> set[int]:
-    return {c for c, n in counts.items() if n >= config.min_pixels_per_cell}
+def submap_walls(incidence: np.ndarray, submap_of_keyframe: np.ndarray, num_submaps: int) -> np.ndarray:
+    """(S, C) boolean: the union of the cells observed by each submap's keyframes."""
+    walls = np.zeros((num_submaps, incidence.shape[1]), bool)
+    np.logical_or.at(walls, np.asarray(submap_of_keyframe), incidence)
+    return walls
 
 
-def overlap_matrix(cells: list[set[int]]) -> np.ndarray:
-    n = len(cells)
-    out = np.eye(n)
-    for i in range(n):
-        for j in range(i + 1, n):
-            small = min(len(cells[i]), len(cells[j]))
-            out[i, j] = out[j, i] = len(cells[i] & cells[j]) / small if small else 0.0
-    return out
+def jaccard(sets: np.ndarray) -> np.ndarray:
+    """(n, n) |A n B| / |A u B| of the rows of a boolean incidence matrix (1 on the diagonal)."""
+    x = sets.astype(np.float32)
+    inter = x @ x.T
+    size = x.sum(axis=1)
+    union = size[:, None] + size[None, :] - inter
+    out = np.divide(inter, union, out=np.zeros_like(inter), where=union > 0)
+    np.fill_diagonal(out, 1.0)
+    return out.astype(np.float64)
+
+
+def overlap_coefficient(sets: np.ndarray) -> np.ndarray:
+    """(n, n) |A n B| / min(|A|, |B|): 1 when one set lies inside the other."""
+    x = sets.astype(np.float32)
+    inter = x @ x.T
+    size = x.sum(axis=1)
+    smaller = np.minimum(size[:, None], size[None, :])
+    out = np.divide(inter, smaller, out=np.zeros_like(inter), where=smaller > 0)
+    np.fill_diagonal(out, 1.0)
+    return out.astype(np.float64)
+
+
+def keyframe_covisibility(cells: KeyframeCells) -> np.ndarray:
+    """(K, K) overlap coefficient of the keyframes' observed cells (what image matching can see)."""
+    return overlap_coefficient(cells.incidence())
+
+
+def submap_overlap(cells: KeyframeCells, submap_of_keyframe: np.ndarray, num_submaps: int) -> np.ndarray:
+    """(S, S) Jaccard index of the submaps' observed walls: the place relation."""
+    return jaccard(submap_walls(cells.incidence(), submap_of_keyframe, num_submaps))
 
 
 def places_from_overlap(overlap: np.ndarray, threshold: float) -> list[list[int]]:
+    """Chronological single linkage: a submap joins the place of its most-overlapping earlier submap."""
+    place_of: list[int] = []
     places: list[list[int]] = []
     for i in range(len(overlap)):
-        best, best_score = None, -1.0
-        for p, members in enumerate(places):
-            scores = overlap[i, members]
-            if (scores >= threshold).all() and scores.mean() > best_score:
-                best, best_score = p, float(scores.mean())
-        if best is None:
-            places.append([i])
+        earlier = overlap[i, :i]
+        if i and earlier.max() >= threshold:
+            place = place_of[int(np.argmax(earlier))]
+            places[place].append(i)
         else:
-            places[best].append(i)
+            place = len(places)
+            places.append([i])
+        place_of.append(place)
     return places
 
 
@@ -82,15 +159,18 @@ class LabelStatistics:
     submaps_in_places: int
     local_revisits: int
     long_term_revisits: int
-    covisible_pairs: int
+    covisible_pairs: int  # submap pairs whose overlap reaches the place threshold
+    largest_place: int = 0  # submaps in the largest place
+    widest_place_mm: float = 0.0  # largest spread of a place's camera positions along the colon
 
     def to_dict(self) -> dict:
         return dict(self.__dict__)
 
     def format(self) -> str:
         return (f"{self.submaps} submaps; {self.places} places seen by more than one submap "
-                f"({self.submaps_in_places} submaps); revisits: {self.local_revisits} local, "
-                f"{self.long_term_revisits} long-term; {self.covisible_pairs} covisible pairs")
+                f"({self.submaps_in_places} submaps, at most {self.largest_place} per place, "
+                f"camera spread up to {self.widest_place_mm:.0f} mm); revisits: {self.local_revisits} local, "
+                f"{self.long_term_revisits} long-term; {self.covisible_pairs} covisible submap pairs")
 
 
 def revisit_kinds(places: list[list[int]], spans: list[tuple[float, float]], config: GroundTruthConfig
@@ -106,19 +186,68 @@ def revisit_kinds(places: list[list[int]], spans: list[tuple[float, float]], con
 
 
 def label_statistics(places: list[list[int]], overlap: np.ndarray, spans: list[tuple[float, float]],
-                     config: GroundTruthConfig) -> LabelStatistics:
+                     config: GroundTruthConfig, camera_s: list[tuple[float, float]] | None = None
+                     ) -> LabelStatistics:
     kinds = revisit_kinds(places, spans, config)
     multi = [p for p in places if len(p) > 1]
     iu = np.triu_indices(len(overlap), 1)
+    widest = 0.0
+    if camera_s is not None:
+        for members in multi:
+            lo = min(camera_s[m][0] for m in members)
+            hi = max(camera_s[m][1] for m in members)
+            widest = max(widest, hi - lo)
     return LabelStatistics(submaps=len(overlap), places=len(multi), submaps_in_places=sum(len(p) for p in multi),
                            local_revisits=sum(k == "local" for *_, k in kinds),
                            long_term_revisits=sum(k == "long_term" for *_, k in kinds),
-                           covisible_pairs=int((overlap[iu] >= config.overlap_threshold).sum()))
+                           covisible_pairs=int((overlap[iu] >= config.place_threshold).sum()),
+                           largest_place=max((len(p) for p in places), default=0),
+                           widest_place_mm=round(widest, 1))
 
 
 def labels_from_places(places: list[list[int]]) -> CovisibilityLabels:
     """Only places seen by more than one submap get a line: a submap on no line starts a node."""
     return CovisibilityLabels([sorted(p) for p in places if len(p) > 1])
+
+
+@dataclass
+class Places:
+    """The place partition of one sequence, with what it was derived from."""
+
+    overlap: np.ndarray  # (S, S) submap overlap
+    places: list[list[int]]
+    revisits: list[tuple[int, int, str]]
+    statistics: LabelStatistics
+
+
+def derive_places(cells: KeyframeCells, submap_of_keyframe: np.ndarray, spans: list[tuple[float, float]],
+                  camera_s: list[tuple[float, float]], config: GroundTruthConfig) -> Places:
+    """Everything labels.txt and covisibility.json say, from the wall each keyframe observed."""
+    overlap = submap_overlap(cells, submap_of_keyframe, len(spans))
+    places = places_from_overlap(overlap, config.place_threshold)
+    return Places(overlap, places, revisit_kinds(places, spans, config),
+                  label_statistics(places, overlap, spans, config, camera_s))
+
+
+def _json(path: Path, data) -> None:
+    from colonslam.io.atomic import atomic_write_text
+
+    atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n")
+
+
+def write_places(folder: Path, cells: KeyframeCells, places: Places, config: GroundTruthConfig) -> None:
+    """``covisibility.json``, ``statistics.json`` and ``keyframe_cells.npz`` (each written atomically)."""
+    folder.mkdir(parents=True, exist_ok=True)
+    cells.save(folder / KEYFRAME_CELLS)
+    _json(folder / "covisibility.json", {
+        "measure": "Jaccard index |A n B| / |A u B| of the wall cells two submaps observed",
+        "place_threshold": config.place_threshold, "keyframe_threshold": config.keyframe_threshold,
+        "keyframe_measure": "overlap coefficient |A n B| / min(|A|, |B|) of the wall cells two keyframes observed",
+        "cell_s_mm": config.cell_s_mm, "cell_angle_bins": config.cell_angle_bins, "max_range_mm": config.max_range_mm,
+        "min_pixels_per_cell": config.min_pixels_per_cell,
+        "overlap": np.round(places.overlap, 4).tolist(), "places": places.places,
+        "revisits": [{"submap": a, "previous": b, "kind": k} for a, b, k in places.revisits]})
+    _json(folder / "statistics.json", places.statistics.to_dict())
 
 
 @dataclass
@@ -128,32 +257,68 @@ class GroundTruth:
     root: Path
     keyframes: list[dict]  # submap, image, frame, t, T_world_cam, segment, centerline_s, phase
     submaps: list[dict]
-    covisibility: np.ndarray
+    covisibility: np.ndarray  # (S, S) submap overlap (the place relation)
     centerline: dict
     statistics: dict
+    place_threshold: float = 0.5
+    keyframe_threshold: float = 0.1
 
     def world_poses(self, submap: int) -> np.ndarray:
         return np.array([k["T_world_cam"] for k in self.keyframes if k["submap"] == submap])
 
+    def keyframe_cells(self) -> KeyframeCells:
+        return KeyframeCells.load(self.root / KEYFRAME_CELLS)
 
-def read_ground_truth(sequence_root: str | Path) -> GroundTruth:
+
+def _load_json(path: Path):
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SequenceError(path, "missing ground-truth file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SequenceError(path, f"cannot read ({exc})") from None
+    except json.JSONDecodeError as exc:
+        raise SequenceError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+
+
+def ground_truth_dir(sequence_root: str | Path) -> Path:
     root = Path(sequence_root) / GROUND_TRUTH_DIR
     if not root.is_dir():
         raise SequenceError(root, "no simulator ground truth here (only `colonslam simulate` writes it)")
+    return root
 
-    def load(name: str):
-        path = root / name
-        try:
-            return json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise SequenceError(path, "missing ground-truth file") from None
-        except json.JSONDecodeError as exc:
-            raise SequenceError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
 
-    covis = load("covisibility.json")
-    return GroundTruth(root=root, keyframes=load("keyframes.json"), submaps=load("submaps.json"),
-                       covisibility=np.asarray(covis["overlap"], float), centerline=load("centerline.json"),
-                       statistics=load("statistics.json"))
+@dataclass
+class Covisibility:
+    """The place relation of a simulated sequence, without the heavy per-keyframe records."""
+
+    overlap: np.ndarray  # (S, S) submap overlap
+    place_threshold: float
+    keyframe_threshold: float
+    places: list[list[int]]
+
+
+def read_covisibility(sequence_root: str | Path) -> Covisibility:
+    """``ground_truth/covisibility.json`` alone: what training and evaluation need per sequence."""
+    path = ground_truth_dir(sequence_root) / "covisibility.json"
+    data = _load_json(path)
+    try:
+        if "place_threshold" not in data:
+            raise KeyError("place_threshold (simulated by an older ColonSLAM: simulate it again)")
+        return Covisibility(np.asarray(data["overlap"], np.float64), float(data["place_threshold"]),
+                            float(data["keyframe_threshold"]), [list(map(int, p)) for p in data["places"]])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise SequenceError(path, f"malformed ground-truth covisibility ({exc})") from None
+
+
+def read_ground_truth(sequence_root: str | Path) -> GroundTruth:
+    root = ground_truth_dir(sequence_root)
+    covis = read_covisibility(sequence_root)
+    return GroundTruth(root=root, keyframes=_load_json(root / "keyframes.json"),
+                       submaps=_load_json(root / "submaps.json"), covisibility=covis.overlap,
+                       centerline=_load_json(root / "centerline.json"),
+                       statistics=_load_json(root / "statistics.json"), place_threshold=covis.place_threshold,
+                       keyframe_threshold=covis.keyframe_threshold)
 
 
 def read_simulation_seed(sequence_root: str | Path) -> int | None:
@@ -163,3 +328,20 @@ def read_simulation_seed(sequence_root: str | Path) -> int | None:
         return int(json.loads(path.read_text(encoding="utf-8"))["seed"])
     except (OSError, ValueError, KeyError, TypeError):
         return None
+
+
+def keyframe_covisibility_of(sequence_root: str | Path, keyframes: list) -> tuple[np.ndarray, float] | None:
+    """(K, K) keyframe covisibility in the order of ``keyframes`` and its threshold; None when the
+    sequence carries no simulator ground truth (a user's own labelled data)."""
+    root = Path(sequence_root) / GROUND_TRUTH_DIR
+    if not (root / KEYFRAME_CELLS).is_file():
+        return None
+    truth = read_ground_truth(sequence_root)
+    where = {(k["submap_name"], k["image"]): i for i, k in enumerate(truth.keyframes)}
+    try:
+        order = np.array([where[(kf.image_path.parent.parent.name, kf.image_path.name)] for kf in keyframes])
+    except KeyError as exc:
+        raise SequenceError(root / "keyframes.json", f"keyframe {exc} of the sequence is not in the ground truth") \
+            from None
+    full = keyframe_covisibility(truth.keyframe_cells())
+    return full[np.ix_(order, order)].astype(np.float32), truth.keyframe_threshold

@@ -94,6 +94,11 @@ class Renderer:
             out[key] = full.reshape(h, w)
         return Frame(rgb=image, range_mm=out["range"], s=out["s"], theta=out["theta"], segment=out["segment"])
 
+    def geometry(self, scene: ChunkScene, pose: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Arc length, angle and distance of the wall behind every pixel that sees it (no shading)."""
+        hits = self._cast(scene, pose)
+        return hits["s"], np.mod(hits["theta"], 2 * np.pi), hits["t"]
+
     def _cast(self, scene: ChunkScene, pose: np.ndarray) -> dict:
         """Wall point behind every pixel: distance, surface parameters and tangent frame."""
         idx = self.pixels

@@ -25,11 +25,10 @@ from colonslam.io.model import Camera, Keyframe, Sequence, Submap
 from colonslam.io.sequence import KEYFRAME_DIR, write_sequence_metadata
 from colonslam.sim.anatomy import Centreline, Landmark, build_procedural_colon
 from colonslam.sim.appearance import Appearance
-from colonslam.sim.config import SimulationConfig
+from colonslam.sim.config import RenderConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
-from colonslam.sim.groundtruth import (GROUND_TRUTH_DIR, LabelStatistics, cell_set, label_statistics,
-                                       labels_from_places, observed_cells, overlap_matrix, places_from_overlap,
-                                       revisit_kinds)
+from colonslam.sim.groundtruth import (GROUND_TRUTH_DIR, KeyframeCells, LabelStatistics, derive_places,
+                                       labels_from_places, observed_cells, write_places)
 from colonslam.sim.mesh import Deformation, TubeSurface
 from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.slam import (cut_submaps, detect_tracking_losses, random_submap_frame, submap_points,
@@ -126,11 +125,8 @@ class _Studio:
 
     def film(self, frames: np.ndarray) -> list:
         """Render a submap's keyframes in a chunk of wall deformed as at the submap's mid-time."""
-        traj, cfg = self.trajectory, self.config.render
-        s_cam = traj.s[frames]
-        lo = max(float(s_cam.min()) - cfg.look_behind_mm, 0.0)
-        hi = min(float(s_cam.max()) + cfg.look_ahead_mm, self.world.centreline.length)
-        scene = ChunkScene(self.world.surface.chunk(lo, hi, float(traj.t[frames].mean()), self.deformation))
+        traj = self.trajectory
+        scene, (lo, hi) = submap_scene(self.world, traj, frames, self.config.render, self.deformation)
         self.atlas.ensure(lo, hi)
 
         def one(f: int):
@@ -139,6 +135,15 @@ class _Studio:
                                         stream(self.seed, f"sensor/{f}"), motion)
 
         return list(self.pool.map(one, frames)) if self.pool else [one(f) for f in frames]
+
+
+def submap_scene(world: World, trajectory, frames: np.ndarray, render: RenderConfig, deformation: Deformation
+                 ) -> tuple[ChunkScene, tuple[float, float]]:
+    """The chunk of wall a submap is filmed in (deformed as at its mid-time) and its arc-length span."""
+    s_cam = trajectory.s[frames]
+    lo = max(float(s_cam.min()) - render.look_behind_mm, 0.0)
+    hi = min(float(s_cam.max()) + render.look_ahead_mm, world.centreline.length)
+    return ChunkScene(world.surface.chunk(lo, hi, float(trajectory.t[frames].mean()), deformation)), (lo, hi)
 
 
 def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World | None, log: Log,
@@ -176,7 +181,7 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
                      camera=camera, renderer=Renderer(camera, config.render),
                      pool=ThreadPoolExecutor(threads) if threads > 1 else None)
     width = max(3, len(str(len(plans) - 1)))
-    submaps, gt_keyframes, gt_submaps, cells, spans = [], [], [], [], []
+    submaps, gt_keyframes, gt_submaps, cells, spans, camera_s = [], [], [], [], [], []
     slam_rng, point_rng = stream(seed, "submap_frames"), stream(seed, "points")
     try:
         for sid, plan in enumerate(plans):
@@ -197,37 +202,39 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
             submaps.append(Submap(id=sid, name=name, keyframes=keyframes, points=points, colors=colors))
             gt_keyframes += [_keyframe_truth(sid, name, kf, r, trajectory, line, camera)
                              for kf, r in zip(keyframes, rendered)]
-            counts = observed_cells([r.s for r in rendered], [r.theta for r in rendered],
-                                    [r.range_mm for r in rendered], config.ground_truth)
-            cells.append(cell_set(counts, config.ground_truth))
+            seen = [observed_cells(r.s, r.theta, r.range_mm, config.ground_truth) for r in rendered]
+            cells += seen
             spans.append((float(trajectory.t[frames[0]]), float(trajectory.t[frames[-1]])))
             s_cam = trajectory.s[frames]
+            camera_s.append((float(s_cam.min()), float(s_cam.max())))
             gt_submaps.append({"id": sid, "name": name, "submap_from_world": frame.to_dict(),
                                "phase": trajectory.phase[frames[len(frames) // 2]],
                                "first_frame": int(plan.run[0]), "last_frame": int(plan.run[1]),
                                "t_start": spans[-1][0], "t_end": spans[-1][1],
                                "centerline_s": [round(float(s_cam.min()), 3), round(float(s_cam.max()), 3)],
                                "segments": sorted({line.segment_at(float(x)) for x in s_cam}),
-                               "observed_cells": len(cells[-1]), "num_points": int(len(points))})
+                               "observed_cells": int(len(np.unique(np.concatenate([ids for ids, _ in seen])))),
+                               "num_points": int(len(points))})
             lap("ground_truth", mark)
             log(f"submap {sid + 1}/{len(plans)}: {len(frames)} keyframes, {len(points)} points")
     finally:
         if studio.pool:
             studio.pool.shutdown()
 
-    overlap = overlap_matrix(cells)
-    places = places_from_overlap(overlap, config.ground_truth.overlap_threshold)
-    statistics = label_statistics(places, overlap, spans, config.ground_truth)
+    keyframe_cells = KeyframeCells.from_lists(cells)
+    places = derive_places(keyframe_cells, np.array([k["submap"] for k in gt_keyframes]), spans, camera_s,
+                           config.ground_truth)
     sequence = Sequence(name=sequence_name or root.name, root=root, submaps=submaps, camera=Camera(**camera.to_dict()),
-                        fps=trajectory.fps, labels=labels_from_places(places),
+                        fps=trajectory.fps, labels=labels_from_places(places.places),
                         source=f"colonslam {__version__} simulate: profile {config.profile}, seed {seed}, {world.source}")
     write_sequence_metadata(sequence, root)
     _write_ground_truth(root / GROUND_TRUTH_DIR, config, seed, world, trajectory, losses, dropped, gt_keyframes,
-                        gt_submaps, overlap, places, spans, statistics)
+                        gt_submaps)
+    write_places(root / GROUND_TRUTH_DIR, keyframe_cells, places, config.ground_truth)
     seconds = time.perf_counter() - start
     timings["total"] = seconds
     return SimulationResult(root=root, num_submaps=len(submaps), num_keyframes=len(gt_keyframes),
-                            statistics=statistics, seconds=seconds, render_seconds=timings["render"], timings=timings)
+                            statistics=places.statistics, seconds=seconds, render_seconds=timings["render"], timings=timings)
 
 
 def _write_keyframes(folder: Path, frames: np.ndarray, rendered: list, local: np.ndarray, trajectory) -> list[Keyframe]:
@@ -275,7 +282,7 @@ def _json(path: Path, data) -> None:
 
 
 def _write_ground_truth(folder: Path, config: SimulationConfig, seed: int, world: World, trajectory, losses, dropped,
-                        keyframes, submaps, overlap, places, spans, statistics: LabelStatistics) -> None:
+                        keyframes, submaps) -> None:
     folder.mkdir(parents=True, exist_ok=True)
     centre = world.centreline.to_dict()
     centre["landmarks"] = [lm.to_dict() for lm in world.landmarks]
@@ -283,20 +290,11 @@ def _write_ground_truth(folder: Path, config: SimulationConfig, seed: int, world
     _json(folder / "centerline.json", centre)
     _json(folder / "keyframes.json", keyframes)
     _json(folder / "submaps.json", submaps)
-    gt = config.ground_truth
-    _json(folder / "covisibility.json", {
-        "measure": "overlap coefficient |A n B| / min(|A|, |B|) of observed wall cells",
-        "threshold": gt.overlap_threshold, "cell_s_mm": gt.cell_s_mm, "cell_angle_bins": gt.cell_angle_bins,
-        "max_depth_mm": gt.max_depth_mm, "min_pixels_per_cell": gt.min_pixels_per_cell,
-        "overlap": np.round(overlap, 4).tolist(), "places": places,
-        "revisits": [{"submap": a, "previous": b, "kind": k} for a, b, k in
-                     revisit_kinds(places, spans, gt)]})
     _json(folder / "tracking.json", {
         "fps": trajectory.fps, "num_frames": trajectory.num_frames,
         "losses": [loss.to_dict() for loss in losses],
         "dropped_short_runs": [{"first_frame": a, "last_frame": b} for a, b in dropped],
         "camera_s": np.round(trajectory.s, 2).tolist(),
         "camera_position": np.round(trajectory.poses[:, :3, 3], 2).tolist()})
-    _json(folder / "statistics.json", statistics.to_dict())
     _json(folder / "simulation.json", {"seed": seed, "profile": config.profile, "colonslam_version": __version__,
                                        "world": world.source, "config": to_dict(config)})

@@ -1,29 +1,22 @@
 """Labelled sequences as training data: cached trunk activations and the positive / negative rule.
 
-Which keyframe pairs show the same place (DESIGN.md §4.1):
+Which keyframe pairs show the same place (one definition with the labels, docs/simulator.md):
 - the same submap: a metric submap is one tracked stretch (~5 s, ~15 keyframes) but its first and
   last keyframes need not see the same wall; only keyframes at most ``same_submap_window`` apart
-  are positives, the farther ones of the same submap are neither positive nor negative. (On the
-  simulator, 3 keyframes apart the camera moved a median 13 mm along the colon, p90 22 mm, and
-  turned a median 18 degrees: still the same wall; 6 apart, 29 mm and 31 degrees.)
-- other submaps on the same ``labels.txt`` line: a label says two submaps image a common stretch
-  of wall, not that every pair of their keyframes does (on the simulator only 29% of such
-  keyframe pairs are within 20 mm of each other along the colon). Mining therefore keeps, per
-  labelled submap, only the ``positives_per_submap`` keyframes closest to the query in descriptor
-  space, the same top-3 the SLAM loop averages when it scores a submap.
-- negatives: keyframes of the same sequence in submaps not labelled covisible. Pairs across
-  sequences are never used (two sequences may come from one patient).
-Simulated sequences also carry the geometric overlap of every submap pair
-(``ground_truth/covisibility.json``). Labels are a partition (each submap on at most one line), so
-some truly overlapping pairs sit on different lines; with ``use_ground_truth`` such pairs (overlap
->= the simulator's covisibility threshold) are positives too, and pairs with any overlap above
-``negative_max_overlap`` are never negatives: the hardest "negative" would otherwise often be the
-same wall.
+  are positives, the farther ones of the same submap are neither positive nor negative.
+- other submaps of the same place (one ``labels.txt`` line). A label says two submaps image one
+  place, not that every pair of their keyframes saw the same wall: on a user's labelled data the
+  miner trusts, per labelled submap, only the keyframes nearest the query in descriptor space (the
+  top-3 the loop averages); a simulated sequence also knows which wall each keyframe saw, and
+  then only the keyframe pairs that saw a common wall are positives.
+- negatives: keyframes of the same sequence in submaps of different places; on a simulated
+  sequence, never two keyframes that saw a common wall (the hardest "negative" would otherwise
+  often be the same wall, seen across a place boundary). Pairs across sequences are never used
+  (two sequences may come from one patient).
 """
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Sequence as Seq
@@ -38,6 +31,7 @@ from colonslam.features.descriptors import batched, preprocess, preprocess_key
 from colonslam.features.masks import MaskConfig
 from colonslam.io.model import CovisibilityLabels, Keyframe, Sequence
 from colonslam.io.sequence import KEYFRAME_DIR, read_sequence
+from colonslam.sim.groundtruth import keyframe_covisibility_of
 
 
 @dataclass
@@ -49,8 +43,8 @@ class TrainingSequence:
     features: torch.Tensor  # (N, ...) float16 trunk activations
     masks: torch.Tensor | None  # (N, h, w) float16 field-of-view weights at feature resolution (CNN)
     keyframes: list[Keyframe]
-    overlap: np.ndarray | None = None  # (S, S) simulator ground truth: wall overlap of submap pairs
-    overlap_threshold: float = 0.3  # overlap at which the simulator calls two submaps covisible
+    keyframe_overlap: np.ndarray | None = None  # (N, N) simulator ground truth: wall two keyframes saw in common
+    keyframe_threshold: float = 0.1  # overlap at which the simulator calls two keyframes covisible
 
     def __len__(self) -> int:
         return len(self.submap)
@@ -85,36 +79,22 @@ def find_sequences(paths: Seq[str | Path]) -> list[Path]:
 
 
 def pair_masks(submap: np.ndarray, index: np.ndarray, labels: CovisibilityLabels, same_submap_window: int,
-               overlap: np.ndarray | None = None, overlap_threshold: float = 0.3,
-               negative_max_overlap: float = 0.05) -> PairMasks:
-    """Keyframe-pair masks by the rule in the module docstring (``overlap``: optional ground truth)."""
+               keyframe_overlap: np.ndarray | None = None, keyframe_threshold: float = 0.1) -> PairMasks:
+    """Keyframe-pair masks by the rule in the module docstring (``keyframe_overlap``: simulator truth)."""
     submap, index = np.asarray(submap), np.asarray(index)
     ids = np.arange(int(submap.max()) + 1 if len(submap) else 0)
     covisible = np.array([[labels.covisible(int(a), int(b)) for b in ids] for a in ids], bool).reshape(len(ids), -1)
-    allowed = np.ones_like(covisible)
-    if overlap is not None:
-        overlap = np.asarray(overlap)[:len(ids), :len(ids)]
-        covisible |= overlap >= overlap_threshold
-        allowed = overlap <= negative_max_overlap
-    np.fill_diagonal(covisible, False)
+    same_place = covisible[submap][:, submap]
     same_submap = submap[:, None] == submap[None, :]
     near = same_submap & (np.abs(index[:, None] - index[None, :]) <= same_submap_window)
     np.fill_diagonal(near, False)
-    cross = covisible[submap][:, submap]
-    negatives = ~covisible[submap][:, submap] & allowed[submap][:, submap] & ~same_submap
+    cross = same_place & ~same_submap
+    negatives = ~same_place & ~same_submap
+    if keyframe_overlap is not None:
+        common_wall = np.asarray(keyframe_overlap) >= keyframe_threshold
+        cross &= common_wall
+        negatives &= ~common_wall
     return PairMasks(near, cross, negatives)
-
-
-def read_overlap(root: Path) -> tuple[np.ndarray | None, float]:
-    """The simulator's submap overlap matrix and threshold, when the sequence has them."""
-    path = Path(root) / "ground_truth" / "covisibility.json"
-    if not path.is_file():
-        return None, 0.3
-    try:
-        data = json.loads(path.read_text())
-        return np.asarray(data["overlap"], np.float64), float(data.get("threshold", 0.3))
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise SequenceError(path, f"unreadable ground-truth covisibility ({exc})") from None
 
 
 def _trunk_key(backbone: Backbone) -> str:
@@ -166,9 +146,7 @@ def from_sequence(sequence: Sequence, backbone: Backbone, cache: ArrayCache, bat
     submap = np.array([s.id for s in sequence.submaps for _ in s.keyframes], np.int64)
     index = np.array([i for s in sequence.submaps for i in range(len(s.keyframes))], np.int64)
     features, masks = trunk_features(backbone, keyframes, cache, batch_size, progress)
-    overlap, threshold = read_overlap(sequence.root)
-    if overlap is not None and overlap.shape != (len(sequence), len(sequence)):
-        raise SequenceError(Path(sequence.root) / "ground_truth" / "covisibility.json",
-                            f"overlap matrix is {overlap.shape}, the sequence has {len(sequence)} submaps")
+    truth = keyframe_covisibility_of(sequence.root, keyframes)
+    overlap, threshold = truth if truth is not None else (None, 0.1)
     return TrainingSequence(sequence.name, submap, index, sequence.labels or CovisibilityLabels([]),
                             features, masks, keyframes, overlap, threshold)

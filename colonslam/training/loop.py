@@ -43,9 +43,8 @@ class TrainConfig:
     weight_decay: float = 1e-4
     same_submap_window: int = 3  # same-submap keyframes at most this many apart are positives
     positives_per_submap: int = 3  # of a labelled covisible submap, its k keyframes nearest the query (0: all)
-    use_ground_truth: bool = True  # simulated sequences: use the wall overlap too (see data.py)
+    use_ground_truth: bool = True  # simulated sequences: which wall each keyframe saw (see data.py)
     random_negative_weight: float = 0.5  # share of the negative loss on a random negative (0: hardest only)
-    negative_max_overlap: float = 0.05  # ground truth: submap pairs overlapping more are never negatives
     top_k: int = 3  # the loop's top-k mean per submap, used by calibration
     calibration_beta: float = 0.5  # th_sim maximises F_beta of the loop run on the validation sequences
     calibration_prior: bool = True  # ... with the topological prior, as `colonslam run` uses it
@@ -61,7 +60,7 @@ class TrainConfig:
                  lr_backbone=0.0, weight_decay=0.0, same_submap_window=0, positives_per_submap=0, top_k=1,
                  calibration_beta=0.0, trunk_batch=1, calibration_m=0,
                  far_seconds=0.0)
-        within(self, random_negative_weight=(0.0, 1.0), negative_max_overlap=(0.0, 1.0))
+        within(self, random_negative_weight=(0.0, 1.0))
         if self.precision_floor is not None:
             within(self, precision_floor=(0.0, 1.0))
 
@@ -89,9 +88,8 @@ class PairSet:
                 masks_list.append(m)
                 queries.append(valid_queries(m.positives, m.negatives) + off)
                 continue
-            overlap = s.overlap if config.use_ground_truth else None
-            m = pair_masks(s.submap, s.index, s.labels, config.same_submap_window, overlap, s.overlap_threshold,
-                           config.negative_max_overlap)
+            overlap = s.keyframe_overlap if config.use_ground_truth else None
+            m = pair_masks(s.submap, s.index, s.labels, config.same_submap_window, overlap, s.keyframe_threshold)
             masks_list.append(m)
             queries.append(valid_queries(m.positives, m.negatives) + off)
         features = torch.cat([s.features for s in sequences])
