@@ -34,14 +34,14 @@ def _add_simulate(sub) -> None:
     p.set_defaults(entry="colonslam.sim.command:simulate_command")
 
 
-<<<<<<< HEAD
 def _add_executor_flags(p, pieces: str, ray_by_default: bool = True) -> None:
     how = "" if ray_by_default else " (gives Ray; default: sequential)"
     p.add_argument("--workers", type=int, help=f"run at most this many of {pieces} at once{how}")
     p.add_argument("--address", help=f"run {pieces} on this Ray cluster (e.g. HEAD:6379 or auto)")
     if ray_by_default:
         p.add_argument("--sequential", action="store_true", help=f"no Ray: {pieces} one after another here")
-=======
+
+
 def _add_relabel(sub) -> None:
     p = sub.add_parser("relabel", help="re-derive a simulated sequence's labels and ground truth (no rendering)")
     p.add_argument("sequence", help="a folder written by `colonslam simulate`")
@@ -51,7 +51,6 @@ def _add_relabel(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one ground-truth option, e.g. place_threshold=0.6")
     p.set_defaults(entry="colonslam.sim.command:relabel_command")
->>>>>>> d29a146 (WIP ground truth: per-keyframe wall cells, Jaccard places by single linkage, oracle ceiling, relabel)
 
 
 def _add_run(sub) -> None:
@@ -101,15 +100,12 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--ablation", nargs="+", metavar="SEQUENCE", help="run every method variant on these")
     p.add_argument("--sweep", nargs="+", metavar="SEQUENCE", help="precision/recall over th_sim on these")
     p.add_argument("--sweep-modes", default="network,retrieval", help="modes to sweep (default: network,retrieval)")
-<<<<<<< HEAD
     _add_executor_flags(p, "the ablation's sequences", ray_by_default=False)
-=======
     p.add_argument("--ceiling", nargs="+", metavar="SEQUENCE",
                    help="simulated sequences: run the loop with the ground truth as L and as LightGlue "
                         "(what a perfect localizer scores against the labels)")
     p.add_argument("--noise", default="0", metavar="SIGMAS",
                    help="with --ceiling: comma-separated noise levels added to the ground-truth scores (default 0)")
->>>>>>> d29a146 (WIP ground truth: per-keyframe wall cells, Jaccard places by single linkage, oracle ceiling, relabel)
     p.add_argument("--out", help="folder for tables and figures")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
@@ -213,13 +209,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"colonslam {__version__}")
     parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-<<<<<<< HEAD
-    for add in (_add_simulate, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore, _add_train,
-                _add_import_colmap, _add_export, _add_video, _add_simulate_video, _add_info):
-=======
-    for add in (_add_simulate, _add_relabel, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore, _add_train,
-                _add_import_colmap, _add_export, _add_info):
->>>>>>> d29a146 (WIP ground truth: per-keyframe wall cells, Jaccard places by single linkage, oracle ceiling, relabel)
+    for add in (_add_simulate, _add_relabel, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore,
+                _add_train, _add_import_colmap, _add_export, _add_video, _add_simulate_video, _add_info):
         add(sub)
     return parser
 

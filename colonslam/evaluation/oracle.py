@@ -27,11 +27,10 @@ import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
-from colonslam.features.api import first_pair_above
 from colonslam.io.model import Keyframe, Sequence
 from colonslam.sim.groundtruth import (GroundTruth, keyframe_covisibility, read_ground_truth)
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.slam import ColonSLAM
+from colonslam.topo.slam import map_sequence
 
 Level = Literal["submap", "keyframe"]
 LEVELS = ("submap", "keyframe")
@@ -123,11 +122,6 @@ class GroundTruthMatcher:
         self.pairs_matched += 1
         return self.threshold + 1 if self.same(a, b) else 0
 
-    def first_match_above(self, queries: Seq[Keyframe], candidates: Seq[Keyframe], threshold: int | None = None
-                          ) -> tuple[tuple[int, int], int] | None:
-        return first_pair_above(self.count_matches, queries, candidates,
-                                self.threshold if threshold is None else threshold)
-
 
 def pair_auc(scores: np.ndarray, positive: np.ndarray, negative: np.ndarray) -> float:
     """Probability that a random positive pair outscores a random negative one (ties count half)."""
@@ -196,10 +190,9 @@ def threshold_grid(exact: float) -> list[float]:
 
 
 def run_loop(sequence: Sequence, config: SLAMConfig, scorer, matcher) -> tuple[Evaluation, int]:
-    slam = ColonSLAM(config, scorer if config.uses_network else None, matcher if config.uses_lightglue else None)
-    for submap in sequence.submaps:
-        slam.process(submap)
-    return evaluate_nodes(slam.map.nodes, sequence.labels), len(slam.map.nodes)
+    tmap = map_sequence(sequence, config, scorer if config.uses_network else None,
+                        matcher if config.uses_lightglue else None)
+    return evaluate_nodes(tmap.nodes, sequence.labels), len(tmap.nodes)
 
 
 def _better(a: Evaluation, b: Evaluation | None) -> bool:
