@@ -10,12 +10,25 @@ import numpy as np
 import pytest
 
 from colonslam.cli import main
-from colonslam.evaluation.oracle import GroundTruthScorer, Knowledge, ceiling, pair_auc, place_pairs
+from colonslam.evaluation.oracle import (
+    GroundTruthScorer,
+    Knowledge,
+    ceiling,
+    pair_auc,
+    place_pairs,
+)
 from colonslam.io import read_sequence
 from colonslam.sim.config import GroundTruthConfig
-from colonslam.sim.groundtruth import (KeyframeCells, keyframe_covisibility, keyframe_covisibility_of,
-                                       labels_from_places, observed_cells, places_from_overlap, read_ground_truth,
-                                       submap_overlap)
+from colonslam.sim.groundtruth import (
+    KeyframeCells,
+    keyframe_covisibility,
+    keyframe_covisibility_of,
+    labels_from_places,
+    observed_cells,
+    places_from_overlap,
+    read_ground_truth,
+    submap_overlap,
+)
 from colonslam.training.data import pair_masks
 
 CONFIG = GroundTruthConfig()
@@ -181,3 +194,34 @@ def test_training_pairs_agree_with_the_labels(tiny_sequence):
     a, b = np.nonzero(masks.negatives)
     assert not any(labels.covisible(int(submap[i]), int(submap[j])) for i, j in zip(a, b))
     assert (overlap[a, b] < threshold).all() and (submap[a] != submap[b]).all()
+
+
+def test_a_perfect_localizer_reuses_a_map_perfectly(tiny_sequence, tmp_path):
+    """Map reuse under the same labels: the first six submaps make the map, the last four are a
+    second exploration; with the ground truth as L every second-pass submap lands in its place."""
+    import dataclasses
+    import shutil
+
+    from colonslam.evaluation.reuse import evaluate_reuse
+    from colonslam.topo.config import SLAMConfig
+    from colonslam.topo.reuse import localize
+    from colonslam.topo.slam import map_sequence
+
+    split = 6
+    folders = sorted(p for p in tiny_sequence.iterdir() if (p / "KeyFrames").is_dir())
+    for name, part in (("first", folders[:split]), ("second", folders[split:])):
+        for folder in part:
+            shutil.copytree(folder, tmp_path / name / folder.name)
+    knowledge = Knowledge.from_ground_truth(read_ground_truth(tiny_sequence))
+    scorer = GroundTruthScorer(knowledge)
+    config = SLAMConfig(mode="network", prior=True, th_sim=knowledge.place_threshold - 1e-6)
+    first, second = read_sequence(tmp_path / "first"), read_sequence(tmp_path / "second")
+    tmap = map_sequence(first, config, scorer, None)
+    labels = read_sequence(tiny_sequence).labels
+    places = [[s for s in place if s < split] for place in labels.places if place[0] < split]
+    places += [[s] for s in range(split) if not any(s in place for place in places)]
+    assert sorted(tmap.nodes) == sorted(places)
+    result = localize(tmap, first, second, scorer, None, dataclasses.replace(config))
+    positives = {j: {i for i in range(split) if labels.covisible(split + j, i)} for j in range(len(folders) - split)}
+    ev = evaluate_reuse(result.decisions, tmap.nodes, positives)
+    assert ev.tp == len(folders) - split and ev.fp == 0, ev.outcome

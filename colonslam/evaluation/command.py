@@ -16,8 +16,8 @@ from colonslam.errors import ConfigError, MapError, warn
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.labels import labels_for_map
-from colonslam.io.paths import check_output_folder
 from colonslam.io.model import CovisibilityLabels
+from colonslam.io.paths import check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import SLAMConfig, config_from_map
 from colonslam.topo.map import TopologicalMap, load_map, save_map
@@ -123,7 +123,12 @@ def _read_warmup(path: Path) -> dict:
 def ablation(args) -> int:
     from rich.console import Console
 
-    from colonslam.evaluation.ablation import run_ablation, table_rows, to_csv, to_markdown
+    from colonslam.evaluation.ablation import (
+        run_ablation,
+        table_rows,
+        to_csv,
+        to_markdown,
+    )
     from colonslam.evaluation.figures import plot_chain_and_graph
     from colonslam.topo.models import Models
 

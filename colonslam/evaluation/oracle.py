@@ -19,16 +19,22 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Literal, Sequence as Seq
+from typing import Literal
 
 import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.model import Keyframe, Sequence
-from colonslam.sim.groundtruth import (GroundTruth, keyframe_covisibility, read_ground_truth)
+from colonslam.sim.groundtruth import (
+    GroundTruth,
+    keyframe_covisibility,
+    read_ground_truth,
+)
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.slam import map_sequence
 
@@ -48,7 +54,7 @@ class Knowledge:
     keyframe_threshold: float
 
     @classmethod
-    def from_ground_truth(cls, truth: GroundTruth) -> "Knowledge":
+    def from_ground_truth(cls, truth: GroundTruth) -> Knowledge:
         index = {(k["submap_name"], k["image"]): i for i, k in enumerate(truth.keyframes)}
         cells = truth.keyframe_cells()
         if len(cells) != len(truth.keyframes):

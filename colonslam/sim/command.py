@@ -13,7 +13,12 @@ from colonslam.io.layout import is_sequence_folder
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.profiles import profile_config
-from colonslam.sim.simulate import SimulationResult, World, _simulate_into, simulate_sequence
+from colonslam.sim.simulate import (
+    SimulationResult,
+    World,
+    _simulate_into,
+    simulate_sequence,
+)
 from colonslam.sim.variety import varied_config
 
 

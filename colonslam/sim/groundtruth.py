@@ -23,6 +23,7 @@ under the paper's protocol; the Jaccard index keeps chaining along a slow withdr
 
 from __future__ import annotations
 
+import itertools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +53,7 @@ class KeyframeCells:
         return self.cells[self.offsets[k]:self.offsets[k + 1]]
 
     @classmethod
-    def from_lists(cls, per_keyframe: list[tuple[np.ndarray, np.ndarray]]) -> "KeyframeCells":
+    def from_lists(cls, per_keyframe: list[tuple[np.ndarray, np.ndarray]]) -> KeyframeCells:
         sizes = [len(ids) for ids, _ in per_keyframe]
         offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
         cells = np.concatenate([ids for ids, _ in per_keyframe]) if per_keyframe else np.zeros(0)
@@ -70,12 +71,11 @@ class KeyframeCells:
     def save(self, path: Path) -> None:
         from colonslam.io.atomic import atomic_path
 
-        with atomic_path(path) as tmp:
-            with open(tmp, "wb") as handle:
-                np.savez_compressed(handle, offsets=self.offsets, cells=self.cells, pixels=self.pixels)
+        with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+            np.savez_compressed(handle, offsets=self.offsets, cells=self.cells, pixels=self.pixels)
 
     @classmethod
-    def load(cls, path: Path) -> "KeyframeCells":
+    def load(cls, path: Path) -> KeyframeCells:
         try:
             with np.load(path) as data:
                 return cls(data["offsets"], data["cells"], data["pixels"])
@@ -178,7 +178,7 @@ def revisit_kinds(places: list[list[int]], spans: list[tuple[float, float]], con
     """(submap, previous member of its place, 'local' | 'long_term') for every revisit."""
     out = []
     for members in places:
-        for prev, cur in zip(members[:-1], members[1:]):
+        for prev, cur in itertools.pairwise(members):
             gap = spans[cur][0] - spans[prev][1]
             local = gap < config.local_revisit_seconds and cur - prev <= config.local_revisit_submaps
             out.append((cur, prev, "local" if local else "long_term"))

@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -22,11 +22,24 @@ from colonslam.io.atomic import atomic_write_text
 from colonslam.io.labels import write_labels
 from colonslam.sim.config import GroundTruthConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
-from colonslam.sim.groundtruth import (GROUND_TRUTH_DIR, KeyframeCells, LabelStatistics, derive_places,
-                                       labels_from_places, observed_cells, write_places)
+from colonslam.sim.groundtruth import (
+    GROUND_TRUTH_DIR,
+    KeyframeCells,
+    LabelStatistics,
+    derive_places,
+    labels_from_places,
+    observed_cells,
+    write_places,
+)
 from colonslam.sim.mesh import Deformation
 from colonslam.sim.render import Renderer
-from colonslam.sim.simulate import World, plan_exploration, procedural_world, stream, submap_scene
+from colonslam.sim.simulate import (
+    World,
+    plan_exploration,
+    procedural_world,
+    stream,
+    submap_scene,
+)
 
 PROCEDURAL = "procedural colon"
 

@@ -9,10 +9,10 @@ from __future__ import annotations
 import json
 import time
 import zlib
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -27,12 +27,24 @@ from colonslam.sim.anatomy import Centreline, Landmark, build_procedural_colon
 from colonslam.sim.appearance import Appearance
 from colonslam.sim.config import RenderConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
-from colonslam.sim.groundtruth import (GROUND_TRUTH_DIR, KeyframeCells, LabelStatistics, derive_places,
-                                       labels_from_places, observed_cells, write_places)
+from colonslam.sim.groundtruth import (
+    GROUND_TRUTH_DIR,
+    KeyframeCells,
+    LabelStatistics,
+    derive_places,
+    labels_from_places,
+    observed_cells,
+    write_places,
+)
 from colonslam.sim.mesh import Deformation, TubeSurface
 from colonslam.sim.render import ChunkScene, Renderer
-from colonslam.sim.slam import (cut_submaps, detect_tracking_losses, random_submap_frame, submap_points,
-                                submap_poses)
+from colonslam.sim.slam import (
+    cut_submaps,
+    detect_tracking_losses,
+    random_submap_frame,
+    submap_points,
+    submap_poses,
+)
 from colonslam.sim.texture import TextureAtlas
 from colonslam.sim.trajectory import build_trajectory
 
@@ -213,8 +225,8 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
                                "t_start": spans[-1][0], "t_end": spans[-1][1],
                                "centerline_s": [round(float(s_cam.min()), 3), round(float(s_cam.max()), 3)],
                                "segments": sorted({line.segment_at(float(x)) for x in s_cam}),
-                               "observed_cells": int(len(np.unique(np.concatenate([ids for ids, _ in seen])))),
-                               "num_points": int(len(points))})
+                               "observed_cells": len(np.unique(np.concatenate([ids for ids, _ in seen]))),
+                               "num_points": len(points)})
             lap("ground_truth", mark)
             log(f"submap {sid + 1}/{len(plans)}: {len(frames)} keyframes, {len(points)} points")
     finally:

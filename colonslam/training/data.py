@@ -17,9 +17,10 @@ Which keyframe pairs show the same place (one definition with the labels, docs/s
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence as Seq
 
 import numpy as np
 import torch
