@@ -81,8 +81,10 @@ def test_train_self_supervised_cli_fine_tunes_a_checkpoint(tmp_path):
     unlabelled = [str(root / "unlabelled" / n) for n in ("u1", "u2")]
     assert main(["train", "--self-supervised", *unlabelled, "--val", str(root / "unlabelled" / "v1"),
                  str(root / "unlabelled" / "v2"), "--init", str(init), "--out", str(out),
-                 "--cache-dir", str(tmp_path / "cache"), *small]) == 0
+                 "--cache-dir", str(tmp_path / "cache"), *small, "--set", "lr_head=0", "--set", "lr_backbone=0"]) == 0
     adapted, start = load_checkpoint(out), load_checkpoint(init)
+    # nothing learnt (lr 0): the starting model is kept, not a trained epoch that is no better
+    assert adapted.info["best_epoch"] == 0
     assert adapted.info["self_supervised"] and adapted.info["initial_checkpoint"] == str(init)
     # labelled validation colons: th_sim re-calibrated in the loop, with its provenance
     assert set(adapted.thresholds) == set(start.thresholds)

@@ -203,6 +203,7 @@ class Trainer:
         self.pretrained = copy.deepcopy(backbone).eval()
         torch.manual_seed(config.seed)
         self.head = head if head is not None else PlaceMLP((backbone.dim, *HIDDEN, 2))
+        self.fine_tuning = head is not None  # then the starting model competes with the trained epochs
         self.rng = np.random.default_rng(config.seed)
         self.optimizer = torch.optim.AdamW(
             [{"params": backbone.tail_parameters(), "lr": config.lr_backbone},
@@ -264,9 +265,9 @@ class Trainer:
 
     def run(self) -> TrainResult:
         t0 = time.perf_counter()
-        history = [{"epoch": 0, **self.validation()}]  # the untrained head: a reference, never kept
+        history = [{"epoch": 0, **self.validation()}]  # untrained: a reference, kept only when fine-tuning
         self.log({"event": "epoch", **history[0]})
-        best = (float("inf"), 0, self._state())
+        best = (history[0]["val_loss"] if self.fine_tuning else float("inf"), 0, self._state())
         for epoch in range(1, self.config.max_epochs + 1):
             stats = {"epoch": epoch, **self.epoch(epoch), **self.validation()}
             history.append(stats)
