@@ -17,12 +17,14 @@ import networkx as nx
 from colonslam import __version__
 from colonslam.errors import MapError
 from colonslam.io.atomic import atomic_directory, atomic_path, atomic_write_text
+from colonslam.topo.corrections import Correction, apply_corrections
 from colonslam.topo.map_schema import TRIGGERS, check_map_document
 
 MAP_FORMAT = "colonslam-map"
 MAP_VERSION = 1
-__all__ = ["MAP_FORMAT", "MAP_VERSION", "TRIGGERS", "Decision", "TopologicalMap", "export_graphml",
-           "is_map_folder", "load_map", "replay", "save_map"]
+MAP_VERSION_CORRECTED = 2  # a map holding corrections (topo/corrections.py); others stay version 1
+__all__ = ["MAP_FORMAT", "MAP_VERSION", "MAP_VERSION_CORRECTED", "TRIGGERS", "Decision", "TopologicalMap",
+           "corrected", "export_graphml", "is_map_folder", "load_map", "replay", "save_map"]
 
 
 @dataclass
@@ -57,6 +59,8 @@ class TopologicalMap:
         self._node_of: dict[int, int] = {}
         self.graph = nx.Graph()
         self.decisions: list[Decision] = []
+        self.corrections: list[Correction] = []  # a person's overrides, applied after the decisions
+        self.derived_from: Path | None = None  # the map these corrections were made on
         self.position: int | None = None
         self.config: dict = dict(config or {})
         self.sequence_root = sequence_root
@@ -106,12 +110,17 @@ class TopologicalMap:
         sequence = None
         if self.sequence_root is not None:
             sequence = os.path.relpath(Path(self.sequence_root).resolve(), Path(map_dir).resolve())
-        return {"format": MAP_FORMAT, "version": MAP_VERSION, "sequence": sequence,
-                "config": self.config,
-                "nodes": [{"id": i, "submaps": members} for i, members in enumerate(self.nodes)],
-                "edges": [list(e) for e in self.edges],
-                "decisions": [d.to_dict() for d in self.decisions],
-                "created": self.created, "colonslam_version": __version__}
+        document = {"format": MAP_FORMAT, "version": MAP_VERSION_CORRECTED if self.corrections else MAP_VERSION,
+                    "sequence": sequence, "config": self.config,
+                    "nodes": [{"id": i, "submaps": members} for i, members in enumerate(self.nodes)],
+                    "edges": [list(e) for e in self.edges],
+                    "decisions": [d.to_dict() for d in self.decisions],
+                    "created": self.created, "colonslam_version": __version__}
+        if self.corrections:
+            document["corrections"] = [c.to_dict() for c in self.corrections]
+        if self.derived_from is not None:
+            document["derived_from"] = os.path.relpath(Path(self.derived_from).resolve(), Path(map_dir).resolve())
+        return document
 
 
 def to_graphml_graph(tmap: TopologicalMap) -> nx.Graph:
@@ -145,6 +154,25 @@ MAP_FILES = ("map.json", "results.txt", "map.graphml")
 def is_map_folder(path: str | Path) -> bool:
     """True for a folder holding a saved map (what ``--overwrite`` may replace)."""
     return (Path(path) / "map.json").is_file()
+
+
+def corrected(decisions: list[Decision], corrections: list[Correction], config: dict | None = None
+              ) -> TopologicalMap:
+    """The map the decisions make, then ``corrections`` applied (ValueError when one does not fit)."""
+    tmap = replay(decisions, config=config)
+    if not corrections:
+        return tmap
+    localized = [d for d in decisions if d.node is not None]
+    placement = apply_corrections(tmap.nodes, [d.submap for d in localized],
+                                  [(d.submap, d.adds_edge) for d in localized], corrections)
+    tmap.nodes = placement.nodes
+    tmap._node_of = {s: n for n, members in enumerate(tmap.nodes) for s in members}
+    tmap.graph = nx.Graph()
+    tmap.graph.add_nodes_from(range(len(tmap.nodes)))
+    tmap.graph.add_edges_from(placement.edges)
+    tmap.position = placement.position
+    tmap.corrections = list(corrections)
+    return tmap
 
 
 def save_map(tmap: TopologicalMap, map_dir: str | Path) -> Path:
@@ -184,17 +212,32 @@ def _read_document(path: Path):
         raise MapError(path, f"cannot read ({getattr(exc, 'strerror', None) or exc})") from None
 
 
+def _list(value, key: str, path: Path) -> list:
+    if value is None:
+        return []
+    if not isinstance(value, list):
+        raise MapError(path, f"'{key}' must be a list")
+    return value
+
+
 def load_map(map_dir: str | Path) -> TopologicalMap:
     """Load and check a saved map: every field, then the replayed decisions against nodes and edges."""
     map_dir = Path(map_dir)
     path = map_dir / "map.json" if map_dir.is_dir() or not map_dir.suffix else map_dir
     data = _read_document(path)
-    stored_nodes, stored_edges = check_map_document(data, path, MAP_FORMAT, MAP_VERSION)
+    stored_nodes, stored_edges = check_map_document(data, path, MAP_FORMAT, (MAP_VERSION, MAP_VERSION_CORRECTED))
     decisions = [Decision.from_dict(d) for d in data["decisions"]]
-    tmap = replay(decisions, config=data.get("config") or {})
+    try:
+        corrections = [Correction.from_dict(c) for c in _list(data.get("corrections"), "corrections", path)]
+        tmap = corrected(decisions, corrections, config=data.get("config") or {})
+    except (TypeError, ValueError) as exc:
+        raise MapError(path, f"malformed map ({exc})") from None
     if stored_nodes != tmap.nodes or stored_edges != tmap.edges:
-        raise MapError(path, "nodes/edges disagree with the recorded decisions (file edited or corrupt)")
+        raise MapError(path, "nodes/edges disagree with the recorded decisions"
+                             f"{' and corrections' if corrections else ''} (file edited or corrupt)")
     sequence = data.get("sequence")
     tmap.sequence_root = (path.parent / sequence).resolve() if sequence else None
     tmap.created = data.get("created", tmap.created)
+    if isinstance(data.get("derived_from"), str):
+        tmap.derived_from = (path.parent / data["derived_from"]).resolve()
     return tmap

@@ -26,7 +26,7 @@ from colonslam.errors import MapError
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.map import Decision, TopologicalMap, replay
+from colonslam.topo.map import Decision, TopologicalMap, corrected
 from colonslam.topo.rules import search_window
 from colonslam.topo.slam import ColonSLAM
 
@@ -70,7 +70,7 @@ def localize(tmap: TopologicalMap, map_sequence: Sequence, query: Sequence, scor
     check_map_matches_sequence(tmap, map_sequence, map_sequence.root)
     if start_node is not None and not 0 <= start_node < len(tmap.nodes):
         raise MapError(None, f"start node {start_node} is not in the map (it has {len(tmap.nodes)} nodes)")
-    working = replay(tmap.decisions, config=tmap.config)
+    working = corrected(tmap.decisions, tmap.corrections, config=tmap.config)  # a person's corrections count
     working.position = start_node
     engine = ColonSLAM(config, scorer, matcher, tmap=working)
     for members in working.nodes:
