@@ -10,4 +10,5 @@ from setuptools import find_packages, setup
 setup(
     packages=[*find_packages(include=["colonslam", "colonslam.*"]), "colonslam_explorer"],
     package_dir={"colonslam_explorer": "explorer"},
+    package_data={"colonslam_explorer": ["snapshot_template.html"]},
 )

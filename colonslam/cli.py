@@ -106,6 +106,13 @@ def _add_explore(sub) -> None:
                                    "per launch)")
     p.add_argument("--allow-host", action="append", metavar="NAME",
                    help="another name the browser may use for this machine (e.g. a proxy's); repeatable")
+    p.add_argument("--annotate", action="store_true",
+                   help="label places in the browser, written to --labels FILE after every click")
+    p.add_argument("--correct", action="store_true",
+                   help="move/split/merge in the browser, saved as a new map version (MAP is never changed)")
+    p.add_argument("--corrections-out", metavar="DIR", help="folder of the corrected map (default: MAP-corrected)")
+    p.add_argument("--localization", metavar="DIR", help="a second exploration localized in MAP ('colonslam localize')")
+    p.add_argument("--user", help="name recorded with labels and corrections (default: your login name)")
     p.set_defaults(entry="colonslam_explorer.command:explore_command")
 
 
@@ -181,6 +188,16 @@ def _add_simulate_video(sub) -> None:
     p.set_defaults(entry="colonslam.frontend.command:simulate_video_command")
 
 
+def _add_snapshot(sub) -> None:
+    p = sub.add_parser("snapshot", help="a self-contained HTML file of a map, for sharing (no server needed)")
+    p.add_argument("map")
+    p.add_argument("--out", required=True, help="HTML file to write")
+    p.add_argument("--labels", help="labels.txt to colour localizations by correctness")
+    p.add_argument("--max-mb", type=float, default=8.0, help="size budget in MB (default 8): thumbnails shrink to fit")
+    p.add_argument("--thumbs", type=int, default=4, help="keyframe thumbnails per submap (default 4)")
+    p.set_defaults(entry="colonslam_explorer.snapshot:snapshot_command")
+
+
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="summarise a sequence folder")
     p.add_argument("sequence")
@@ -194,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_simulate, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore, _add_train,
-                _add_import_colmap, _add_export, _add_video, _add_simulate_video, _add_info):
+                _add_import_colmap, _add_export, _add_snapshot, _add_video, _add_simulate_video, _add_info):
         add(sub)
     return parser
 

@@ -1,58 +1,92 @@
 """The explorer: given a viser server and a loaded map, serve it.
 
 viser runs synchronous callbacks concurrently in a thread pool, so every callback takes one
-re-entrant lock before it reads or changes the shared state (selection, replay step, filter)
-and the scene. Callbacks stay thin: each is one call to a method tests can call directly.
+re-entrant lock before it reads or changes the shared state (selection, replay step, filter,
+labels, corrections) and the scene. Callbacks stay thin: each is one call to a method tests can
+call directly. What the map looks like is always ``state.replay_view`` of the decisions and the
+corrections at the slider's step; labels (possibly being annotated) colour it.
 """
 
 from __future__ import annotations
 
 import threading
+from typing import Callable
 
+import numpy as np
 import viser
 
+from colonslam.io.model import CovisibilityLabels
+from colonslam.topo.corrections import Correction
+from colonslam.topo.map import replay
 from colonslam_explorer import state
 from colonslam_explorer.data import ExplorerData
 from colonslam_explorer.export import COLOR_MODES, export_filename, node_ply_bytes
-from colonslam_explorer.layout import chain_positions, detail_camera, node_layout, overview_camera, placements
+from colonslam_explorer.layout import (AnchoredLayout, chain_positions, detail_camera, node_layout, overview_camera,
+                                       placements)
 from colonslam_explorer.panels import NEXT, Panel, build_panel, clear_gallery, set_gallery
 from colonslam_explorer.scene import (POINT_COLOR_MODES, ChainScene, DetailLayers, GraphScene, NodeDetail, NodeLook,
-                            SubmapView)
+                                      SubmapView)
 from colonslam_explorer.thumbs import ThumbnailCache, contact_sheet, sample_keyframes
 
 GALLERY_PER_SUBMAP = 6
+Sheets = list[tuple[str, np.ndarray]]
 
 
 class Explorer:
-    def __init__(self, server: viser.ViserServer, data: ExplorerData, thumbs: ThumbnailCache | None = None):
+    def __init__(self, server: viser.ViserServer, data: ExplorerData, thumbs: ThumbnailCache | None = None,
+                 labelled: set[int] | None = None):
         self.server, self.data = server, data
         self.thumbs = thumbs or ThumbnailCache()
         self._lock = threading.RLock()
         tmap, sequence = data.tmap, data.sequence
         self.decisions = list(tmap.decisions)
-        self.node_of = {s: n for n, members in enumerate(tmap.nodes) for s in members}
-        self.positions = node_layout(len(tmap.nodes), tmap.edges)
+        self.corrections: list[Correction] = list(tmap.corrections)
+        base = replay(self.decisions)  # the algorithm's map: node positions stay where its nodes were
+        base_positions = node_layout(len(base.nodes), base.edges)
+        self.layout = AnchoredLayout.of(base.nodes, base_positions)
         order = [d.submap for d in self.decisions]
-        self.chain_positions = chain_positions(len(order), self.positions)
+        self.chain_positions = chain_positions(len(order), base_positions)
 
+        self.labels: CovisibilityLabels | None = data.labels
+        self.labelled = labelled  # annotation in progress: P/R over these submaps only
         self.selected: int | None = None
         self.only_false = False
-        self.view = state.replay_view(self.decisions)
+        self.view = state.replay_view(self.decisions, None, self.corrections)
+        self.positions = self.layout.positions(self.view.nodes)
+        self._spheres = len(self.positions)  # spheres drawn so far (corrections can add nodes)
+        self.evaluation = state.evaluate_view(self.view.nodes, self.labels, self.labelled)
         self.detail: NodeDetail | None = None
         self.layers = DetailLayers()
         self._options: dict[str, int] = {}
+        # extensions (annotation, corrections, a second exploration) hook in here
+        self.on_select: list[Callable[[int | None], None]] = []
+        self.on_submap_click: list[Callable[[int, viser.ClientHandle | None], None]] = []
+        self.on_view: list[Callable[[], None]] = []
+        self.extra_sheets: list[Callable[[int], Sheets]] = []
 
         with self._lock:
-            camera_position, look_at = overview_camera(self.positions)
+            camera_position, look_at = overview_camera(base_positions)
             server.initial_camera.position = camera_position
             server.initial_camera.look_at = look_at
             server.initial_camera.up = (0.0, 0.0, 1.0)
-            self.panel: Panel = build_panel(server.gui, f"ColonSLAM · {sequence.name}", len(self.decisions),
-                                            data.labels is not None, state.legend_html(data.labels is not None))
+            has_labels = self.labels is not None
+            self.panel: Panel = build_panel(server.gui, f"ColonSLAM · {sequence.name}", self.total_steps,
+                                            has_labels, state.legend_html(has_labels))
             self.graph = GraphScene(server.scene, self.positions, self._looks(), self._edges(), self._on_sphere_click)
-            self.chain = ChainScene(server.scene, self.chain_positions, order, self.node_of)
+            self.chain = ChainScene(server.scene, self.chain_positions, order, self.nodes_by_submap())
             self._wire()
             self._apply_view()
+
+    @property
+    def total_steps(self) -> int:
+        return len(self.decisions) + len(self.corrections)
+
+    @property
+    def outcome(self) -> dict[int, str] | None:
+        return None if self.evaluation is None else self.evaluation.outcome
+
+    def nodes_by_submap(self) -> dict[int, int]:
+        return {s: n for n, members in enumerate(self.view.nodes) for s in members}
 
     # ------------------------------------------------------------------- callbacks (thin)
     def _wire(self) -> None:
@@ -77,6 +111,10 @@ class Explorer:
     def _on_sphere_click(self, node: int, client: viser.ClientHandle | None) -> None:
         self.select(node, client)
 
+    def _on_submap_click(self, submap: int, client: viser.ClientHandle | None) -> None:
+        for callback in self.on_submap_click:
+            callback(submap, client)
+
     # Callbacks of one widget can run out of order in the thread pool (a dragged slider sends
     # many values): acting on the widget's value read under the lock, not on the event's, makes
     # the last value win.
@@ -86,7 +124,7 @@ class Explorer:
 
     def _slider_changed(self) -> None:
         with self._lock:
-            k = state.clamp_step(self.panel.replay.value, len(self.decisions))
+            k = state.clamp_step(self.panel.replay.value, self.total_steps)
             if self.panel.replay.value != k:  # never keep (nor pass on to others) a value it cannot show
                 self.panel.replay.value = k
             self.set_replay(k)
@@ -101,7 +139,7 @@ class Explorer:
             if node is not None:
                 self.select(node, client)
 
-    def select(self, node: int | None, client: viser.ClientHandle | None = None) -> None:
+    def select(self, node: int | None, client: viser.ClientHandle | None = None, move_camera: bool = True) -> None:
         with self._lock:
             change = state.resolve_selection(node, self.selected, len(self.view.nodes))
             if not change.changed:
@@ -110,10 +148,16 @@ class Explorer:
             self._clear_detail()
             if self.selected is not None:
                 self._draw_detail(self.selected)
-                self._move_camera(self.selected, client)
+                if move_camera:
+                    self._move_camera(self.selected, client)
             else:
                 self.graph.dim_except(None)
             self._sync_picker()
+            for callback in self.on_select:
+                callback(self.selected)
+
+    def node_of_submap(self, submap: int) -> int | None:
+        return next((n for n, members in enumerate(self.view.nodes) if submap in members), None)
 
     def _clear_detail(self) -> None:
         if self.detail is not None:
@@ -129,33 +173,49 @@ class Explorer:
     def _members(self, node: int) -> list[int]:
         return self.view.nodes[node]
 
+    def status_of(self, submap: int) -> str:
+        return state.submap_status(self.outcome, submap)
+
     def _draw_detail(self, node: int) -> None:
-        members, outcome, sequence = self._members(node), self.data.outcome, self.data.sequence
+        members, outcome, sequence = self._members(node), self.outcome, self.data.sequence
         submaps = [sequence[s] for s in members]
         geometry = [(s.points if s.has_points else None, [kf.pose for kf in s.keyframes] if s.has_poses else [])
                     for s in submaps]
-        views = [SubmapView(s, state.submap_status(outcome, s.id), p)
+        views = [SubmapView(s, self.status_of(s.id), p)
                  for s, p in zip(submaps, placements(geometry, self.positions[node]))]
         self.detail = NodeDetail(self.server.scene, views, sequence.camera, self.thumbs, self.layers,
-                                 anchor=self.positions[node])
+                                 anchor=self.positions[node], on_submap_click=self._on_submap_click)
         self.detail.draw()
         self.graph.mark(self.graph.selected_marker, node)
         self.graph.dim_except(node)
         self.chain.link(members, self.positions[node])
-        facts = state.node_facts(members, self.data.decision_of, sequence, outcome)
+        facts = state.node_facts(members, self.data.decision_of, sequence, outcome, self.corrections)
         self.panel.facts.content = state.facts_markdown(node, facts, state.node_status(members, outcome))
         sheets = []
         for f, view in zip(facts, views):
-            color = state.STATUS_COLORS[view.status] if view.status != state.UNLABELLED else state.palette_color(f.submap)
-            thumbs = [self.thumbs.get(kf) for kf in sample_keyframes(view.submap, GALLERY_PER_SUBMAP)]
             result = state.OUTCOME_TEXT.get(f.outcome or "", "unlabelled")
             sheets.append((f"submap {f.submap} · frames {f.frames[0]}–{f.frames[1]} · {result}",
-                           contact_sheet(thumbs, color)))
+                           self.submap_sheet(f.submap)))
+        for extra in self.extra_sheets:
+            sheets += extra(node)
         set_gallery(self.server.gui, self.panel, sheets)
         no_points = not any(s.has_points for s in submaps)
         self.panel.gallery_note.content = ("_no 3D points or poses in these submaps: images only_"
                                            if no_points and not any(s.has_poses for s in submaps) else "")
         self.panel.export.disabled = no_points
+
+    def submap_sheet(self, submap: int, count: int = GALLERY_PER_SUBMAP) -> np.ndarray:
+        """A strip of the submap's keyframes over a bar in its status colour."""
+        status = self.status_of(submap)
+        color = state.STATUS_COLORS[status] if status != state.UNLABELLED else state.palette_color(submap)
+        s = self.data.sequence[submap]
+        return contact_sheet([self.thumbs.get(kf) for kf in sample_keyframes(s, count)], color)
+
+    def redraw_detail(self) -> None:
+        with self._lock:
+            if self.selected is not None:
+                self._clear_detail()
+                self._draw_detail(self.selected)
 
     def _move_camera(self, node: int, client: viser.ClientHandle | None) -> None:
         clients = [client] if client is not None else list(self.server.get_clients().values())
@@ -168,20 +228,52 @@ class Explorer:
                 camera.position = position
                 camera.look_at = look_at
 
-    # ------------------------------------------------------------------ replay and filter
+    # ------------------------------------------------------ replay, labels, corrections
     def set_replay(self, k: int) -> None:
         with self._lock:
-            previous = None if self.selected is None else list(self._members(self.selected))
-            self.view = state.replay_view(self.decisions, state.clamp_step(k, len(self.decisions)))
-            if self.selected is not None and self.selected >= len(self.view.nodes):
-                self.selected = None  # the node does not exist yet at this step: drop it first
-                self._clear_detail()
-                self.graph.dim_except(None)
-                previous = None
+            self._show_step(k, keep_submap=None)
+
+    def _show_step(self, k: int, keep_submap: int | None) -> None:
+        """Go to step ``k``; the selection follows ``keep_submap`` (or the selected node's first
+        submap) across renumbering, and is dropped when that node does not exist at this step."""
+        anchor = keep_submap
+        if anchor is None and self.selected is not None:
+            anchor = self._members(self.selected)[0]
+        previous = None if self.selected is None else list(self._members(self.selected))
+        self.view = state.replay_view(self.decisions, state.clamp_step(k, self.total_steps), self.corrections)
+        self.positions = self.layout.positions(self.view.nodes)
+        self.evaluation = state.evaluate_view(self.view.nodes, self.labels, self.labelled)
+        target = None if anchor is None else self.node_of_submap(anchor)
+        if self.selected is not None and target is None:
+            self.selected = None  # the node does not exist yet at this step: drop it first
+            self._clear_detail()
+            self.graph.dim_except(None)
+            for callback in self.on_select:
+                callback(None)
+        elif target is not None:
+            self.selected = target
+        self._apply_view()
+        if self.selected is not None and (self._members(self.selected) != previous or keep_submap is not None):
+            self._clear_detail()  # the node grew, shrank or moved: redraw it
+            self._draw_detail(self.selected)
+
+    def set_labels(self, labels: CovisibilityLabels | None, labelled: set[int] | None = None) -> None:
+        """New ground truth (an annotation changed it): recolour the graph, P/R and the detail."""
+        with self._lock:
+            self.labels, self.labelled = labels, labelled
+            self.evaluation = state.evaluate_view(self.view.nodes, self.labels, self.labelled)
             self._apply_view()
-            if self.selected is not None and self._members(self.selected) != previous:
-                self._clear_detail()  # the node grew or shrank: redraw it
-                self._draw_detail(self.selected)
+            self.redraw_detail()
+
+    def set_corrections(self, corrections: list[Correction], follow_submap: int | None = None) -> None:
+        """A correction was made or undone: show the map with all of them, the slider at the end."""
+        with self._lock:
+            self.corrections = list(corrections)
+            self.panel.replay.max = self.total_steps
+            self.panel.replay.value = self.total_steps
+            self._show_step(self.total_steps, keep_submap=follow_submap)
+            if self.selected is not None:
+                self._move_camera(self.selected, None)  # the node may have moved: follow it
 
     def set_only_false(self, only_false: bool) -> None:
         with self._lock:
@@ -190,18 +282,19 @@ class Explorer:
 
     def step(self, direction: int, client: viser.ClientHandle | None = None) -> None:
         with self._lock:
-            candidates = state.nodes_with_false_localizations(self.view.nodes, self.data.outcome)
+            candidates = state.nodes_with_false_localizations(self.view.nodes, self.outcome)
             target = state.step_through(candidates, self.selected, direction)
             if target is not None:
                 self.select(target, client)
 
     def _shown(self) -> list[int]:
-        return state.visible_nodes(self.view, self.data.outcome, self.only_false)
+        return state.visible_nodes(self.view, self.outcome, self.only_false)
 
     def _looks(self) -> dict[int, NodeLook]:
-        outcome, shown = self.data.outcome, set(self._shown())
+        outcome, shown = self.outcome, set(self._shown())
         looks = {}
-        for node in range(len(self.positions)):
+        self._spheres = max(self._spheres, len(self.positions))
+        for node in range(self._spheres):
             exists = node < len(self.view.nodes)
             members = self.view.nodes[node] if exists else []
             looks[node] = NodeLook(visible=exists and node in shown, radius=round(state.node_radius(len(members)), 4),
@@ -212,27 +305,34 @@ class Explorer:
         return state.visible_edges(self.view, self._shown())
 
     def _apply_view(self) -> None:
-        outcome = self.data.outcome
-        self.graph.apply(self._looks(), self._edges())
+        outcome = self.outcome
+        self.graph.apply(self._looks(), self._edges(), self.positions)
         self.graph.mark(self.graph.position_marker, self.view.position)
         self.graph.mark(self.graph.selected_marker, self.selected)
-        self.chain.set_k(self.view.k)
-        facts = state.map_facts(self.view, self.data.evaluation, len(self.decisions))
+        if self.selected is not None:
+            self.graph.dim_except(self.selected)
+        self.chain.set_k(self.view.decisions, self.nodes_by_submap())
+        facts = state.map_facts(self.view, self.evaluation, len(self.decisions), len(self.corrections),
+                                None if self.labelled is None else len(self.labelled))
         self.panel.map_facts.content = state.map_facts_markdown(facts)
         self.panel.replay_caption.content = state.replay_caption(self.view)
         candidates = state.nodes_with_false_localizations(self.view.nodes, outcome)
+        has_labels = self.labels is not None
         self.panel.filter_status.content = (f"{len(candidates)} node{'s' if len(candidates) != 1 else ''} "
-                                            f"with false localizations" if self.data.labels is not None else
+                                            f"with false localizations" if has_labels else
                                             "_no labels: correctness unknown_")
+        if self.panel.only_false.disabled == has_labels:
+            self.panel.only_false.disabled = not has_labels
         self._sync_picker()
+        for callback in self.on_view:
+            callback()
 
     def _sync_picker(self) -> None:
         """Dropdown options follow replay and filter; its value follows the selection."""
         shown = self._shown()
         if self.selected is not None and self.selected not in shown:
             shown = sorted(set(shown) | {self.selected})
-        options = {state.option_label(n, self.view.nodes[n], state.node_status(self.view.nodes[n],
-                                                                               self.data.outcome)): n
+        options = {state.option_label(n, self.view.nodes[n], state.node_status(self.view.nodes[n], self.outcome)): n
                    for n in shown}
         self._options = options
         labels = [state.NO_SELECTION, *options]

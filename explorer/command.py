@@ -2,16 +2,21 @@
 
 from __future__ import annotations
 
+import getpass
 import socket
 import sys
 import threading
+from dataclasses import dataclass
 from pathlib import Path
 
 from colonslam.errors import ConfigError, MapError
 from colonslam.io.paths import check_output_file, check_output_folder
 from colonslam.io.ply import write_points_ply
 from colonslam_explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
-from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.annotate import LabelStore, check_writable
+from colonslam_explorer.corrector import check_output, default_output
+from colonslam_explorer.data import ExplorerData, load_explorer_data
+from colonslam_explorer.followup import FollowUp, load_followup
 from colonslam_explorer.export import check_node, export_filename, node_cloud
 
 
@@ -51,25 +56,68 @@ def machine_names() -> tuple[str, ...]:
     return tuple(sorted(n for n in names if n))
 
 
+@dataclass
+class Session:
+    """Everything checked before serving: a bad option or file fails here, never at a click."""
+
+    data: ExplorerData
+    map_dir: Path
+    who: str
+    store: LabelStore | None = None
+    corrections_out: Path | None = None
+    followup: FollowUp | None = None
+
+
+def prepare(args) -> Session:
+    map_dir = Path(args.map)
+    map_dir = map_dir if map_dir.is_dir() or not map_dir.suffix else map_dir.parent
+    annotate, correct = getattr(args, "annotate", False), getattr(args, "correct", False)
+    if annotate and not args.labels:
+        raise ConfigError(None, "--annotate needs --labels FILE: the labels.txt to write (created if missing)")
+    if getattr(args, "corrections_out", None) and not correct:
+        raise ConfigError(None, "--corrections-out goes with --correct")
+    data = load_explorer_data(args.map, None if annotate else args.labels)
+    who = getattr(args, "user", None) or _login_name()
+    session = Session(data=data, map_dir=map_dir, who=who)
+    if annotate:
+        labels_path = Path(args.labels)
+        check_writable(labels_path)
+        session.store = LabelStore(labels_path, len(data.sequence))
+        annotations = session.store.load()
+        data.labels, data.labels_source = annotations.labels(), labels_path
+    if correct:
+        out = Path(args.corrections_out) if args.corrections_out else default_output(map_dir, data.tmap)
+        check_output(out, map_dir, data.tmap)
+        session.corrections_out = out
+    if getattr(args, "localization", None):
+        session.followup = load_followup(args.localization, map_dir, len(data.tmap.nodes))
+    return session
+
+
+def _login_name() -> str:
+    try:
+        return getpass.getuser()
+    except (KeyError, OSError):
+        return "unknown"
+
+
 def explore_command(args) -> int:
-    data = load_explorer_data(args.map, args.labels)
+    session = prepare(args)
+    data = session.data
     check_bindable(args.host, args.port)
     token = choose_token(getattr(args, "token", None))
     policy = AccessPolicy(token=token, bind_host=args.host, extra_hosts=tuple(getattr(args, "allow_host", None) or ()),
                           machine_names=machine_names())
 
-    from colonslam_explorer.app import Explorer  # only now: loading the map must fail fast, and viser prints a banner
-    from colonslam_explorer.server import open_server
+    from colonslam_explorer.server import open_server  # only now: loading the map must fail fast
 
     server = open_server(args.host, args.port, policy)
+    annotator = None
     try:
-        Explorer(server, data)
+        _, annotator = serve_session(server, session)
         port = server.get_port()
-        tmap = data.tmap
-        print(f"colonslam explore: {len(tmap.nodes)} nodes, {tmap.num_submaps} submaps, "
-              f"{len(tmap.edges)} edges from {data.sequence.root}")
-        print("colonslam explore: " + (f"correctness from {data.labels_source}" if data.labels is not None
-                                       else "no ground truth (pass --labels FILE to colour by correctness)"))
+        for line in session_lines(session):
+            print(f"colonslam explore: {line}")
         notice, warning = safety_notice(args.host, port)
         print(f"colonslam explore: {notice}", file=sys.stderr if warning else sys.stdout)
         if port != args.port and args.port != 0:
@@ -82,8 +130,48 @@ def explore_command(args) -> int:
               flush=True)
         threading.Event().wait()
     finally:
+        if annotator is not None:
+            annotator.stop()
         server.stop()
     return 0
+
+
+def serve_session(server, session: Session):
+    """The explorer and the extensions the options asked for, on ``server``: (explorer, annotator)."""
+    from colonslam_explorer.annotator import Annotator
+    from colonslam_explorer.app import Explorer
+    from colonslam_explorer.corrector import Corrector
+    from colonslam_explorer.followup import FollowUpOverlay
+
+    explorer = Explorer(server, session.data, labelled=session.store.load().labelled if session.store else None)
+    annotator = Annotator(explorer, session.store, session.who) if session.store is not None else None
+    if session.corrections_out is not None:
+        Corrector(explorer, session.map_dir, session.corrections_out, session.who)
+    if session.followup is not None:
+        FollowUpOverlay(explorer, session.followup)
+    return explorer, annotator
+
+
+def session_lines(session: Session) -> list[str]:
+    data, tmap = session.data, session.data.tmap
+    lines = [f"{len(tmap.nodes)} nodes, {tmap.num_submaps} submaps, {len(tmap.edges)} edges from {data.sequence.root}"
+             + (f" ({len(tmap.corrections)} corrections)" if tmap.corrections else "")]
+    if session.store is not None:
+        a = session.store.load()
+        lines.append(f"annotating as {session.who}: labels written to {session.store.path} after every click "
+                     f"({len(a.labelled)} of {len(data.sequence)} submaps labelled so far)")
+    elif data.labels is not None:
+        lines.append(f"correctness from {data.labels_source}")
+    else:
+        lines.append("no ground truth (pass --labels FILE to colour by correctness, add --annotate to label)")
+    if session.corrections_out is not None:
+        lines.append(f"correcting as {session.who}: each correction saved to {session.corrections_out} "
+                     f"(a new map version; {session.map_dir} is never changed)")
+    if session.followup is not None:
+        f = session.followup
+        localized = sum(1 for d in f.decisions if d.node is not None)
+        lines.append(f"second exploration {f.sequence_name}: {localized} of {len(f.decisions)} submaps localized")
+    return lines
 
 
 def export_command(args) -> int:

@@ -213,3 +213,30 @@ def placements(submaps_geometry: list[tuple[np.ndarray | None, list[np.ndarray]]
         result.append(Placement(center=center, scale=scale, rotation=view_alignment(poses, view_dir),
                                 offset=slot))
     return result
+
+
+@dataclass(frozen=True)
+class AnchoredLayout:
+    """Node positions that survive renumbering: a node sits where the node of its first submap
+    sat in the decisions' map; a node made by a correction sits beside its first submap's old node."""
+
+    anchor: dict[int, np.ndarray]  # first submap of a decisions' node -> its position
+    home: dict[int, np.ndarray]  # any submap -> the position of its decisions' node
+
+    @classmethod
+    def of(cls, nodes: list[list[int]], positions: np.ndarray) -> "AnchoredLayout":
+        return cls(anchor={m[0]: positions[n] for n, m in enumerate(nodes) if m},
+                   home={s: positions[n] for n, m in enumerate(nodes) for s in m})
+
+    def positions(self, nodes: list[list[int]]) -> np.ndarray:
+        out, extra = [], 0
+        for members in nodes:
+            first = members[0] if members else None
+            if first in self.anchor:
+                out.append(self.anchor[first])
+                continue
+            angle = 2.399963 * extra  # golden angle: successive extra nodes fan out around their home
+            extra += 1
+            base = self.home.get(first, np.zeros(3))
+            out.append(base + np.array([np.cos(angle), np.sin(angle), 0.0]) * 0.95 + np.array([0, 0, 0.35]))
+        return np.array(out, float).reshape(-1, 3)

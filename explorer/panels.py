@@ -35,7 +35,12 @@ class Panel:
     show_frustums: viser.GuiCheckboxHandle
     show_points: viser.GuiCheckboxHandle
     point_colors: viser.GuiDropdownHandle
+    node_folder: viser.GuiFolderHandle
     gallery_images: list = field(default_factory=list)
+
+    def order_after_node(self, slot: int) -> float:
+        """A GUI order placing an extension's folder after the Node folder, before the gallery."""
+        return self.node_folder.order + 0.2 * (slot + 1)
 
 
 def build_panel(gui: viser.GuiApi, title: str, num_submaps: int, has_labels: bool, legend_html: str) -> Panel:
@@ -43,7 +48,7 @@ def build_panel(gui: viser.GuiApi, title: str, num_submaps: int, has_labels: boo
     gui.set_panel_label(title)
     map_facts = gui.add_markdown("")
     legend = gui.add_html(legend_html)
-    with gui.add_folder("Node"):
+    with gui.add_folder("Node") as node_folder:
         node = gui.add_dropdown("Node", [NO_SELECTION], hint="or click a sphere")
         only_false = gui.add_checkbox("Only false loc.", False, disabled=not has_labels,
                                       hint="show only nodes holding a false localization (needs labels)")
@@ -70,7 +75,8 @@ def build_panel(gui: viser.GuiApi, title: str, num_submaps: int, has_labels: boo
                  filter_status=filter_status, facts=facts, export=export, export_colors=export_colors,
                  gallery=gallery, gallery_note=gallery_note, replay=replay, replay_caption=replay_caption,
                  show_edges=show_edges, show_labels=show_labels, show_chain=show_chain,
-                 show_frustums=show_frustums, show_points=show_points, point_colors=point_colors)
+                 show_frustums=show_frustums, show_points=show_points, point_colors=point_colors,
+                 node_folder=node_folder)
 
 
 def set_gallery(gui: viser.GuiApi, panel: Panel, sheets: list[tuple[str, np.ndarray]]) -> None:

@@ -50,38 +50,62 @@ class GraphScene:
 
     def __init__(self, scene: viser.SceneApi, positions: np.ndarray, looks: dict[int, NodeLook],
                  edges: list[tuple[int, int]], on_click: Callable[[int, viser.ClientHandle | None], None]):
-        self.scene, self.positions = scene, positions
+        self.scene, self.positions = scene, np.array(positions, float).reshape(-1, 3)
+        self.on_click = on_click
         self.spheres: dict[int, viser.IcosphereHandle] = {}
         self.labels: dict[int, viser.LabelHandle] = {}
-        self.looks: dict[int, NodeLook] = dict(looks)
+        self.looks: dict[int, NodeLook] = {}
         self.edges: viser.LineSegmentsHandle | None = None
         self.drawn_edges: list[tuple[int, int]] | None = None
         self.edges_visible = True
         self.labels_visible = True
         self.dimmed: set[int] = set()
-        for node, position in enumerate(positions):
-            look = looks[node]
-            sphere = scene.add_icosphere(f"/graph/node_{node}", radius=1.0, subdivisions=2, color=look.color,
-                                         position=position, scale=look.radius, visible=look.visible)
-            sphere.on_click(lambda event, node=node: on_click(node, event.client))
-            self.spheres[node] = sphere
-            self.labels[node] = scene.add_label(f"/graph/label_{node}", look.text,
-                                                position=self._label_position(node, look.radius),
-                                                anchor="bottom-center", font_screen_scale=0.8,
-                                                visible=look.visible)
+        for node in range(len(self.positions)):
+            self._add_node(node, looks[node])
         self.position_marker = scene.add_icosphere("/graph/position", radius=1.0, subdivisions=1,
                                                    color=POSITION_COLOR, wireframe=True, visible=False)
         self.selected_marker = scene.add_icosphere("/graph/selected", radius=1.0, subdivisions=1,
                                                    color=SELECTED_COLOR, wireframe=True, visible=False)
         self.set_edges(edges)
 
+    def _add_node(self, node: int, look: NodeLook) -> None:
+        sphere = self.scene.add_icosphere(f"/graph/node_{node}", radius=1.0, subdivisions=2, color=look.color,
+                                          position=self.positions[node], scale=look.radius, visible=look.visible)
+        sphere.on_click(lambda event, node=node: self.on_click(node, event.client))
+        self.spheres[node] = sphere
+        self.labels[node] = self.scene.add_label(f"/graph/label_{node}", look.text,
+                                                 position=self._label_position(node, look.radius),
+                                                 anchor="bottom-center", font_screen_scale=0.8,
+                                                 visible=look.visible and self.labels_visible)
+        self.looks[node] = look
+        if self.dimmed and node not in self.dimmed:
+            sphere.opacity = DIMMED_OPACITY
+            self.dimmed.add(node)
+
     def _label_position(self, node: int, radius: float) -> np.ndarray:
         # above the cage, not inside it: the selected node and the current position stay legible
         return self.positions[node] + SCREEN_UP * (radius * MARKER_SCALE + 0.03)
 
-    def apply(self, looks: dict[int, NodeLook], edges: list[tuple[int, int]]) -> None:
-        """Send only what changed since the last call."""
+    def apply(self, looks: dict[int, NodeLook], edges: list[tuple[int, int]],
+              positions: np.ndarray | None = None) -> None:
+        """Send only what changed since the last call; nodes a correction made get their spheres."""
+        if positions is not None:
+            positions = np.array(positions, float).reshape(-1, 3)
+            grown = np.zeros((max(len(positions), len(self.positions)), 3))
+            grown[:len(self.positions)] = self.positions
+            moved = [n for n in range(min(len(positions), len(self.positions)))
+                     if not np.allclose(positions[n], self.positions[n])]
+            grown[:len(positions)] = positions
+            self.positions = grown
+            for n in moved:
+                self.spheres[n].position = self.positions[n]
+                self.labels[n].position = self._label_position(n, self.looks[n].radius)
+            if moved:
+                self.drawn_edges = None  # the lines must follow the spheres
         for node, look in looks.items():
+            if node not in self.spheres:
+                self._add_node(node, look)
+                continue
             old = self.looks[node]
             sphere, label = self.spheres[node], self.labels[node]
             if old.visible != look.visible:
@@ -170,9 +194,12 @@ class ChainScene:
             "/chain/title", f"metric SLAM: {k} submaps in time order", position=self.chain[0] + [0, 0, 0.4],
             anchor="bottom-left", visible=self.visible))
 
-    def set_k(self, k: int) -> None:
-        if k != self.k:
+    def set_k(self, k: int, node_of: dict[int, int] | None = None) -> None:
+        """Show the first ``k`` submaps, coloured by the node each is in (corrections move them)."""
+        k = min(k, len(self.order))
+        if k != self.k or (node_of is not None and node_of != self.node_of):
             self.k = k
+            self.node_of = dict(node_of) if node_of is not None else self.node_of
             self._draw()
 
     def show(self, visible: bool) -> None:
@@ -223,6 +250,7 @@ class NodeDetail:
     layers: DetailLayers
     anchor: np.ndarray  # the node's sphere: spokes run from it to each submap
     root: str = "/detail"
+    on_submap_click: Callable[[int, viser.ClientHandle | None], None] | None = None
     groups: dict[str, viser.FrameHandle] = field(default_factory=dict)
     clouds: dict[int, viser.PointCloudHandle] = field(default_factory=dict)
 
@@ -273,9 +301,10 @@ class NodeDetail:
                 kf = s.keyframes[len(s.keyframes) // 2]
                 image = self.thumbs.get(kf)
                 width = 0.8
-                self.scene.add_image(f"{path}/card_{s.id}", image, render_width=width,
-                                     render_height=width * image.shape[0] / image.shape[1], format="jpeg",
-                                     jpeg_quality=80, wxyz=_facing_viewer(), position=v.placement.offset)
+                card = self.scene.add_image(f"{path}/card_{s.id}", image, render_width=width,
+                                            render_height=width * image.shape[0] / image.shape[1], format="jpeg",
+                                            jpeg_quality=80, wxyz=_facing_viewer(), position=v.placement.offset)
+                self._clickable(card, s.id)
         spokes = np.stack([np.repeat(self.anchor[None], len(offsets), 0), offsets], axis=1)
         self.scene.add_line_segments(f"{path}/spokes", spokes, (150, 150, 160), thickness=1.0,
                                      thickness_units="screen")
@@ -308,11 +337,18 @@ class NodeDetail:
             for kf in sample_keyframes(s, MAX_FRUSTUMS_PER_SUBMAP):
                 rotation, position = v.placement.pose(kf.pose)
                 image = self.thumbs.get(kf)
-                self.scene.add_camera_frustum(
+                frustum = self.scene.add_camera_frustum(
                     f"{path}/s{s.id}_f{kf.frame}", fov=fov, aspect=image.shape[1] / image.shape[0],
                     scale=0.07, thickness=1.5, thickness_units="screen", color=color, image=image,
                     format="jpeg", jpeg_quality=75, wxyz=vtf.SO3.from_matrix(rotation).wxyz,
                     position=v.placement.offset + position)
+                self._clickable(frustum, s.id)
+
+    def _clickable(self, handle, submap: int) -> None:
+        """A click on a submap's image picks that submap (annotation, corrections)."""
+        if self.on_submap_click is not None:
+            callback = self.on_submap_click
+            handle.on_click(lambda event: callback(submap, event.client))
 
 
 def _fov_aspect(camera: Camera | None) -> tuple[float, float]:

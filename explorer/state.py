@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.model import CovisibilityLabels, Sequence
-from colonslam.topo.map import Decision, TopologicalMap, replay
+from colonslam.topo.corrections import Correction, describe
+from colonslam.topo.map import Decision, TopologicalMap, corrected, replay
 
 # Node and submap status: a node is "false" when it holds a false localization (FP), "missed"
 # when it has none but starts where an earlier node already was (its first submap is FN).
@@ -34,6 +35,17 @@ OUTCOME_TEXT = {"TP": "correct localization (TP)", "TN": "correct new place (TN)
 
 def evaluate(tmap: TopologicalMap, labels: CovisibilityLabels | None) -> Evaluation | None:
     return None if labels is None else evaluate_nodes(tmap.nodes, labels)
+
+
+def evaluate_view(nodes: list[list[int]], labels: CovisibilityLabels | None,
+                  labelled: set[int] | None = None) -> Evaluation | None:
+    """The paper's outcomes for these nodes; with ``labelled`` (annotation in progress), only over
+    the submaps labelled so far, as if the others were not in the map yet."""
+    if labels is None:
+        return None
+    if labelled is not None:
+        nodes = [[s for s in members if s in labelled] for members in nodes]
+    return evaluate_nodes([m for m in nodes if m], labels)
 
 
 def submap_status(outcome: dict[int, str] | None, submap: int) -> str:
@@ -68,7 +80,8 @@ class ReplayView:
     nodes: list[list[int]]
     edges: list[tuple[int, int]]
     position: int | None
-    last: Decision | None
+    last: Decision | Correction | None
+    decisions: int = 0  # how many of the k steps are decisions (the rest are corrections)
 
     @property
     def node_ids(self) -> list[int]:
@@ -88,11 +101,18 @@ def clamp_step(value: object, total: int) -> int:
     return int(max(0, min(value, total)))
 
 
-def replay_view(decisions: list[Decision], k: int | None = None) -> ReplayView:
-    k = len(decisions) if k is None else clamp_step(k, len(decisions))
-    tmap = replay(decisions, k)
+def replay_view(decisions: list[Decision], k: int | None = None,
+                corrections: list[Correction] | tuple = ()) -> ReplayView:
+    """The map after ``k`` steps: the decisions one by one, then the corrections one by one."""
+    total = len(decisions) + len(corrections)
+    k = total if k is None else clamp_step(k, total)
+    if k <= len(decisions):
+        tmap, last = replay(decisions, k), decisions[k - 1] if k else None
+    else:
+        j = k - len(decisions)
+        tmap, last = corrected(decisions, list(corrections[:j])), corrections[j - 1]
     return ReplayView(k=k, nodes=[list(m) for m in tmap.nodes], edges=tmap.edges, position=tmap.position,
-                      last=decisions[k - 1] if k else None)
+                      last=last, decisions=min(k, len(decisions)))
 
 
 # ----------------------------------------------------------------------------------- filter
@@ -201,14 +221,20 @@ def describe_decision(decision: Decision | None) -> str:
 
 
 def node_facts(members: list[int], decisions: dict[int, Decision], sequence: Sequence,
-               outcome: dict[int, str] | None) -> list[SubmapFact]:
+               outcome: dict[int, str] | None, corrections: list[Correction] | tuple = ()) -> list[SubmapFact]:
+    """Per submap; a submap a person moved says so, and what the algorithm had decided."""
+    moved_by = {s: c for c in corrections for s in c.submaps}
     facts = []
     for s in members:
         submap = sequence[s]
+        how = describe_decision(decisions.get(s))
+        if s in moved_by:
+            c = moved_by[s]
+            how = f"**corrected** ({', '.join(x for x in (c.who, c.when[:16]) if x) or 'by hand'}); was: {how}"
         facts.append(SubmapFact(
             submap=s, name=submap.name, frames=submap.frame_range, time_span=submap.time_span,
             num_keyframes=len(submap.keyframes), num_points=len(submap.points) if submap.has_points else 0,
-            how=describe_decision(decisions.get(s)), outcome=(outcome or {}).get(s)))
+            how=how, outcome=(outcome or {}).get(s)))
     return facts
 
 
@@ -230,9 +256,11 @@ def facts_markdown(node: int, facts: list[SubmapFact], status: str) -> str:
     return "\n".join(lines)
 
 
-def map_facts(view: ReplayView, evaluation: Evaluation | None, total_submaps: int) -> dict:
+def map_facts(view: ReplayView, evaluation: Evaluation | None, total_submaps: int, corrections: int = 0,
+              labelled: int | None = None) -> dict:
     facts = {"nodes": len(view.nodes), "submaps": view.num_submaps, "edges": len(view.edges),
-             "total_submaps": total_submaps, "k": view.k}
+             "total_submaps": total_submaps, "k": view.k, "decisions": view.decisions,
+             "corrections": corrections, "applied": view.k - view.decisions, "labelled": labelled}
     if evaluation is not None:
         seen = {s for m in view.nodes for s in m}
         partial = Evaluation({s: o for s, o in evaluation.outcome.items() if s in seen})
@@ -242,8 +270,12 @@ def map_facts(view: ReplayView, evaluation: Evaluation | None, total_submaps: in
 
 def map_facts_markdown(facts: dict) -> str:
     head = f"**{facts['nodes']}** nodes · **{facts['submaps']}** submaps · **{facts['edges']}** edges"
-    if facts["k"] < facts["total_submaps"]:
-        head += f"  \n_replay: after {facts['k']} of {facts['total_submaps']} submaps_"
+    if facts.get("decisions", facts["k"]) < facts["total_submaps"]:
+        head += f"  \n_replay: after {facts.get('decisions', facts['k'])} of {facts['total_submaps']} submaps_"
+    if facts.get("corrections"):
+        head += f"  \n{facts['applied']} of {facts['corrections']} corrections applied"
+    if facts.get("labelled") is not None:
+        head += f"  \n_labelled so far: {facts['labelled']} of {facts['total_submaps']} submaps (P/R over those)_"
     if "precision" not in facts:
         return head + "  \nno ground truth (pass `--labels`)"
     p, r, f = (facts[k] for k in ("precision", "recall", "f05"))
@@ -268,6 +300,9 @@ def legend_html(has_labels: bool) -> str:
 def replay_caption(view: ReplayView) -> str:
     if view.last is None:
         return "_empty map_"
+    if isinstance(view.last, Correction):
+        node_of = {s: n for n, members in enumerate(view.nodes) for s in members}
+        return f"correction {view.k - view.decisions}: {describe(view.last, node_of)}"
     d = view.last
     how = describe_decision(d)
     if d.new_node and how.startswith("new node"):  # not "new node 6: new node (...)"

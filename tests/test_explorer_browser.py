@@ -25,13 +25,10 @@ from colonslam_explorer.access import AccessPolicy, new_token
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.server import open_server
+from chromium import VIEWPORT, launch, wait_for
+from chromium import sync_playwright as chromium_playwright
 from explorer_synthetic import write_synthetic_dataset
 
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader", "--host-resolver-rules=MAP rebind.example 127.0.0.1"]
-VIEWPORT = {"width": 1400, "height": 900}
 POINTS = 120
 
 pytestmark = pytest.mark.browser
@@ -71,12 +68,6 @@ def other_web_page():
         site.server_close()
 
 
-def launch(playwright, user_data_dir: Path):
-    return playwright.chromium.launch_persistent_context(
-        str(user_data_dir), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
-        viewport=VIEWPORT, accept_downloads=True)
-
-
 def project(camera: viser.CameraHandle, point: np.ndarray) -> tuple[float, float] | None:
     """Pixel of a world point in the page, from the camera state the browser reported."""
     rotation = vtf.SO3(camera.wxyz).as_matrix()
@@ -88,21 +79,8 @@ def project(camera: viser.CameraHandle, point: np.ndarray) -> tuple[float, float
     return u * VIEWPORT["width"] / camera.image_width, v * VIEWPORT["height"] / camera.image_height
 
 
-def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def test_explorer_in_chromium(tmp_path, artifacts):
-    if not CHROMIUM.exists():
-        pytest.skip(f"Debian's chromium is not installed at {CHROMIUM} "
-                    "(apt-get install -y chromium chromium-driver)")
-    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
+    sync_playwright = chromium_playwright()
     data = load_explorer_data(write_synthetic_dataset(tmp_path / "data", 12, seed=31, points=POINTS))
     token = new_token()
     server = open_server("127.0.0.1", 0, AccessPolicy(token=token))

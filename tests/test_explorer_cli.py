@@ -177,3 +177,51 @@ def test_export_errors_exit_2(tiny_map, tmp_path, capsys):
     assert "--node N --out FILE.ply or --all DIR" in capsys.readouterr().err
     assert main(["export", str(tiny_map), "--node", "0"]) == 2
     assert "--node needs --out" in capsys.readouterr().err
+
+
+def _one_line_error(capsys) -> str:
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+def test_second_round_bad_input_is_one_line_exit_2(tiny_map, tmp_path, capsys):
+    from colonslam.topo.map import Decision
+    from colonslam.topo.reuse import ReuseResult, save_localization
+
+    labels = tmp_path / "labels.txt"
+    labels.write_text("0-3\n1-99\n")  # submap 99: not in this map's 8-submap sequence
+    for extra in ([], ["--annotate"]):
+        assert main(["explore", str(tiny_map), "--labels", str(labels), "--port", "0", *extra]) == 2
+        err = _one_line_error(capsys)
+        assert str(labels) in err and "submap 99 is not in the sequence" in err
+    assert main(["explore", str(tiny_map), "--annotate", "--port", "0"]) == 2
+    assert "--annotate needs --labels" in _one_line_error(capsys)
+    assert main(["explore", str(tiny_map), "--annotate", "--labels", str(tmp_path / "no" / "l.txt")]) == 2
+    assert "does not exist" in _one_line_error(capsys)
+
+    other = write_synthetic_dataset(tmp_path / "other", 4, seed=23, points=5)
+    save_localization(ReuseResult([Decision(0, 0, False, "lightglue", lg_matches=90)]), tmp_path / "loc", other,
+                      tmp_path / "other" / "sequence")
+    assert main(["explore", str(tiny_map), "--localization", str(tmp_path / "loc"), "--port", "0"]) == 2
+    err = _one_line_error(capsys)
+    assert "localization in another map" in err and str(tmp_path / "loc") in err
+    assert main(["explore", str(tiny_map), "--localization", str(tmp_path / "nothing"), "--port", "0"]) == 2
+    assert "localization file does not exist" in _one_line_error(capsys)
+    (tmp_path / "notjson").mkdir()
+    (tmp_path / "notjson" / "localization.json").write_text("{")
+    assert main(["explore", str(tiny_map), "--localization", str(tmp_path / "notjson"), "--port", "0"]) == 2
+    assert "cannot read localization" in _one_line_error(capsys)
+
+    assert main(["explore", str(tiny_map), "--correct", "--corrections-out", str(tiny_map), "--port", "0"]) == 2
+    assert "never modify" in _one_line_error(capsys)
+    assert main(["explore", str(tiny_map), "--correct", "--corrections-out", str(other), "--port", "0"]) == 2
+    assert "already holds a map" in _one_line_error(capsys)
+    assert main(["explore", str(tiny_map), "--corrections-out", str(tmp_path / "x"), "--port", "0"]) == 2
+    assert "goes with --correct" in _one_line_error(capsys)
+
+    assert main(["snapshot", str(tiny_map), "--out", str(tmp_path)]) == 2
+    assert "is a folder" in _one_line_error(capsys)
+    assert main(["snapshot", str(tiny_map), "--out", str(tmp_path / "x.html"), "--max-mb", "0.001"]) == 2
+    assert "over the --max-mb budget" in _one_line_error(capsys)
+    assert not (tmp_path / "x.html").exists()

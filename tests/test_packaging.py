@@ -52,6 +52,6 @@ def test_wheel_holds_the_engine_and_colonslam_explorer_only(tmp_path):
     roots = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
     assert roots == {"colonslam", "colonslam_explorer"}
     explorer = {n.split("/")[1] for n in names if n.startswith("colonslam_explorer/")}
-    assert {"app.py", "command.py", "access.py", "__init__.py"} <= explorer
+    assert {"app.py", "command.py", "access.py", "__init__.py", "snapshot_template.html"} <= explorer
     assert not explorer & {"synthetic.py", "screenshot.py", "explorer_synthetic.py"}
     assert not any(n.split("/")[-1].startswith(("test_", "conftest")) for n in names)

@@ -1,0 +1,142 @@
+"""``colonslam snapshot MAP --out map.html``: the map as one self-contained file, to share.
+
+The file opens in any browser from disk, with no Python, no server and no network (its content
+security policy forbids loading anything): the graph as the explorer lays it out, node colours
+by correctness, and for the node clicked its facts and its submaps' keyframe thumbnails. All the
+data sits in the file as JSON; thumbnails are small JPEGs, shrunk until the file fits its size
+budget. It holds patient images: share it as you would share them.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from importlib import resources
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from colonslam.errors import ConfigError
+from colonslam.io.atomic import atomic_write_text
+from colonslam.topo.map import replay
+from colonslam_explorer import state
+from colonslam_explorer.data import ExplorerData, load_explorer_data
+from colonslam_explorer.layout import AnchoredLayout, node_layout
+from colonslam_explorer.thumbs import ThumbnailCache, sample_keyframes
+
+PLACEHOLDER = "__SNAPSHOT_DATA__"
+# (thumbnails per submap, width px, JPEG quality), from the most to the least detailed
+LADDER = [(4, 128, 75), (4, 96, 70), (3, 96, 65), (2, 80, 60), (1, 64, 55), (1, 48, 50), (0, 0, 0)]
+
+
+@dataclass(frozen=True)
+class SnapshotReport:
+    path: Path
+    size_bytes: int
+    budget_bytes: int
+    nodes: int
+    submaps: int
+    thumbnails: int
+    thumb_width: int
+
+    def line(self) -> str:
+        return (f"{self.nodes} nodes, {self.submaps} submaps, {self.thumbnails} thumbnails at "
+                f"{self.thumb_width} px -> {self.path} ({self.size_bytes / 1e6:.2f} MB of a "
+                f"{self.budget_bytes / 1e6:.1f} MB budget)")
+
+
+def jpeg_uri(image: np.ndarray, width: int, quality: int) -> str:
+    h, w = image.shape[:2]
+    if w > width:
+        image = cv2.resize(image, (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA)
+    ok, encoded = cv2.imencode(".jpg", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, quality])
+    if not ok:
+        raise ValueError("JPEG encoding failed")
+    return "data:image/jpeg;base64," + base64.b64encode(encoded.tobytes()).decode("ascii")
+
+
+def snapshot_document(data: ExplorerData, per_submap: int, width: int, quality: int,
+                      thumbs: ThumbnailCache | None = None) -> dict:
+    """Plain data for the page: positions in the plane, colours, facts, thumbnails."""
+    tmap, sequence = data.tmap, data.sequence
+    thumbs = thumbs or ThumbnailCache(width=max(width, 64))
+    base = replay(tmap.decisions)
+    positions = AnchoredLayout.of(base.nodes, node_layout(len(base.nodes), base.edges)).positions(tmap.nodes)
+    view = state.replay_view(tmap.decisions, None, tmap.corrections)
+    evaluation = state.evaluate_view(view.nodes, data.labels)
+    outcome = None if evaluation is None else evaluation.outcome
+    nodes = []
+    for n, members in enumerate(view.nodes):
+        status = state.node_status(members, outcome)
+        nodes.append({"id": n, "x": round(float(positions[n][0]), 3), "y": round(float(positions[n][1]), 3),
+                      "r": round(state.node_radius(len(members)), 3), "color": state.STATUS_COLORS[status],
+                      "status": state.STATUS_TEXT[status], "submaps": members})
+    facts = state.node_facts([s for m in view.nodes for s in m], data.decision_of, sequence, outcome, tmap.corrections)
+    submaps = {}
+    for f in facts:
+        status = state.submap_status(outcome, f.submap)
+        color = state.STATUS_COLORS[status] if status != state.UNLABELLED else state.palette_color(f.submap)
+        shown = sample_keyframes(sequence[f.submap], per_submap) if per_submap else []
+        time = (f"{state._seconds(f.time_span[0])}–{state._seconds(f.time_span[1])}" if f.time_span else "–")
+        submaps[str(f.submap)] = {
+            "name": f.name, "frames": f"{f.frames[0]}–{f.frames[1]}", "time": time, "how": f.how.replace("**", ""),
+            "result": state.OUTCOME_TEXT.get(f.outcome or "", "unlabelled"), "color": color,
+            "thumbs": [jpeg_uri(thumbs.get(kf), width, quality) for kf in shown]}
+    facts_lines = state.map_facts_markdown(state.map_facts(view, evaluation, len(tmap.decisions),
+                                                           len(tmap.corrections)))
+    false_nodes = state.nodes_with_false_localizations(view.nodes, outcome)
+    selected = max(false_nodes or range(len(view.nodes)), key=lambda n: (len(view.nodes[n]), -n)) if view.nodes else None
+    legend_rows = [state.CORRECT, state.FALSE, state.MISSED] if outcome else [state.UNLABELLED]
+    return {"title": sequence.name,
+            "made": f"snapshot of {len(view.nodes)} nodes, made {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC"
+                    + (f"; correctness from {data.labels_source.name}" if data.labels_source else ""),
+            "facts": [line.replace("**", "").replace("_", "").strip() for line in facts_lines.split("  \n")],
+            "legend": [[state.STATUS_COLORS[s], state.STATUS_TEXT[s]] for s in legend_rows],
+            "nodes": nodes, "edges": [list(e) for e in view.edges], "submaps": submaps, "selected": selected}
+
+
+def render(document: dict) -> str:
+    template = resources.files("colonslam_explorer").joinpath("snapshot_template.html").read_text(encoding="utf-8")
+    payload = json.dumps(document, separators=(",", ":"), ensure_ascii=True)
+    payload = payload.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")  # stays inert HTML
+    return template.replace(PLACEHOLDER, payload)
+
+
+def write_snapshot(data: ExplorerData, out: str | Path, budget_bytes: int, per_submap: int = 4) -> SnapshotReport:
+    """Write the most detailed page that fits ``budget_bytes`` (thumbnails shrink, then go)."""
+    out = Path(out)
+    thumbs = ThumbnailCache(width=128)
+    ladder = [(min(k, per_submap), w, q) for k, w, q in LADDER]
+    for k, width, quality in dict.fromkeys(ladder):
+        document = snapshot_document(data, k, width, quality, thumbs)
+        html = render(document)
+        if len(html.encode("utf-8")) <= budget_bytes or k == 0:
+            break
+    size = len(html.encode("utf-8"))
+    if size > budget_bytes:
+        raise ConfigError(None, f"even without thumbnails the snapshot takes {size / 1e6:.2f} MB, over the "
+                                f"--max-mb budget of {budget_bytes / 1e6:.1f} MB")
+    atomic_write_text(out, html)
+    count = sum(len(s["thumbs"]) for s in document["submaps"].values())
+    return SnapshotReport(out, size, budget_bytes, len(document["nodes"]), len(document["submaps"]), count,
+                          width if k else 0)
+
+
+def snapshot_command(args) -> int:
+    if not args.max_mb > 0:
+        raise ConfigError(None, f"--max-mb must be > 0, got {args.max_mb}")
+    if not 0 <= args.thumbs <= 12:
+        raise ConfigError(None, f"--thumbs must be between 0 and 12, got {args.thumbs}")
+    out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError(out, "is a folder; --out names the HTML file to write")
+    if not out.parent.is_dir() and str(out.parent):
+        raise ConfigError(out, f"its folder {out.parent} does not exist")
+    data = load_explorer_data(args.map, args.labels)
+    report = write_snapshot(data, out, int(args.max_mb * 1e6), args.thumbs)
+    print(f"colonslam snapshot: {report.line()}")
+    print("colonslam snapshot: the file holds patient images: share it only as you would share them")
+    return 0
