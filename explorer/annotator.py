@@ -58,6 +58,7 @@ class Annotator:
         self.annotations = store.load()
         self.history: list[Annotations] = []
         self.submap: int | None = None
+        self._compared_for: int | None = None
         self._stop = threading.Event()
         gui, panel = explorer.server.gui, explorer.panel
         with explorer._lock:
@@ -199,8 +200,9 @@ class Annotator:
         place = self.annotations.place_of(s)
         preferred = next((o for o in order if place and o in place), order[0] if order else None)
         current = self._other_options.get(self.other.value)
-        if current is None or current == s:
-            current = preferred
+        if current is None or current == s or self._compared_for != s:
+            current = preferred  # a new submap starts from its own most likely candidate
+        self._compared_for = s
         self.other.value = next(label for label, v in self._other_options.items() if v == current)
         self.this_sheet.image = self.ex.submap_sheet(s)
         self.this_sheet.label = f"submap {s} · {STATUS_WORDS[self.annotations.status(s)]}"

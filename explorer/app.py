@@ -71,7 +71,7 @@ class Explorer:
             server.initial_camera.up = (0.0, 0.0, 1.0)
             has_labels = self.labels is not None
             self.panel: Panel = build_panel(server.gui, f"ColonSLAM · {sequence.name}", self.total_steps,
-                                            has_labels, state.legend_html(has_labels))
+                                            has_labels, state.legend_html(has_labels), len(self.corrections))
             self.graph = GraphScene(server.scene, self.positions, self._looks(), self._edges(), self._on_sphere_click)
             self.chain = ChainScene(server.scene, self.chain_positions, order, self.nodes_by_submap())
             self._wire()
@@ -271,6 +271,7 @@ class Explorer:
             self.corrections = list(corrections)
             self.panel.replay.max = self.total_steps
             self.panel.replay.value = self.total_steps
+            self.panel.replay.label = "After step" if self.corrections else "After submaps"
             self._show_step(self.total_steps, keep_submap=follow_submap)
             if self.selected is not None:
                 self._move_camera(self.selected, None)  # the node may have moved: follow it

@@ -103,7 +103,6 @@ def _login_name() -> str:
 
 def explore_command(args) -> int:
     session = prepare(args)
-    data = session.data
     check_bindable(args.host, args.port)
     token = choose_token(getattr(args, "token", None))
     policy = AccessPolicy(token=token, bind_host=args.host, extra_hosts=tuple(getattr(args, "allow_host", None) or ()),

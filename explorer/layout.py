@@ -229,14 +229,31 @@ class AnchoredLayout:
                    home={s: positions[n] for n, m in enumerate(nodes) for s in m})
 
     def positions(self, nodes: list[list[int]]) -> np.ndarray:
-        out, extra = [], 0
+        out: list[np.ndarray | None] = []
         for members in nodes:
             first = members[0] if members else None
-            if first in self.anchor:
-                out.append(self.anchor[first])
-                continue
-            angle = 2.399963 * extra  # golden angle: successive extra nodes fan out around their home
-            extra += 1
-            base = self.home.get(first, np.zeros(3))
-            out.append(base + np.array([np.cos(angle), np.sin(angle), 0.0]) * 0.95 + np.array([0, 0, 0.35]))
+            out.append(self.anchor.get(first))
+        placed = [p for p in out if p is not None]
+        for i, members in enumerate(nodes):
+            if out[i] is None:
+                home = self.home.get(members[0] if members else None, np.zeros(3))
+                out[i] = free_spot(home, placed)
+                placed.append(out[i])
         return np.array(out, float).reshape(-1, 3)
+
+
+def free_spot(home: np.ndarray, taken: list[np.ndarray], radius: float = 1.15, clearance: float = 1.0
+              ) -> np.ndarray:
+    """A point about ``radius`` from ``home`` (slightly raised) that keeps ``clearance`` from the
+    ``taken`` ones if any direction allows it, else the direction with the most room."""
+    best, room = None, -1.0
+    for r in (radius, radius * 1.6, radius * 2.2):
+        for k in range(12):
+            angle = 2 * np.pi * k / 12
+            spot = np.asarray(home, float) + np.array([np.cos(angle) * r, np.sin(angle) * r, 0.35])
+            free = min((float(np.linalg.norm(spot - t)) for t in taken), default=np.inf)
+            if free >= clearance:
+                return spot
+            if free > room:
+                best, room = spot, free
+    return best

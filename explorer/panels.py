@@ -43,7 +43,8 @@ class Panel:
         return self.node_folder.order + 0.2 * (slot + 1)
 
 
-def build_panel(gui: viser.GuiApi, title: str, num_submaps: int, has_labels: bool, legend_html: str) -> Panel:
+def build_panel(gui: viser.GuiApi, title: str, steps: int, has_labels: bool, legend_html: str,
+                corrections: int = 0) -> Panel:
     gui.configure_theme(control_width="large", show_share_button=False, brand_color=(190, 70, 90))
     gui.set_panel_label(title)
     map_facts = gui.add_markdown("")
@@ -61,8 +62,10 @@ def build_panel(gui: viser.GuiApi, title: str, num_submaps: int, has_labels: boo
     with gui.add_folder("Keyframes", expand_by_default=True) as gallery:
         gallery_note = gui.add_markdown("")
     with gui.add_folder("Replay"):
-        replay = gui.add_slider("After submaps", min=0, max=num_submaps, step=1, initial_value=num_submaps,
-                                hint="the map as it stood after k submaps, rebuilt from the decisions")
+        replay = gui.add_slider("After step" if corrections else "After submaps", min=0, max=steps,
+                                step=1, initial_value=steps,
+                                hint="the map as it stood after k submaps (then k corrections), rebuilt from "
+                                     "the decisions")
         replay_caption = gui.add_markdown("")
     with gui.add_folder("Layers", expand_by_default=False):
         show_edges = gui.add_checkbox("Edges", True)

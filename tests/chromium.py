@@ -21,13 +21,20 @@ def sync_playwright():
     return pytest.importorskip("playwright.sync_api").sync_playwright
 
 
+# Deadlines, not timings: SwiftShader renders on the CPU, and on a loaded 2-core machine the
+# page's script can be starved for tens of seconds while a scene arrives.
+DEADLINE_MS = 180_000
+
+
 def launch(playwright, user_data_dir: Path):
-    return playwright.chromium.launch_persistent_context(
+    context = playwright.chromium.launch_persistent_context(
         str(user_data_dir), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
         viewport=VIEWPORT, accept_downloads=True)
+    context.set_default_timeout(DEADLINE_MS)
+    return context
 
 
-def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
+def wait_for(predicate, timeout: float = DEADLINE_MS / 1000, what: str = "condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         value = predicate()
@@ -41,7 +48,7 @@ def open_explorer(context, url: str):
     """A page showing the explorer, connected, with the software-WebGL notice closed."""
     page = context.new_page()
     page.goto(url)
-    page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
+    page.wait_for_function("() => !document.body.innerText.includes('Connecting')", polling=250)
     close = page.locator(".mantine-Notification-closeButton")
     if close.count():  # the "software WebGL" notice would cover the panel's bottom
         try:
@@ -51,9 +58,7 @@ def open_explorer(context, url: str):
     return page
 
 
-def wait_text(page, text: str, timeout_ms: int = 60000) -> None:
-    """A deadline, not a timing: software WebGL on a loaded 2-core machine can starve the page's
-    script for many seconds while a scene arrives."""
+def wait_text(page, text: str, timeout_ms: int = DEADLINE_MS) -> None:
     try:
         page.wait_for_function("(t) => document.body.innerText.includes(t)", arg=text, timeout=timeout_ms,
                                polling=250)

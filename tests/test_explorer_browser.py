@@ -12,7 +12,6 @@ import contextlib
 import http.server
 import shutil
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +24,7 @@ from colonslam_explorer.access import AccessPolicy, new_token
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.server import open_server
-from chromium import VIEWPORT, launch, wait_for
+from chromium import VIEWPORT, choose, launch, open_explorer, wait_for, wait_text
 from chromium import sync_playwright as chromium_playwright
 from explorer_synthetic import write_synthetic_dataset
 
@@ -39,7 +38,7 @@ PROBE = """async ([url, protocol]) => await new Promise((resolve) => {
     const ws = new WebSocket(url, [protocol]);
     ws.onopen = () => { ws.close(); resolve("open"); };
     ws.onerror = () => resolve("refused");
-    setTimeout(() => resolve("timeout"), 10000);
+    setTimeout(() => resolve("timeout"), 120000);
 })"""
 
 
@@ -90,15 +89,10 @@ def test_explorer_in_chromium(tmp_path, artifacts):
         with sync_playwright() as p:
             context = launch(p, tmp_path / "chromium-profile")
             try:
-                page = context.new_page()
-                page.goto(f"http://127.0.0.1:{port}/?token={token}")
-                page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
+                page = open_explorer(context, f"http://127.0.0.1:{port}/?token={token}")
                 client = wait_for(lambda: next(iter(server.get_clients().values()), None), what="client")
                 camera = client.camera
                 wait_for(lambda: camera.update_timestamp > 0 and camera.image_width > 0, what="camera state")
-                close = page.locator(".mantine-Notification-closeButton")
-                if close.count():  # the "software WebGL" notice would cover the scene
-                    close.first.click()
 
                 # 1. click a sphere: the node nearest the middle of the free part of the canvas
                 free = (VIEWPORT["width"] * 0.35, VIEWPORT["height"] * 0.5)
@@ -107,16 +101,14 @@ def test_explorer_in_chromium(tmp_path, artifacts):
                               key=lambda n: np.hypot(pixels[n][0] - free[0], pixels[n][1] - free[1]))
                 page.mouse.click(*pixels[clicked])
                 wait_for(lambda: ex.selected == clicked, what=f"node {clicked} selected by a click")
-                page.wait_for_function(f"() => document.body.innerText.includes('Node {clicked} —')",
-                                       timeout=20000)
+                wait_text(page, f"Node {clicked} —")
 
                 # 2. pick the largest other node in the dropdown
                 node = max((n for n in range(len(data.tmap.nodes)) if n != clicked),
                            key=lambda n: len(data.tmap.nodes[n]))
                 members = data.tmap.nodes[node]
-                page.get_by_role("combobox", name="Node").click()
-                page.get_by_role("option", name=f"Node {node} ·").click()
-                page.wait_for_function(f"() => document.body.innerText.includes('Node {node} —')", timeout=20000)
+                choose(page, "Node", f"Node {node} ·")
+                wait_text(page, f"Node {node} —")
                 text = page.inner_text("body")
                 for s in members:  # the facts table lists every submap of the node
                     assert f"{s} ({data.sequence[s].name})" in text
@@ -124,7 +116,7 @@ def test_explorer_in_chromium(tmp_path, artifacts):
                 assert ex.selected == node
 
                 # 3. export: the browser receives the merged PLY
-                with page.expect_download(timeout=30000) as download_info:
+                with page.expect_download() as download_info:
                     page.get_by_role("button", name="Export point cloud").click()
                 download = download_info.value
                 assert download.suggested_filename == f"colonslam_node_{node:03d}.ply"
