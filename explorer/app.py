@@ -37,6 +37,7 @@ class Explorer:
                  labelled: set[int] | None = None):
         self.server, self.data = server, data
         self.thumbs = thumbs or ThumbnailCache()
+        self.cards = ThumbnailCache(capacity=64, width=480)  # one large image per submap without poses
         self._lock = threading.RLock()
         tmap, sequence = data.tmap, data.sequence
         self.decisions = list(tmap.decisions)
@@ -184,7 +185,8 @@ class Explorer:
         views = [SubmapView(s, self.status_of(s.id), p)
                  for s, p in zip(submaps, placements(geometry, self.positions[node]))]
         self.detail = NodeDetail(self.server.scene, views, sequence.camera, self.thumbs, self.layers,
-                                 anchor=self.positions[node], on_submap_click=self._on_submap_click)
+                                 anchor=self.positions[node], on_submap_click=self._on_submap_click,
+                                 cards=self.cards)
         self.detail.draw()
         self.graph.mark(self.graph.selected_marker, node)
         self.graph.dim_except(node)

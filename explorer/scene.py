@@ -251,6 +251,7 @@ class NodeDetail:
     anchor: np.ndarray  # the node's sphere: spokes run from it to each submap
     root: str = "/detail"
     on_submap_click: Callable[[int, viser.ClientHandle | None], None] | None = None
+    cards: ThumbnailCache | None = None  # larger images for the cards of submaps without poses
     groups: dict[str, viser.FrameHandle] = field(default_factory=dict)
     clouds: dict[int, viser.PointCloudHandle] = field(default_factory=dict)
 
@@ -299,7 +300,7 @@ class NodeDetail:
                                  font_screen_scale=0.7)
             if not s.has_poses:  # real keyframe folders: show the middle image as a card
                 kf = s.keyframes[len(s.keyframes) // 2]
-                image = self.thumbs.get(kf)
+                image = (self.cards or self.thumbs).get(kf)
                 width = 0.8
                 card = self.scene.add_image(f"{path}/card_{s.id}", image, render_width=width,
                                             render_height=width * image.shape[0] / image.shape[1], format="jpeg",

@@ -78,7 +78,7 @@ def snapshot_document(data: ExplorerData, per_submap: int, width: int, quality: 
     submaps = {}
     for f in facts:
         status = state.submap_status(outcome, f.submap)
-        color = state.STATUS_COLORS[status] if status != state.UNLABELLED else state.palette_color(f.submap)
+        color = state.STATUS_COLORS[status]  # no frustums to match here: the bar says correctness only
         shown = sample_keyframes(sequence[f.submap], per_submap) if per_submap else []
         time = (f"{state._seconds(f.time_span[0])}–{state._seconds(f.time_span[1])}" if f.time_span else "–")
         submaps[str(f.submap)] = {
@@ -93,7 +93,8 @@ def snapshot_document(data: ExplorerData, per_submap: int, width: int, quality: 
     return {"title": sequence.name,
             "made": f"snapshot of {len(view.nodes)} nodes, made {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC"
                     + (f"; correctness from {data.labels_source.name}" if data.labels_source else ""),
-            "facts": [line.replace("**", "").replace("_", "").strip() for line in facts_lines.split("  \n")],
+            "facts": [line.replace("**", "").replace("_", "").replace("`", "").strip()
+                      for line in facts_lines.split("  \n")],
             "legend": [[state.STATUS_COLORS[s], state.STATUS_TEXT[s]] for s in legend_rows],
             "nodes": nodes, "edges": [list(e) for e in view.edges], "submaps": submaps, "selected": selected}
 

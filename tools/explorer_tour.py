@@ -34,7 +34,8 @@ TOKEN = "explorer-tour-" + os.urandom(6).hex()
 
 def serve(argv: list[str]) -> tuple[subprocess.Popen, str]:
     env = {**os.environ, "COLONSLAM_EXPLORER_TOKEN": TOKEN, "PYTHONUNBUFFERED": "1"}
-    proc = subprocess.Popen([sys.executable, "-m", "colonslam.cli", "explore", *argv, "--port", "0"], env=env,
+    proc = subprocess.Popen([sys.executable, "-m", "colonslam.cli", "explore", *argv, "--port", "0", "--user", USER],
+                            env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     deadline = time.monotonic() + 180
     while time.monotonic() < deadline:
@@ -65,9 +66,14 @@ def settle(page, ms: int = 2500) -> None:
     page.wait_for_timeout(500)
 
 
+FULL_COLOUR = False  # real endoscopy images posterize in a 256-colour palette
+USER = "reviewer"
+
+
 def shoot(page, path: str) -> None:
     page.screenshot(path=path)
-    compact_png(Path(path))
+    if not FULL_COLOUR:
+        compact_png(Path(path))
     print(f"    -> {path}")
 
 
@@ -129,10 +135,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--label", action="append", default=[], help="S=same:T | S=new | S=unsure")
     parser.add_argument("--fix", action="append", default=[], help="move:S+S2@T | move:S@new | merge:S@T | split:S+S2")
     parser.add_argument("--corrections-out", help="folder of the corrected map")
+    parser.add_argument("--show-submap", type=int, help="after correcting, show the node holding this submap")
     parser.add_argument("--localization", help="a 'colonslam localize' output folder")
     parser.add_argument("--followup-node", type=int, help="node to select for the second-exploration shot")
     parser.add_argument("--snapshot", help="also write this snapshot file and photograph it from file://")
+    parser.add_argument("--full-colour", action="store_true", help="keep Chromium's PNGs (real images)")
+    parser.add_argument("--user", default="reviewer", help="name recorded with labels and corrections")
     args = parser.parse_args(argv)
+    global FULL_COLOUR, USER
+    FULL_COLOUR, USER = args.full_colour, args.user
     prefix = Path(args.prefix)
     prefix.parent.mkdir(parents=True, exist_ok=True)
     sync_playwright = chromium_playwright()
@@ -167,7 +178,13 @@ def main(argv: list[str] | None = None) -> int:
                         return load_map(folder).nodes
 
                     correct(page, args.fix, nodes)
-                    show_folder(page, "Correct the map")
+                    if args.show_submap is not None:  # end on the node that received a correction
+                        node = next(n for n, m in enumerate(nodes()) if args.show_submap in m)
+                        choose(page, "Node", f"Node {node} ·")
+                        wait_text(page, f"Node {node} —")
+                        page.get_by_text(f"{args.show_submap} (", exact=False).first.scroll_into_view_if_needed()
+                    else:
+                        show_folder(page, "Correct the map")
                     settle(page)
                     shoot(page, f"{prefix}_correct.png")
                     page.close()
@@ -179,13 +196,12 @@ def main(argv: list[str] | None = None) -> int:
                 proc, url = serve([args.map, "--localization", args.localization, *extra])
                 try:
                     page = open_explorer(context, url)
-                    if args.followup_node is not None:
-                        choose(page, "Node", f"Node {args.followup_node} ·")
-                        wait_text(page, f"Node {args.followup_node} —")
                     show_folder(page, "Second exploration")
                     settle(page, 4000)
-                    shoot(page, f"{prefix}_followup.png")
-                    if args.followup_node is not None:  # the node's keyframes: both explorations
+                    shoot(page, f"{prefix}_followup.png")  # the walk over the whole graph
+                    if args.followup_node is not None:  # a revisited node's keyframes: both explorations
+                        choose(page, "Node", f"Node {args.followup_node} ·")
+                        wait_text(page, f"Node {args.followup_node} —")
                         page.get_by_text("follow-up ", exact=False).last.scroll_into_view_if_needed()
                         settle(page, 1500)
                         shoot(page, f"{prefix}_followup_gallery.png")

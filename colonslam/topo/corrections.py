@@ -138,8 +138,8 @@ def describe(correction: Correction, node_of: dict[int, int] | None = None) -> s
     def node(s: int) -> str:
         return f"node {node_of[s]}" if node_of and s in node_of else f"the node of submap {s}"
 
-    if c.kind == "merge":
-        text = f"merged {node(c.submaps[0])} ({noun} {listing}) into {node(c.target)}"
+    if c.kind == "merge":  # the merged node is gone afterwards: name it by its submaps
+        text = f"merged the node of {noun} {listing} into {node(c.target)}"
     elif c.kind == "split":
         text = f"split {noun} {listing} off into a new node"
     elif c.target is None:
