@@ -159,8 +159,8 @@ class Annotator:
                     if self._reload_if_changed():
                         self._publish()
                         for client in self.ex.server.get_clients().values():
-                            client.add_notification("Labels reloaded", f"{self.store.path.name} was changed by "
-                                                    "another program: showing its version", auto_close_seconds=6.0)
+                            client.add_notification("Labels reloaded", f"{self.store.path.name} changed on disk",
+                                                    auto_close_seconds=6.0)
             except Exception as exc:  # a broken file must not kill the watcher: say so, keep serving
                 for client in self.ex.server.get_clients().values():
                     client.add_notification("Cannot reload labels", str(exc), auto_close_seconds=8.0, color="red")
@@ -170,7 +170,7 @@ class Annotator:
         a = self.annotations
         self.ex.set_labels(a.labels(), a.labelled)
         self.summary.content = (f"**{len(a.labelled)}** of {self.num_submaps} submaps labelled in "
-                                f"{len(a.places)} places · {len(a.unsure)} unsure  \n"
+                                f"{len(a.places)} place{'s' if len(a.places) != 1 else ''} · {len(a.unsure)} unsure  \n"
                                 f"_saved to {self.store.path.name} after every click_")
         options = {f"submap {s} · {STATUS_WORDS[a.status(s)]}": s for s in range(self.num_submaps)}
         self._options = options
@@ -205,7 +205,10 @@ class Annotator:
         self._compared_for = s
         self.other.value = next(label for label, v in self._other_options.items() if v == current)
         self.this_sheet.image = self.ex.submap_sheet(s)
-        self.this_sheet.label = f"submap {s} · {STATUS_WORDS[self.annotations.status(s)]}"
+        last = self.store.who_labelled().get(s)
+        said = (f" (by {last.get('who') or '?'}, {str(last.get('when', ''))[:16].replace('T', ' ')})"
+                if last and self.annotations.status(s) is not None else "")
+        self.this_sheet.label = f"submap {s} · {STATUS_WORDS[self.annotations.status(s)]}{said}"
         self._compare(current)
 
     def _compare(self, other: int | None) -> None:

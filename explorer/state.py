@@ -269,7 +269,10 @@ def map_facts(view: ReplayView, evaluation: Evaluation | None, total_submaps: in
 
 
 def map_facts_markdown(facts: dict) -> str:
-    head = f"**{facts['nodes']}** nodes · **{facts['submaps']}** submaps · **{facts['edges']}** edges"
+    def count(n: int, noun: str) -> str:
+        return f"**{n}** {noun}{'s' if n != 1 else ''}"
+
+    head = f"{count(facts['nodes'], 'node')} · {count(facts['submaps'], 'submap')} · {count(facts['edges'], 'edge')}"
     if facts.get("decisions", facts["k"]) < facts["total_submaps"]:
         head += f"  \n_replay: after {facts.get('decisions', facts['k'])} of {facts['total_submaps']} submaps_"
     if facts.get("corrections"):

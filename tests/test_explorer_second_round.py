@@ -89,6 +89,7 @@ def test_annotate_three_submaps_undo_two_tabs_and_reload(tmp_path, browser, arti
 
     with serving([str(map_dir), "--labels", str(labels_file), "--annotate"]) as (url, ex, annotator):
         page, other = open_explorer(browser, url), open_explorer(browser, url)
+        other.set_viewport_size({"width": 1000, "height": 640})  # a second, smaller window: less to render
         expected, history = Annotations(), []
         for submap, choice, target in acts:
             label_in_page(page, annotator, submap, choice, target)
