@@ -213,3 +213,47 @@ def placements(submaps_geometry: list[tuple[np.ndarray | None, list[np.ndarray]]
         result.append(Placement(center=center, scale=scale, rotation=view_alignment(poses, view_dir),
                                 offset=slot))
     return result
+
+
+@dataclass(frozen=True)
+class AnchoredLayout:
+    """Node positions that survive renumbering: a node sits where the node of its first submap
+    sat in the decisions' map; a node made by a correction sits beside its first submap's old node."""
+
+    anchor: dict[int, np.ndarray]  # first submap of a decisions' node -> its position
+    home: dict[int, np.ndarray]  # any submap -> the position of its decisions' node
+
+    @classmethod
+    def of(cls, nodes: list[list[int]], positions: np.ndarray) -> "AnchoredLayout":
+        return cls(anchor={m[0]: positions[n] for n, m in enumerate(nodes) if m},
+                   home={s: positions[n] for n, m in enumerate(nodes) for s in m})
+
+    def positions(self, nodes: list[list[int]]) -> np.ndarray:
+        out: list[np.ndarray | None] = []
+        for members in nodes:
+            first = members[0] if members else None
+            out.append(self.anchor.get(first))
+        placed = [p for p in out if p is not None]
+        for i, members in enumerate(nodes):
+            if out[i] is None:
+                home = self.home.get(members[0] if members else None, np.zeros(3))
+                out[i] = free_spot(home, placed)
+                placed.append(out[i])
+        return np.array(out, float).reshape(-1, 3)
+
+
+def free_spot(home: np.ndarray, taken: list[np.ndarray], radius: float = 1.15, clearance: float = 1.0
+              ) -> np.ndarray:
+    """A point about ``radius`` from ``home`` (slightly raised) that keeps ``clearance`` from the
+    ``taken`` ones if any direction allows it, else the direction with the most room."""
+    best, room = None, -1.0
+    for r in (radius, radius * 1.6, radius * 2.2):
+        for k in range(12):
+            angle = 2 * np.pi * k / 12
+            spot = np.asarray(home, float) + np.array([np.cos(angle) * r, np.sin(angle) * r, 0.35])
+            free = min((float(np.linalg.norm(spot - t)) for t in taken), default=np.inf)
+            if free >= clearance:
+                return spot
+            if free > room:
+                best, room = spot, free
+    return best

@@ -12,7 +12,6 @@ import contextlib
 import http.server
 import shutil
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -25,13 +24,10 @@ from colonslam_explorer.access import AccessPolicy, new_token
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.server import open_server
+from chromium import VIEWPORT, choose, launch, open_explorer, wait_for, wait_text
+from chromium import sync_playwright as chromium_playwright
 from explorer_synthetic import write_synthetic_dataset
 
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader", "--host-resolver-rules=MAP rebind.example 127.0.0.1"]
-VIEWPORT = {"width": 1400, "height": 900}
 POINTS = 120
 
 pytestmark = pytest.mark.browser
@@ -42,7 +38,7 @@ PROBE = """async ([url, protocol]) => await new Promise((resolve) => {
     const ws = new WebSocket(url, [protocol]);
     ws.onopen = () => { ws.close(); resolve("open"); };
     ws.onerror = () => resolve("refused");
-    setTimeout(() => resolve("timeout"), 10000);
+    setTimeout(() => resolve("timeout"), 120000);
 })"""
 
 
@@ -71,12 +67,6 @@ def other_web_page():
         site.server_close()
 
 
-def launch(playwright, user_data_dir: Path):
-    return playwright.chromium.launch_persistent_context(
-        str(user_data_dir), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
-        viewport=VIEWPORT, accept_downloads=True)
-
-
 def project(camera: viser.CameraHandle, point: np.ndarray) -> tuple[float, float] | None:
     """Pixel of a world point in the page, from the camera state the browser reported."""
     rotation = vtf.SO3(camera.wxyz).as_matrix()
@@ -88,21 +78,8 @@ def project(camera: viser.CameraHandle, point: np.ndarray) -> tuple[float, float
     return u * VIEWPORT["width"] / camera.image_width, v * VIEWPORT["height"] / camera.image_height
 
 
-def wait_for(predicate, timeout: float = 20.0, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
 def test_explorer_in_chromium(tmp_path, artifacts):
-    if not CHROMIUM.exists():
-        pytest.skip(f"Debian's chromium is not installed at {CHROMIUM} "
-                    "(apt-get install -y chromium chromium-driver)")
-    sync_playwright = pytest.importorskip("playwright.sync_api").sync_playwright
+    sync_playwright = chromium_playwright()
     data = load_explorer_data(write_synthetic_dataset(tmp_path / "data", 12, seed=31, points=POINTS))
     token = new_token()
     server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
@@ -112,15 +89,10 @@ def test_explorer_in_chromium(tmp_path, artifacts):
         with sync_playwright() as p:
             context = launch(p, tmp_path / "chromium-profile")
             try:
-                page = context.new_page()
-                page.goto(f"http://127.0.0.1:{port}/?token={token}")
-                page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
+                page = open_explorer(context, f"http://127.0.0.1:{port}/?token={token}")
                 client = wait_for(lambda: next(iter(server.get_clients().values()), None), what="client")
                 camera = client.camera
                 wait_for(lambda: camera.update_timestamp > 0 and camera.image_width > 0, what="camera state")
-                close = page.locator(".mantine-Notification-closeButton")
-                if close.count():  # the "software WebGL" notice would cover the scene
-                    close.first.click()
 
                 # 1. click a sphere: the node nearest the middle of the free part of the canvas
                 free = (VIEWPORT["width"] * 0.35, VIEWPORT["height"] * 0.5)
@@ -129,16 +101,14 @@ def test_explorer_in_chromium(tmp_path, artifacts):
                               key=lambda n: np.hypot(pixels[n][0] - free[0], pixels[n][1] - free[1]))
                 page.mouse.click(*pixels[clicked])
                 wait_for(lambda: ex.selected == clicked, what=f"node {clicked} selected by a click")
-                page.wait_for_function(f"() => document.body.innerText.includes('Node {clicked} —')",
-                                       timeout=20000)
+                wait_text(page, f"Node {clicked} —")
 
                 # 2. pick the largest other node in the dropdown
                 node = max((n for n in range(len(data.tmap.nodes)) if n != clicked),
                            key=lambda n: len(data.tmap.nodes[n]))
                 members = data.tmap.nodes[node]
-                page.get_by_role("combobox", name="Node").click()
-                page.get_by_role("option", name=f"Node {node} ·").click()
-                page.wait_for_function(f"() => document.body.innerText.includes('Node {node} —')", timeout=20000)
+                choose(page, "Node", f"Node {node} ·")
+                wait_text(page, f"Node {node} —")
                 text = page.inner_text("body")
                 for s in members:  # the facts table lists every submap of the node
                     assert f"{s} ({data.sequence[s].name})" in text
@@ -146,7 +116,7 @@ def test_explorer_in_chromium(tmp_path, artifacts):
                 assert ex.selected == node
 
                 # 3. export: the browser receives the merged PLY
-                with page.expect_download(timeout=30000) as download_info:
+                with page.expect_download() as download_info:
                     page.get_by_role("button", name="Export point cloud").click()
                 download = download_info.value
                 assert download.suggested_filename == f"colonslam_node_{node:03d}.ply"
