@@ -88,6 +88,12 @@ def _simulate(tmp: Path, *sets: str, out: Path | None = None) -> list[str]:
             *[a for s in sets for a in ("--set", s)]]
 
 
+def _train(tmp: Path, out: Path, *extra: str) -> list[str]:
+    for name in ("train_seq", "val_seq"):
+        (sequence(tmp / name) / "labels.txt").write_text("0-2\n1\n")
+    return ["train", "--sequences", str(tmp / "train_seq"), "--val", str(tmp / "val_seq"), "--out", str(out), *extra]
+
+
 CASES = {
     # map.json
     "decision joining a node that does not exist": Case(lambda t: edited_map(
@@ -172,6 +178,9 @@ CASES = {
     "simulate --overwrite of an unrelated folder": Case(lambda t: _simulate(t, out=_nonempty(t, "docs")) +
                                                         ["--overwrite"], "docs", "refusing to replace it"),
     "import-colmap under a file": Case(lambda t: _import(t, out=_file(t) / "seq"), "a_file", "is a file"),
+    "train --out under a file": Case(lambda t: _train(t, _file(t) / "L.pt"), "a_file", "is a file"),
+    "train --cache-dir a file": Case(lambda t: _train(t, t / "L.pt", "--cache-dir", str(_file(t))), "a_file",
+                                     "exists and is not a folder"),
     # COLMAP import
     "import-colmap --fps 0": Case(lambda t: _import(t, "--fps", "0"), "--fps", "positive frame rate"),
     "import-colmap --fps -1": Case(lambda t: _import(t, "--fps", "-1"), "--fps", "positive frame rate"),
