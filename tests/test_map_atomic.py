@@ -109,3 +109,15 @@ def test_exchange_swaps_two_folders(tmp_path):
     if not atomic.exchange(tmp_path / "a", tmp_path / "b"):
         pytest.skip("no atomic exchange on this system (the two-rename path is tested above)")
     assert [p.name for p in (tmp_path / "b").iterdir()] == ["from_a"] and not any((tmp_path / "a").iterdir())
+
+
+def test_save_through_a_link_writes_where_it_points(tmp_path):
+    """A map folder reached by a symlink (another disk) is replaced at its target; the link stays."""
+    a, b = _maps()
+    save_map(a, tmp_path / "disk" / "map")
+    os.symlink(tmp_path / "disk" / "map", tmp_path / "map")
+    save_map(b, tmp_path / "map")
+    assert (tmp_path / "map").is_symlink()
+    assert load_map(tmp_path / "disk" / "map").nodes == b.nodes
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["disk", "map"]
+    assert sorted(p.name for p in (tmp_path / "disk").iterdir()) == ["map"]

@@ -74,14 +74,21 @@ def _replace_folder(tmp: Path, path: Path) -> None:
         os.replace(tmp, path)
         return
     if exchange(tmp, path):
-        shutil.rmtree(tmp, ignore_errors=True)  # tmp now holds the previous folder
+        _remove(tmp)  # tmp now holds the previous folder (or the link that pointed at it)
         return
     # No atomic swap here: two renames, with a short window in which ``path`` is missing and the
     # previous folder waits beside it under a name that says so.
     old = path.with_name(f".{path.name}.previous-{os.getpid()}")
     os.replace(path, old)
     os.replace(tmp, path)
-    shutil.rmtree(old, ignore_errors=True)
+    _remove(old)
+
+
+def _remove(path: Path) -> None:
+    if path.is_symlink():
+        path.unlink()
+    else:
+        shutil.rmtree(path, ignore_errors=True)
 
 
 @contextlib.contextmanager
@@ -93,6 +100,9 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     destroys the previous output nor leaves a mix of old and new files.
     """
     path = Path(os.path.abspath(path))  # "." or "out/" must still have a name and a parent
+    if path.is_symlink():  # a link to the output folder (e.g. on another disk): write where it points
+        with contextlib.suppress(OSError, RuntimeError):  # a link loop is replaced like a file
+            path = path.resolve()
     if path.exists() and not overwrite:
         raise FileExistsError(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -101,5 +111,5 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
         yield tmp
         _replace_folder(tmp, path)
     finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+        if os.path.lexists(tmp):
+            _remove(tmp)
