@@ -20,7 +20,7 @@ from colonslam.io import read_sequence
 from colonslam.io.model import CovisibilityLabels
 from colonslam.sim.video import VideoConfig, read_video_truth, simulate_video
 
-FPS = 6.0
+FPS = 5.0
 
 
 def video_config():
@@ -34,8 +34,10 @@ def video_config():
 
 
 def frontend_config(**source) -> FrontendConfig:
+    """Every frame of the 5-fps video; 256 keypoints (half the default) keep the test at a minute or so on 2 cores."""
     config = FrontendConfig()
-    return dataclasses.replace(config, source=dataclasses.replace(config.source, fps=FPS, stride=1, **source))
+    return dataclasses.replace(config, source=dataclasses.replace(config.source, fps=FPS, stride=1, **source),
+                               tracking=dataclasses.replace(config.tracking, max_keypoints=256))
 
 
 @pytest.fixture(scope="module")

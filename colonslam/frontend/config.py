@@ -88,7 +88,7 @@ class ReconstructionConfig:
     init_max_forward_motion: float = 1.0  # COLMAP avoids forward-moving initial pairs; an endoscope always moves so
     min_tri_angle_deg: float = 1.0
     max_reprojection_px: float = 3.0
-    min_track_length: int = 2
+    min_track_length: int = 3  # points seen by at least this many keyframes (2-view points are the noisiest)
     refine_focal: bool = False  # refine the focal length in bundle adjustment (a guessed camera)
     min_registered: float = 0.6  # a submap is posed only when this share of its keyframes registers
     threads: int = 1

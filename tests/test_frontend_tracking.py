@@ -1,0 +1,79 @@
+"""The tracker's segmentation rules on scripted frames (a fake verifier: no images, no networks)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from colonslam.features.local import LocalFeatures
+from colonslam.frontend.config import TrackingConfig
+from colonslam.frontend.tracking import Tracker, Verified
+
+
+class ScriptedVerifier:
+    """Frames of one scene match with fewer inliers the further apart they are; other scenes never match."""
+
+    def __init__(self, per_frame_loss: int = 12):
+        self.per_frame_loss = per_frame_loss
+        self.pairs = 0
+
+    def __call__(self, a: LocalFeatures, b: LocalFeatures) -> Verified:
+        self.pairs += 1
+        (scene_a, i), (scene_b, j) = a.scores[:2].astype(int), b.scores[:2].astype(int)
+        inliers = 0 if scene_a != scene_b else max(0, 200 - self.per_frame_loss * abs(j - i))
+        return Verified(np.zeros((inliers, 2), np.int64), inliers, 0.01 * abs(j - i))
+
+
+def features(scene: int, index: int) -> LocalFeatures:
+    return LocalFeatures(np.zeros((1, 2), np.float32), np.zeros((1, 64), np.float32),
+                         np.array([scene, index], np.float32), np.array([64, 64]))
+
+
+def run(script: list[int | None], fps: float = 10.0, **overrides):
+    """``script``: the scene of each frame, None for a frame triage rejects."""
+    tracker = Tracker(ScriptedVerifier(), TrackingConfig(**overrides))
+    submaps = []
+    for index, scene in enumerate(script):
+        feats = None if scene is None else features(scene, index)
+        closed = tracker.push(index, index / fps, None, feats, None if feats else "motion_blur")
+        if closed is not None:
+            submaps.append(closed)
+    last = tracker.finish()
+    return submaps + ([last] if last else []), tracker.stats
+
+
+def test_one_scene_is_one_submap_with_regular_keyframes():
+    submaps, stats = run([0] * 50)
+    assert len(submaps) == 1 and submaps[0].end == "end_of_input"
+    gaps = np.diff([kf.index for kf in submaps[0].keyframes])
+    assert gaps.min() >= 2 and gaps.max() <= 5  # 0.2 s min, 0.5 s max interval at 10 fps
+    assert submaps[0].last_tracked == 49 and stats.losses == 0
+    assert all((i, i + 1) in submaps[0].pairs for i in range(len(submaps[0].keyframes) - 1))
+
+
+def test_a_loss_longer_than_lost_after_s_cuts_the_submap():
+    submaps, stats = run([0] * 20 + [None] * 8 + [1] * 20)
+    assert [(s.keyframes[0].index, s.last_tracked) for s in submaps] == [(0, 19), (28, 47)]
+    assert submaps[0].end == "tracking_lost" and stats.losses == 1
+
+
+def test_a_brief_blur_does_not_cut_the_submap():
+    submaps, _ = run([0] * 20 + [None] * 3 + [0] * 20)
+    assert len(submaps) == 1 and submaps[0].last_tracked == 42
+
+
+def test_a_scene_change_without_blur_is_a_loss_too():
+    submaps, _ = run([0] * 20 + [1] * 30)
+    assert len(submaps) == 2 and submaps[0].last_tracked == 19
+    assert submaps[1].keyframes[0].index == 24  # the loss is declared after lost_after_s (0.4 s)
+
+
+def test_runs_too_short_for_a_map_are_dropped_and_reported():
+    submaps, stats = run([0] * 20 + [None] * 6 + [1] * 6 + [None] * 6 + [2] * 20)
+    assert len(submaps) == 2
+    assert stats.short_runs == [(26, 31)]
+
+
+def test_a_long_stretch_is_split_at_max_keyframes():
+    submaps, _ = run([0] * 200, max_keyframes=10)
+    assert len(submaps) >= 3 and all(len(s.keyframes) <= 10 for s in submaps)
+    assert submaps[0].end == "split"
