@@ -28,8 +28,8 @@ def features(scene: int, index: int) -> LocalFeatures:
                          np.array([scene, index], np.float32), np.array([64, 64]))
 
 
-def run(script: list[int | None], fps: float = 10.0, **overrides):
-    """``script``: the scene of each frame, None for a frame triage rejects."""
+def run(script: list[int | None], fps: float = 8.0, **overrides):
+    """``script``: the scene of each frame, None for a frame triage rejects (8 fps: times exact in binary)."""
     tracker = Tracker(ScriptedVerifier(), TrackingConfig(**overrides))
     submaps = []
     for index, scene in enumerate(script):
@@ -45,7 +45,7 @@ def test_one_scene_is_one_submap_with_regular_keyframes():
     submaps, stats = run([0] * 50)
     assert len(submaps) == 1 and submaps[0].end == "end_of_input"
     gaps = np.diff([kf.index for kf in submaps[0].keyframes])
-    assert gaps.min() >= 2 and gaps.max() <= 5  # 0.2 s min, 0.5 s max interval at 10 fps
+    assert gaps[:-1].min() >= 2 and gaps.max() <= 4  # 0.2-0.5 s apart (the last tracked frame closes the submap)
     assert submaps[0].last_tracked == 49 and stats.losses == 0
     assert all((i, i + 1) in submaps[0].pairs for i in range(len(submaps[0].keyframes) - 1))
 
@@ -57,14 +57,14 @@ def test_a_loss_longer_than_lost_after_s_cuts_the_submap():
 
 
 def test_a_brief_blur_does_not_cut_the_submap():
-    submaps, _ = run([0] * 20 + [None] * 3 + [0] * 20)
-    assert len(submaps) == 1 and submaps[0].last_tracked == 42
+    submaps, _ = run([0] * 20 + [None] * 2 + [0] * 20)
+    assert len(submaps) == 1 and submaps[0].last_tracked == 41
 
 
 def test_a_scene_change_without_blur_is_a_loss_too():
     submaps, _ = run([0] * 20 + [1] * 30)
     assert len(submaps) == 2 and submaps[0].last_tracked == 19
-    assert submaps[1].keyframes[0].index == 24  # the loss is declared after lost_after_s (0.4 s)
+    assert submaps[1].keyframes[0].index == 22  # declared once untracked for more than lost_after_s (0.3 s)
 
 
 def test_runs_too_short_for_a_map_are_dropped_and_reported():

@@ -75,7 +75,7 @@ def test_a_flat_red_frame_is_lens_contact(triage):
 
 
 def test_bubbles_on_a_soft_frame(triage):
-    frame = cv2.GaussianBlur(mucosa(7), (0, 0), 1.5)
+    frame = cv2.GaussianBlur(mucosa(7), (0, 0), 3.0)  # a film of water softens the view ...
     rng = np.random.default_rng(7)
     for _ in range(60):
         centre = tuple(int(v) for v in rng.integers(30, [226, 178]))

@@ -33,19 +33,18 @@ class TriageConfig:
     dark_level: int = 30  # grey level below which a pixel is dark
     min_brightness: float = 28.0  # mean grey level inside the field of view
     max_saturated: float = 0.35  # fraction of clipped pixels (over exposure)
-    min_sharpness: float = 0.5  # detail relative to the video's sharp frames, below it: motion blur
+    min_sharpness: float = 0.45  # detail relative to the video's sharp frames, below it: motion blur
     contact_sharpness: float = 0.2  # a nearly flat frame ...
     contact_redness: float = 1.5  # ... dominated by red (mean red / mean green): the tip touches the wall
     max_specular: float = 0.06  # fraction of bright colourless pixels: water, bubbles on the lens
-    bubble_sharpness: float = 0.8  # ... when the rest of the image is also soft
-    max_specular_sharp: float = 0.15  # ... or this many even in a sharp frame (bubbles have sharp rims)
+    bubble_sharpness: float = 0.5  # ... on tissue that is soft behind them (a film of water on the lens)
     reference_quantile: float = 0.9  # the video's sharp frames: this quantile of the sampled frames' detail
     max_lumen: float = 0.75  # fraction of the field of view that is dark lumen
     min_texture: float = 0.12  # fraction of the field of view where keypoints may be found
 
     def __post_init__(self) -> None:
         at_least(self, analysis_size=32, min_sharpness=0, contact_sharpness=0, bubble_sharpness=0)
-        within(self, max_saturated=(0, 1), max_specular=(0, 1), max_specular_sharp=(0, 1), max_lumen=(0, 1), min_texture=(0, 1),
+        within(self, max_saturated=(0, 1), max_specular=(0, 1), max_lumen=(0, 1), min_texture=(0, 1),
                reference_quantile=(0, 1))
 
 
@@ -59,14 +58,14 @@ class TrackingConfig:
     min_inliers: int = 30  # ... and inliers of the essential matrix (MAGSAC)
     ransac_threshold_px: float = 1.5  # inlier threshold, pixels at the extraction resolution
     ransac_confidence: float = 0.999
-    lost_after_s: float = 0.4  # untracked for longer than this: the submap ends (tracking lost)
+    lost_after_s: float = 0.3  # untracked for longer than this: the submap ends (tracking lost)
     min_lost_frames: int = 2  # ... and for at least this many processed frames
     keyframe_overlap: float = 0.55  # new keyframe when inliers drop below this share of the keyframe's best
     keyframe_parallax: float = 0.06  # ... or the median flow exceeds this fraction of the image diagonal
     keyframe_max_interval_s: float = 0.5  # ... or this long passed since the last keyframe
     keyframe_min_interval_s: float = 0.2
-    min_keyframes: int = 5  # shorter tracked runs never initialise a submap (reported, not written)
-    min_submap_s: float = 1.0
+    min_keyframes: int = 4  # shorter tracked runs never initialise a submap (reported, not written)
+    min_submap_s: float = 0.7  # a multi-map SLAM initialises a map from about this much tracked video
     max_keyframes: int = 24  # a very long stretch is split so each submap stays local (~10-20 keyframes)
 
     def __post_init__(self) -> None:

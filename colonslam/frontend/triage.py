@@ -71,14 +71,17 @@ def measure(rgb: np.ndarray, fov: np.ndarray, config: TriageConfig) -> Measures:
     inside = grey[fov]
     n = max(len(inside), 1)
     hsv = cv2.cvtColor(small, cv2.COLOR_RGB2HSV)
-    value, saturation = hsv[..., 2][fov], hsv[..., 1][fov]
+    bright = (hsv[..., 2] >= 230) & (hsv[..., 1] <= 70)
     mean_rgb = small[fov].reshape(-1, 3).mean(axis=0) if len(inside) else np.zeros(3)
     lumen = lumen_mask(small) & fov
+    # highlights and bubble rims are sharp whatever the tissue behind them: judge sharpness without them
+    glare = cv2.dilate(bright.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    tissue = fov & ~glare
     return Measures(brightness=float(inside.mean()) if len(inside) else 0.0,
-                    saturated=float((value >= 250).sum() / n),
-                    detail=detail(grey, fov),
+                    saturated=float((hsv[..., 2][fov] >= 250).sum() / n),
+                    detail=detail(grey, tissue if tissue.sum() > 0.1 * n else fov),
                     redness=float(mean_rgb[0] / max(mean_rgb[1], 1.0)),
-                    specular=float(((value >= 230) & (saturation <= 70)).sum() / n),
+                    specular=float(bright[fov].sum() / n),
                     lumen=float(lumen.sum() / n),
                     texture=float(((grey > config.dark_level) & fov & ~lumen).sum() / n))
 
@@ -95,8 +98,7 @@ def classify(m: Measures, config: TriageConfig, reference_detail: float) -> str 
         return "over_exposed"
     if sharpness < config.contact_sharpness and m.redness > config.contact_redness:
         return "lens_contact"
-    if m.specular > config.max_specular_sharp or (m.specular > config.max_specular
-                                                  and sharpness < config.bubble_sharpness):
+    if m.specular > config.max_specular and sharpness < config.bubble_sharpness:
         return "bubbles"
     if sharpness < config.min_sharpness:
         return "motion_blur"
