@@ -37,14 +37,20 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from colonslam.config import load_config  # noqa: E402
-from colonslam.evaluation.command import machine_description  # noqa: E402
-from colonslam.frontend.config import FrontendConfig  # noqa: E402
-from colonslam.frontend.evaluation import (WallDistance, boundary_score, labels_by_time, predicted_gaps,  # noqa: E402
-                                           submap_accuracy, summarize)
-from colonslam.frontend.pipeline import run_frontend  # noqa: E402
-from colonslam.io.sequence import read_sequence  # noqa: E402
-from colonslam.sim.video import read_video_truth, video_path  # noqa: E402
+from colonslam.config import load_config
+from colonslam.evaluation.command import machine_description
+from colonslam.frontend.config import FrontendConfig
+from colonslam.frontend.evaluation import (
+    WallDistance,
+    boundary_score,
+    labels_by_time,
+    predicted_gaps,
+    submap_accuracy,
+    summarize,
+)
+from colonslam.frontend.pipeline import run_frontend
+from colonslam.io.sequence import read_sequence
+from colonslam.sim.video import read_video_truth, video_path
 
 
 def render(spec: str, fps: float, work: Path) -> Path:

@@ -12,8 +12,13 @@ import pytest
 from colonslam.cli import main
 from colonslam.errors import SequenceError
 from colonslam.frontend.config import FrontendConfig
-from colonslam.frontend.evaluation import (boundary_score, labels_by_time, predicted_gaps, submap_accuracy,
-                                           umeyama)
+from colonslam.frontend.evaluation import (
+    boundary_score,
+    labels_by_time,
+    predicted_gaps,
+    submap_accuracy,
+    umeyama,
+)
 from colonslam.frontend.pipeline import build_matcher, run_frontend
 from colonslam.frontend.workdir import work_dir_for
 from colonslam.io import read_sequence
@@ -73,7 +78,7 @@ def test_video_ground_truth_is_consistent(video):
 
 
 def test_boundaries_are_found_near_the_simulated_losses(frontend, video):
-    out, result = frontend
+    _, result = frontend
     truth = read_video_truth(video)
     spans = [(s["t_start"], s["t_end"]) for s in result.report["submaps"]]
     score = boundary_score(predicted_gaps(spans), [(b["t_start"], b["t_end"]) for b in truth["boundaries"]])
@@ -84,7 +89,7 @@ def test_boundaries_are_found_near_the_simulated_losses(frontend, video):
 
 
 def test_the_sequence_loads_with_poses_and_points_in_front_of_the_cameras(frontend, video):
-    out, result = frontend
+    out, _ = frontend
     sequence = read_sequence(out, check_images=True)
     assert sequence.camera is not None and sequence.camera.model == "kannala_brandt"
     posed = [s for s in sequence.submaps if s.has_poses]

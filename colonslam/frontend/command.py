@@ -58,14 +58,13 @@ def format_report(report: dict, out: Path, resumed: bool = False) -> str:
     posed = [s for s in submaps if s["posed"]]
     keyframes = sum(s["keyframes"] for s in submaps)
     duration = report["duration_s"]
-    lines = [f"wrote {out}{' (resumed)' if resumed else ''}: {len(submaps)} submaps, {keyframes} keyframes, "
-             f"{len(posed)} with poses and {sum(s['points'] for s in posed)} points",
-             f"  frames: {f['input']} in the input ({duration:.1f} s), {f['processed']} processed (stride "
-             f"{report['stride']}), {f['usable']} usable, "
-             f"{f['tracked']} tracked",
+    lines = [(f"wrote {out}{' (resumed)' if resumed else ''}: {len(submaps)} submaps, {keyframes} keyframes, "
+              f"{len(posed)} with poses and {sum(s['points'] for s in posed)} points"),
+             (f"  frames: {f['input']} in the input ({duration:.1f} s), {f['processed']} processed (stride "
+              f"{report['stride']}), {f['usable']} usable, {f['tracked']} tracked"),
              "  skipped: " + (", ".join(f"{v} {k.replace('_', ' ')}" for k, v in skipped.items()) or "none"),
-             f"  tracking lost {report['tracking_losses']} times; {len(report['short_runs'])} tracked runs too short "
-             f"for a submap"]
+             (f"  tracking lost {report['tracking_losses']} times; {len(report['short_runs'])} tracked runs too short "
+              f"for a submap")]
     unposed = [s for s in submaps if not s["posed"]]
     if unposed:
         lines.append("  without poses: " + ", ".join(f"{s['name']} ({s['status']})" for s in unposed))

@@ -114,7 +114,7 @@ class FrontendConfig:
         one_of(self, image_format=("png", "jpg"))
 
     @staticmethod
-    def quality() -> "FrontendConfig":
+    def quality() -> FrontendConfig:
         """Every frame, more keypoints at a higher resolution: slower than real time on a CPU."""
         config = FrontendConfig()
         return dataclasses.replace(

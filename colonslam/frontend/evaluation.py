@@ -20,6 +20,7 @@ Four measures, each a plain function:
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from itertools import pairwise
 
 import numpy as np
 
@@ -37,7 +38,7 @@ class BoundaryScore:
 
 
 def predicted_gaps(spans: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    return [(a[1], b[0]) for a, b in zip(spans[:-1], spans[1:])]
+    return [(a[1], b[0]) for a, b in pairwise(spans)]
 
 
 def boundary_score(predicted: list[tuple[float, float]], true: list[tuple[float, float]],
@@ -173,5 +174,5 @@ def summarize(values: list[float]) -> dict:
     v = np.asarray([x for x in values if x is not None and np.isfinite(x)], float)
     if not len(v):
         return {"n": 0}
-    return {"n": int(len(v)), "median": float(np.median(v)), "mean": float(v.mean()), "p90": float(np.quantile(v, 0.9)),
+    return {"n": len(v), "median": float(np.median(v)), "mean": float(v.mean()), "p90": float(np.quantile(v, 0.9)),
             "max": float(v.max())}

@@ -13,9 +13,9 @@ import queue
 import shutil
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator
 
 from colonslam import __version__
 from colonslam.config import to_dict
@@ -26,7 +26,14 @@ from colonslam.frontend.reconstruct import Reconstruction, reconstruct_submap
 from colonslam.frontend.source import Crop, Frame, FrameSource
 from colonslam.frontend.tracking import SubmapTrack, Tracker, Verifier
 from colonslam.frontend.triage import REASONS, Triage
-from colonslam.frontend.workdir import RunState, assemble, open_work, save_state, submap_folder, write_submap
+from colonslam.frontend.workdir import (
+    RunState,
+    assemble,
+    open_work,
+    save_state,
+    submap_folder,
+    write_submap,
+)
 from colonslam.io.images import write_image
 from colonslam.io.model import Camera, Keyframe
 
@@ -171,7 +178,7 @@ def _prefetch(items: Iterator, size: int = 8) -> Iterator:
                 if stop.is_set():
                     return
             q.put(done)
-        except BaseException as exc:  # handed to the consumer, which raises it
+        except BaseException as exc:  # noqa: BLE001 - handed to the consumer, which raises it
             q.put(exc)
 
     thread = threading.Thread(target=work, daemon=True, name="colonslam-video-reader")
@@ -249,7 +256,7 @@ def _posed_keyframes(track: SubmapTrack, result: Reconstruction, config: Fronten
     status = result.status if not result.ok or posed else f"only {len(registered)} of {n} keyframes registered"
     keep = registered if posed else list(range(n))
     info = {"posed": posed, "status": status if not posed else "reconstructed", "keyframes": len(keep),
-            "registered": len(registered), "tracked_keyframes": n, "points": int(len(result.points)) if posed else 0,
+            "registered": len(registered), "tracked_keyframes": n, "points": len(result.points) if posed else 0,
             "reprojection_px": None if result.reprojection_px is None else round(result.reprojection_px, 3),
             "pairs": result.pairs, "seconds": round(result.seconds, 3),
             "matching_seconds": round(result.matching_seconds, 3),

@@ -8,9 +8,10 @@ not all have one size, a crop outside the frame, a frame rate that is unknown.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass
+from itertools import pairwise
 from pathlib import Path
-from typing import Iterator
 
 import cv2
 import numpy as np
@@ -76,7 +77,7 @@ class FrameSource:
             if x + w > size[0] or y + h > size[1]:
                 raise SequenceError(self.path, f"crop {x},{y},{w},{h} does not fit the {size[0]}x{size[1]} frames")
         self.size = (crop[2], crop[3]) if crop else size
-        self.stride = stride or max(1, int(round(self.image_rate / (process_fps or self.image_rate))))
+        self.stride = stride or max(1, round(self.image_rate / (process_fps or self.image_rate)))
 
     @property
     def image_rate(self) -> float:
@@ -201,14 +202,14 @@ def _scan_folder(folder: Path) -> tuple[list[Path], list[int], tuple[int, int]]:
     if not files:
         raise SequenceError(folder, "folder holds no frames (*.png, *.jpg)")
     numbers = [frame_from_name(p.name) for p in files]
-    if any(n is None for n in numbers) or any(b <= a for a, b in zip(numbers[:-1], numbers[1:])):
+    if any(n is None for n in numbers) or any(b <= a for a, b in pairwise(numbers)):
         numbers = list(range(len(files)))  # names without increasing numbers: frames are consecutive
     size = None
     for path in files:
         try:
             with Image.open(path) as image:
                 found = image.size
-        except Exception:  # PIL raises several types for a file that is not an image
+        except Exception:  # noqa: BLE001 - PIL raises several types for a file that is not an image
             raise SequenceError(path, "image cannot be decoded (corrupt or not an image)") from None
         if size is None:
             size = found

@@ -14,8 +14,8 @@ from dataclasses import asdict, dataclass
 import cv2
 import numpy as np
 
-from colonslam.features.masks import MaskConfig, border_mask, lumen_mask
 from colonslam.features.local import resize_long_side
+from colonslam.features.masks import MaskConfig, border_mask, lumen_mask
 from colonslam.frontend.config import TriageConfig
 
 REASONS = ("under_exposed", "over_exposed", "lens_contact", "bubbles", "motion_blur", "lumen_only")
@@ -35,12 +35,13 @@ class Measures:
         return {k: round(float(v), 4) for k, v in asdict(self).items()}
 
 
-def field_of_view(samples: list[np.ndarray], size: int, mask_config: MaskConfig = MaskConfig()) -> np.ndarray:
+def field_of_view(samples: list[np.ndarray], size: int, mask_config: MaskConfig | None = None) -> np.ndarray:
     """The optics' field of view at analysis size: pixels inside the border in most sampled frames.
 
     One dark or flat frame has no visible border; the majority over frames spread through the
     video finds it anyway.
     """
+    mask_config = mask_config or MaskConfig()
     masks = [border_mask(resize_long_side(s, size), mask_config) for s in samples]
     votes = np.mean(masks, axis=0)
     fov = votes >= 0.5

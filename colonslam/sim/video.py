@@ -22,10 +22,12 @@ from __future__ import annotations
 import dataclasses
 import json
 import zlib
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from itertools import pairwise
 from pathlib import Path
-from typing import Callable, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -126,7 +128,7 @@ class LensEvents:
     def apply(self, rgb: np.ndarray, cause: str | None, strength: float, loss_id: int, t: float) -> np.ndarray:
         if not cause or strength <= 0:
             return rgb
-        h, w = rgb.shape[:2]
+        w = rgb.shape[1]
         image = rgb.astype(np.float32)
         if cause == "wall_contact":  # the tip touches the mucosa: out of focus, flooded with red light
             image = cv2.GaussianBlur(image, (0, 0), max(0.5, strength * self.config.contact_blur * w))
@@ -144,7 +146,7 @@ class LensEvents:
             n = self.config.bubbles
             self._bubbles[loss_id] = (rng.uniform(0, 1, (n, 2)), rng.uniform(0.02, 0.11, n), rng.normal(0, 0.05, (n, 2)))
         centres, radii, drift = self._bubbles[loss_id]
-        count = int(round(strength * len(radii)))
+        count = round(strength * len(radii))
         ring = np.zeros((h, w), np.float32)
         body = np.zeros((h, w), np.float32)
         for (cx, cy), r, (dx, dy) in zip(centres[:count], radii[:count], drift[:count]):
@@ -198,7 +200,11 @@ class VideoSink:
 def simulate_video(out: str | Path, config: SimulationConfig, seed: int, video: VideoConfig | None = None,
                    overwrite: bool = False, log: Log | None = None) -> VideoResult:
     """Render the whole trajectory of ``seed`` as a video into ``out`` (atomically)."""
-    from colonslam.sim.simulate import plan_exploration, procedural_world, simulate_sequence
+    from colonslam.sim.simulate import (
+        plan_exploration,
+        procedural_world,
+        simulate_sequence,
+    )
 
     video = video or VideoConfig()
     log = log or (lambda _: None)
@@ -243,7 +249,7 @@ def _render(root: Path, config: SimulationConfig, seed: int, world, trajectory, 
     strength = event_strength(lost, video.ramp_s * trajectory.fps)
     loss_id = np.cumsum(np.concatenate([[lost[0]], lost[1:] & ~lost[:-1]])) * lost
     sink = VideoSink(root, video, (camera.width, camera.height))
-    per_chunk = max(1, int(round(video.chunk_s * video.fps)))
+    per_chunk = max(1, round(video.chunk_s * video.fps))
     pool = ThreadPoolExecutor(render_cfg.threads) if render_cfg.threads > 1 else None
     try:
         for start in range(0, len(frames), per_chunk):
@@ -256,7 +262,7 @@ def _render(root: Path, config: SimulationConfig, seed: int, world, trajectory, 
             if world.pole and hi > world.pole[0] - world.pole[1]:
                 atlas.ensure(atlas.decal_s - 1.6 * world.pole[1], atlas.decal_s + 1.6 * world.pole[1])
 
-            def one(f: int) -> np.ndarray:
+            def one(f: int, scene=scene) -> np.ndarray:
                 motion = image_motion(trajectory.poses, f, trajectory.fps, camera.f, video.exposure_s)
                 if causes[f] in ("fast_motion", "scope_twist"):
                     norm = float(np.linalg.norm(motion))
@@ -288,11 +294,11 @@ def video_truth(config: SimulationConfig, seed: int, trajectory, losses, plans, 
     """What a front end is scored against: per video frame, and the submap boundaries of the simulated SLAM."""
     fps = trajectory.fps
     runs = [(float(trajectory.t[p.run[0]]), float(trajectory.t[p.run[1]])) for p in plans]
-    boundaries = [{"t_start": a[1], "t_end": b[0]} for a, b in zip(runs[:-1], runs[1:])]
+    boundaries = [{"t_start": a[1], "t_end": b[0]} for a, b in pairwise(runs)]
     return {
         "format": "colonslam-video-truth", "version": 1, "colonslam_version": __version__,
         "seed": seed, "profile": config.profile, "config": to_dict(config), "video": to_dict(video),
-        "fps": video.fps, "num_frames": int(len(frames)), "trajectory_fps": fps,
+        "fps": video.fps, "num_frames": len(frames), "trajectory_fps": fps,
         "camera": FisheyeCamera.from_fov(config.render.width, config.render.height, config.render.fov_deg).to_dict(),
         "frames": {"trajectory_frame": frames.tolist(), "t": np.round(frames / fps, 4).tolist(),
                    "trackable": [bool(not lost[f]) for f in frames],
