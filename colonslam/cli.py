@@ -68,7 +68,8 @@ def _add_run(sub) -> None:
 
 def _add_batch(sub) -> None:
     p = sub.add_parser("batch", help="map many sequences at once (Ray: this machine, or a cluster with --address)")
-    p.add_argument("sequences", nargs="+", metavar="SEQUENCE", help="sequence folders, or folders of sequences")
+    p.add_argument("sequences", nargs="+", metavar="SEQUENCE",
+                   help="sequence folders, videos or frame folders (cut by the front end first), or folders of these")
     p.add_argument("--out", required=True, help="folder for one map folder per sequence, logs/ and the summary")
     p.add_argument("--mode", default=None, help="as for run (default: full, or the config file's)")
     p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
@@ -78,6 +79,14 @@ def _add_batch(sub) -> None:
     p.add_argument("--gpus-per-task", type=float, default=None,
                    help="GPU fraction per sequence (default: 0.25 when the cluster has GPUs, else 0)")
     p.add_argument("--retries", type=int, default=2, help="reruns of a task whose worker died (default 2)")
+    v = p.add_argument_group("videos", "inputs that are video files or frame folders go through 'colonslam video' "
+                                        "first, with these options")
+    v.add_argument("--camera", help="camera JSON for every video (default: a guessed fisheye)")
+    v.add_argument("--crop", metavar="X,Y,W,H", help="use only this rectangle of each frame (pixels)")
+    v.add_argument("--fps", type=float, help="frame rate of frame folders (default 25)")
+    v.add_argument("--video-config", help="TOML file of front-end options (a [video] table or top level)")
+    v.add_argument("--video-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one front-end option, e.g. tracking.max_keypoints=256")
     _add_executor_flags(p, "the sequences")
     p.set_defaults(entry="colonslam.batch.command:batch_command")
 

@@ -4,7 +4,7 @@
 
 The middle panel projects the submap's points into its middle keyframe with the sequence's camera
 (points land on the structures they were triangulated from when poses and camera agree); the right
-panel shows the coloured points and the keyframe trajectory from beside the first camera.
+panel shows the points and the keyframe trajectory from above the first camera.
 """
 
 from __future__ import annotations
@@ -16,11 +16,11 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from colonslam.errors import ColonSLAMError  # noqa: E402
-from colonslam.io import read_sequence  # noqa: E402
+from colonslam.errors import ColonSLAMError
+from colonslam.io import read_sequence
 
 
 def project(camera, points_cam: np.ndarray) -> np.ndarray:
@@ -36,7 +36,8 @@ def project(camera, points_cam: np.ndarray) -> np.ndarray:
     return np.stack([camera.fx * x / z + camera.cx, camera.fy * y / z + camera.cy], axis=1)
 
 
-def plot_submap(sequence_dir: str | Path, submap_id: int, out: str | Path, title: str | None = None) -> Path:
+def plot_submap(sequence_dir: str | Path, submap_id: int, out: str | Path, title: str | None = None,
+                dpi: int = 110) -> Path:
     sequence = read_sequence(sequence_dir)
     if not 0 <= submap_id < len(sequence):
         raise ColonSLAMError(sequence_dir, f"no submap {submap_id} (the sequence has {len(sequence)})")
@@ -45,8 +46,8 @@ def plot_submap(sequence_dir: str | Path, submap_id: int, out: str | Path, title
         raise ColonSLAMError(submap.path, "this submap has no poses or no points to draw")
     middle = submap.keyframes[len(submap.keyframes) // 2]
     image = middle.load_image()
-    points, colors = submap.points.astype(np.float64), submap.colors
-    fig = plt.figure(figsize=(15, 5), dpi=110)
+    points = submap.points.astype(np.float64)
+    fig = plt.figure(figsize=(15, 5), dpi=dpi)
     ax = fig.add_subplot(1, 3, 1)
     ax.imshow(image)
     ax.set_title(f"keyframe {middle.frame}")
@@ -63,31 +64,28 @@ def plot_submap(sequence_dir: str | Path, submap_id: int, out: str | Path, title
     ax.set_ylim(image.shape[0], 0)
     ax.set_title(f"{len(points)} points projected (colour: distance)")
     ax.axis("off")
-    ax = fig.add_subplot(1, 3, 3, projection="3d")
-    first = np.linalg.inv(submap.keyframes[0].pose)  # draw in the first camera's frame: z forward, y down
+    ax = fig.add_subplot(1, 3, 3)
+    first = np.linalg.inv(submap.keyframes[0].pose)  # seen from above the first camera: x right, z forward
     q = points @ first[:3, :3].T + first[:3, 3]
     centres = np.array([(first @ kf.pose)[:3, 3] for kf in submap.keyframes])
-    lo, hi = np.percentile(q, 5, axis=0), np.percentile(q, 95, axis=0)  # a few far outliers must not shrink the view
+    lo, hi = np.percentile(q, 3, axis=0), np.percentile(q, 97, axis=0)  # a few far outliers must not shrink the view
     lo, hi = np.minimum(lo, centres.min(axis=0)), np.maximum(hi, centres.max(axis=0))
-    span = (hi - lo).max() / 2 * 1.1
+    span = (hi - lo)[[0, 2]].max() / 2 * 1.1
     mid = (lo + hi) / 2
-    inside = np.all((q >= mid - span) & (q <= mid + span), axis=1)
-    shown = (colors[inside] / 255.0) if colors is not None else "grey"
-    ax.scatter(q[inside, 0], q[inside, 2], -q[inside, 1], s=4, c=shown, depthshade=False)
-    ax.plot(centres[:, 0], centres[:, 2], -centres[:, 1], "k.-", lw=1.5, ms=5, label="keyframe cameras")
-    length = 0.15 * float(np.percentile(np.linalg.norm(q, axis=1), 50))
+    shown = ax.scatter(q[:, 0], q[:, 2], s=4, c=-q[:, 1], cmap="viridis", vmin=-hi[1], vmax=-lo[1])
+    fig.colorbar(shown, ax=ax, fraction=0.04, label="height above the first camera")
+    ax.plot(centres[:, 0], centres[:, 2], "r.-", lw=1.5, ms=5, label="keyframe cameras", zorder=3)
+    length = 0.08 * span * 2
     for kf in submap.keyframes[:: max(1, len(submap.keyframes) // 6)]:
         pose = first @ kf.pose
-        tip = pose[:3, 3] + pose[:3, 2] * length
-        ax.plot([pose[0, 3], tip[0]], [pose[2, 3], tip[2]], [-pose[1, 3], -tip[1]], "r-", lw=1)
+        ax.arrow(pose[0, 3], pose[2, 3], pose[0, 2] * length, pose[2, 2] * length, color="r", width=0,
+                 head_width=length * 0.25, zorder=3)
     ax.set_xlim(mid[0] - span, mid[0] + span)
     ax.set_ylim(mid[2] - span, mid[2] + span)
-    ax.set_zlim(-mid[1] - span, -mid[1] + span)
-    ax.view_init(elev=18, azim=-62)
-    ax.set_xlabel("x")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (right)")
     ax.set_ylabel("z (forward)")
-    ax.set_zlabel("-y (up)")
-    ax.set_title("points and cameras (red: viewing direction)")
+    ax.set_title("from above: points and cameras (arrows: viewing direction)")
     ax.legend(loc="upper left", fontsize=8)
     fig.suptitle(title or f"{sequence.name}: submap {submap.name}, {len(submap.keyframes)} keyframes")
     fig.tight_layout()
@@ -103,9 +101,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--submap", type=int, default=0)
     parser.add_argument("--out", required=True)
     parser.add_argument("--title")
+    parser.add_argument("--dpi", type=int, default=110)
     args = parser.parse_args(argv)
     try:
-        print(plot_submap(args.sequence, args.submap, args.out, args.title))
+        print(plot_submap(args.sequence, args.submap, args.out, args.title, args.dpi))
     except ColonSLAMError as exc:
         print(f"plot_submap: error: {exc}", file=sys.stderr)
         return 2

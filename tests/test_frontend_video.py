@@ -167,3 +167,25 @@ def test_labels_are_carried_to_the_front_end_submaps_by_time():
     mapped, owner = labels_by_time(spans, simulated, labels)
     assert owner == [0, 0, 1, 2, None, 3]
     assert mapped.places == [[0, 1, 3]]  # submaps 0 and 1 lie in simulated 0, 3 in simulated 2 (same place)
+
+
+def test_batch_cuts_a_video_then_maps_it_and_skips_it_the_second_time(video, tmp_path, capsys):
+    """``colonslam batch`` on a frame folder: the front end, then the map, in one task; a rerun skips the
+    task, and a rerun with another mode maps again from the kept front-end sequence."""
+    out = tmp_path / "maps"
+    argv = ["--threads", "1", "batch", str(video / "frames"), "--out", str(out), "--sequential", "--mode",
+            "retrieval", "--camera", str(video / "camera.json"), "--fps", str(FPS), "--video-set", "source.stride=1",
+            "--video-set", "source.max_frames=45", "--video-set", "tracking.max_keypoints=256"]
+    assert main(argv) == 0
+    sequence = read_sequence(out / "sequences" / "frames")
+    assert len(sequence) >= 1 and any(s.has_poses for s in sequence.submaps)
+    record = json.loads((out / "frames" / "batch.json").read_text())["result"]
+    assert record["status"] == "done" and record["submaps"] == len(sequence)
+    assert main(["--threads", "1", "run", str(out / "sequences" / "frames"), "--out", str(tmp_path / "run"),
+                 "--mode", "retrieval"]) == 0
+    assert (out / "frames" / "results.txt").read_bytes() == (tmp_path / "run" / "results.txt").read_bytes()
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "1 skipped" in capsys.readouterr().out
+    assert main([a if a != "retrieval" else "network" for a in argv]) == 0
+    assert "front end: reusing" in (out / "logs" / "frames.log").read_text()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from colonslam.batch.executor import Resources, make_executor
 from colonslam.batch.runner import plan, run_batch
-from colonslam.batch.sequences import SequenceResult
+from colonslam.batch.sequences import SequenceResult, VideoOptions
 from colonslam.errors import ConfigError
 
 # A GPU is shared by this many sequences when the cluster has GPUs (L and LightGlue need < 2 GB each).
@@ -27,6 +27,24 @@ def task_resources(args, executor) -> Resources:
     if gpus < 0:
         raise ConfigError("--gpus-per-task", f"must be >= 0, got {gpus}")
     return Resources(cpus=cpus, gpus=float(gpus))
+
+
+def video_options(args) -> VideoOptions:
+    """``colonslam video``'s options for the batch's videos, checked before any work starts."""
+    from colonslam.config import load_config
+    from colonslam.frontend.camera import read_camera
+    from colonslam.frontend.config import FrontendConfig
+    from colonslam.frontend.source import parse_crop
+
+    fps = getattr(args, "fps", None)
+    flags = {"--fps": {"source": {"fps": fps}} if fps is not None else {}}
+    config = load_config(FrontendConfig(), getattr(args, "video_config", None), getattr(args, "video_set", []),
+                         table="video", flags=flags)
+    camera = getattr(args, "camera", None)
+    if camera is not None:
+        read_camera(camera)  # a bad camera file is one error now, not one per video
+        camera = str(Path(camera).resolve())
+    return VideoOptions(config, camera, parse_crop(getattr(args, "crop", None)))
 
 
 def _row_line(r: SequenceResult) -> str:
@@ -90,7 +108,7 @@ def batch_command(args) -> int:
 
     out = Path(args.out)
     config = slam_config(args)
-    batch_plan = plan(args.sequences, out, config)
+    batch_plan = plan(args.sequences, out, config, video_options(args))
     for r in batch_plan.rejected:
         print(f"colonslam batch: {r.error} (the other sequences go on)", file=sys.stderr)
     if not batch_plan.jobs:

@@ -15,11 +15,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from colonslam.batch.executor import Resources, TaskError
-from colonslam.batch.sequences import SequenceJob, SequenceResult, map_job, previous_result
+from colonslam.batch.inputs import BatchInput, classify
+from colonslam.batch.sequences import (
+    FRONTEND_DIR,
+    LOG_DIR,
+    SequenceJob,
+    SequenceResult,
+    VideoOptions,
+    map_job,
+    previous_result,
+)
 from colonslam.errors import ColonSLAMError, ConfigError
 from colonslam.io.atomic import atomic_write_text
 from colonslam.topo.config import SLAMConfig
 
+RESERVED_NAMES = {FRONTEND_DIR, LOG_DIR}  # folders of ``out`` that are not maps
 SUMMARY_FIELDS = ["sequence", "status", "submaps", "nodes", "edges", "precision", "recall", "f05", "TP", "FP",
                   "TN", "FN", "seconds", "device", "map", "error"]
 
@@ -30,35 +40,41 @@ class Plan:
     rejected: list[SequenceResult] = field(default_factory=list)  # inputs that are no sequence at all
 
 
-def plan(paths: Sequence[str | Path], out: str | Path, config: SLAMConfig) -> Plan:
-    """One job per sequence; a path may also be a folder of sequences (its sub-folders, in order).
+def plan(paths: Sequence[str | Path], out: str | Path, config: SLAMConfig, video: VideoOptions | None = None) -> Plan:
+    """One job per sequence, video or frame folder (see ``batch.inputs``); a path may also be a
+    folder of these (its entries, in natural order). Videos and frame folders get the front end
+    first, with ``video``'s options (default: ``colonslam video``'s).
 
-    Output names are the folder names, made unique with the parent's name (``a-seq_0``) and then
-    a counter, so the same inputs always land in the same folders and a rerun finds them.
+    Output names are the folder names (a video's without its suffix), made unique with the
+    parent's name (``a-seq_0``) and then a counter, so the same inputs always land in the same
+    folders and a rerun finds them.
     """
-    from colonslam.training.data import find_sequences
-
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise ConfigError(out, "--out exists and is not a folder")
-    found: list[Path] = []
+    found: list[BatchInput] = []
     rejected: list[SequenceResult] = []
     for path in map(Path, paths):
         try:
-            found.extend(find_sequences([path]))
+            found.extend(classify(path))
         except ColonSLAMError as exc:
             rejected.append(SequenceResult(path.name or str(path), str(path), "failed",
                                            error=" ".join(str(exc).split())))
     names: list[str] = []
-    for path in found:
-        name = path.name
-        if name in names or any(p.name == name for p in found if p != path):
-            name = f"{path.parent.name}-{path.name}" if path.parent.name else name
+    for item in found:
+        name = item.name
+        if name in names or any(other.name == name for other in found if other.path != item.path):
+            name = f"{item.path.parent.name}-{name}" if item.path.parent.name else name
         base, k = name, 2
-        while name in names:
+        while name in names or name in RESERVED_NAMES:
             name, k = f"{base}-{k}", k + 1
         names.append(name)
-    jobs = [SequenceJob(str(path), name, str(out), config) for path, name in zip(found, names)]
+    if video is None and any(item.needs_frontend for item in found):
+        from colonslam.frontend.config import FrontendConfig
+
+        video = VideoOptions(FrontendConfig())
+    jobs = [SequenceJob(str(item.path), name, str(out), config, video if item.needs_frontend else None)
+            for item, name in zip(found, names)]
     return Plan(jobs, rejected)
 
 

@@ -5,6 +5,11 @@ The task writes ``<out>/<name>/`` (the map folder ``colonslam run`` writes, plus
 rename, so an interrupted batch never leaves a half map behind, and ``<out>/logs/<name>.log``.
 ``batch.json`` holds a fingerprint of the configuration and of the sequence's files: a rerun skips
 a sequence whose fingerprint is unchanged and redoes it otherwise.
+
+A video (or a folder of frames) first goes through the video front end into
+``<out>/sequences/<name>/``, which is then mapped like any sequence. That folder is kept: a rerun
+whose map step must be redone (another ``--mode``, say) reuses it when the video and the
+front-end settings are unchanged, and an interrupted front end resumes from its last submap.
 """
 
 from __future__ import annotations
@@ -19,16 +24,29 @@ import time
 import traceback
 from dataclasses import dataclass
 from pathlib import Path
-from typing import IO
+from typing import IO, TYPE_CHECKING
 
 from colonslam.errors import ColonSLAMError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.topo.config import SLAMConfig
 
+if TYPE_CHECKING:
+    from colonslam.frontend.config import FrontendConfig
+
 RECORD = "batch.json"
 LOG_DIR = "logs"
 # Settings that change where caches live, not what the map is.
 NOT_FINGERPRINTED = {"cache_dir"}
+FRONTEND_DIR = "sequences"
+
+
+@dataclass(frozen=True)
+class VideoOptions:
+    """How the front end reads every video of the batch (``colonslam video``'s options)."""
+
+    config: FrontendConfig
+    camera: str | None = None
+    crop: tuple[int, int, int, int] | None = None
 
 
 @dataclass(frozen=True)
@@ -37,10 +55,16 @@ class SequenceJob:
     name: str  # its folder under ``out``
     out: str
     config: SLAMConfig
+    video: VideoOptions | None = None  # set: ``sequence`` is a video or frame folder for the front end
 
     @property
     def map_dir(self) -> Path:
         return Path(self.out) / self.name
+
+    @property
+    def frontend_dir(self) -> Path:
+        """Where the front end writes the sequence it cuts from the video."""
+        return Path(self.out) / FRONTEND_DIR / self.name
 
     @property
     def log_path(self) -> Path:
@@ -87,8 +111,12 @@ def fingerprint(job: SequenceJob) -> str:
     """What the map depends on: every setting but cache locations, and each file of the sequence
     (name, size, modification time), so a re-simulated or edited sequence is mapped again."""
     config = {k: v for k, v in dataclasses.asdict(job.config).items() if k not in NOT_FINGERPRINTED}
+    if job.video is not None:
+        config["video"] = dataclasses.asdict(job.video)
+        if job.video.camera:
+            config["video"]["camera_file"] = _file_stamp(Path(job.video.camera))
     root = Path(job.sequence)
-    files = []
+    files = [_file_stamp(root)] if root.is_file() else []
     for folder, dirs, names in os.walk(root):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
         for name in sorted(n for n in names if not n.startswith(".")):
@@ -96,6 +124,14 @@ def fingerprint(job: SequenceJob) -> str:
             files.append((os.path.relpath(Path(folder) / name, root), stat.st_size, stat.st_mtime_ns))
     text = json.dumps({"config": config, "sequence": str(root.resolve()), "files": files}, sort_keys=True)
     return hashlib.blake2b(text.encode(), digest_size=16).hexdigest()
+
+
+def _file_stamp(path: Path) -> tuple:
+    try:
+        stat = path.stat()
+    except OSError:
+        return (str(path), None, None)  # missing: the task reports it
+    return (path.name, stat.st_size, stat.st_mtime_ns)
 
 
 def previous_result(job: SequenceJob) -> SequenceResult | None:
@@ -138,6 +174,37 @@ def worker_models(config: SLAMConfig):
     return scorer, matcher, loaded_now
 
 
+# The front end's XFeat + LighterGlue, one per process and setting, like the models above.
+_FRONTEND_MATCHERS: dict[tuple, object] = {}
+
+
+def cut_video(job: SequenceJob, log: IO[str]) -> Path:
+    """The front end on the job's video: its sequence folder, reused when it is already complete for
+    this video and these settings, resumed when an earlier task was interrupted."""
+    from colonslam.frontend.command import format_report
+    from colonslam.frontend.pipeline import (
+        build_matcher,
+        completed_frontend,
+        run_frontend,
+    )
+
+    options, out = job.video, job.frontend_dir
+    out.parent.mkdir(parents=True, exist_ok=True)
+    done = completed_frontend(job.sequence, out, options.config, camera=options.camera, crop=options.crop)
+    if done is not None:
+        log.write(f"front end: reusing {out} (same video and settings)\n")
+        return out
+    t = options.config.tracking
+    key = (t.matcher, t.max_keypoints, t.detection_threshold, t.resize, options.config.device)
+    matcher = _FRONTEND_MATCHERS.get(key) or _FRONTEND_MATCHERS.setdefault(key, build_matcher(options.config))
+    log.write(f"front end: {job.sequence} -> {out}\n")
+    result = run_frontend(job.sequence, out, options.config, camera=options.camera, crop=options.crop,
+                          overwrite=True, discard_other_runs=True, matcher=matcher,
+                          log=lambda message: log.write(f"  {message}\n"))
+    log.write(format_report(result.report, out, result.resumed) + "\n")
+    return out
+
+
 def device_description() -> str:
     import torch
 
@@ -176,7 +243,7 @@ def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: flo
 
     config = job.config
     stamp = fingerprint(job)
-    sequence = read_sequence(job.sequence)
+    sequence = read_sequence(cut_video(job, log) if job.video is not None else job.sequence)
     result.submaps = len(sequence)
     result.device = device_description()
     scorer, matcher, result.models_loaded = worker_models(config)

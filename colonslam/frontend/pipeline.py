@@ -9,6 +9,7 @@ at submap granularity (see ``workdir``).
 from __future__ import annotations
 
 import copy
+import json
 import queue
 import shutil
 import threading
@@ -27,9 +28,11 @@ from colonslam.frontend.source import Crop, Frame, FrameSource
 from colonslam.frontend.tracking import SubmapTrack, Tracker, Verifier
 from colonslam.frontend.triage import REASONS, Triage
 from colonslam.frontend.workdir import (
+    REPORT,
     RunState,
     assemble,
     open_work,
+    same_identity,
     save_state,
     submap_folder,
     write_submap,
@@ -77,24 +80,53 @@ def frontend_camera(source: FrameSource, camera_path: str | Path | None, config:
     return guess_camera(source.size[0], source.size[1], config.default_fov_deg), True
 
 
-def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig | None = None,
-                 camera: str | Path | None = None, crop: Crop | None = None, overwrite: bool = False,
-                 restart: bool = False, progress: Progress | None = None, matcher=None,
-                 log: Callable[[str], None] | None = None) -> FrontendResult:
-    """Turn a video (or frame folder) into a sequence folder at ``out``; resumes an interrupted run."""
-    import pycolmap
-
-    start = time.perf_counter()
-    config = config or FrontendConfig()
-    log = log or (lambda _: None)
-    out = Path(out)
+def _prepare(input_path: str | Path, config: FrontendConfig, camera: str | Path | None,
+             crop: Crop | None) -> tuple[FrameSource, Camera, bool, dict]:
+    """The frame source, its camera, whether it was guessed, and the run's identity (what a resumed
+    or reused run must match: the input file, the settings, the camera, the version)."""
     s = config.source
     source = FrameSource(input_path, crop=crop, fps=s.fps, stride=s.stride, max_frames=s.max_frames,
                          process_fps=s.process_fps)
     cam, guessed = frontend_camera(source, camera, config)
     identity = {"input": source.fingerprint(), "config": to_dict(config), "camera": cam.to_dict(),
                 "colonslam_version": __version__}
-    work, state, resumed = open_work(out, identity, overwrite, restart)
+    return source, cam, guessed, identity
+
+
+def completed_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig | None = None,
+                       camera: str | Path | None = None, crop: Crop | None = None) -> dict | None:
+    """The report of a finished run at ``out`` of this very input and settings, else None (cheap:
+    reads the input's header, not its frames)."""
+    report_path = Path(out) / REPORT
+    if not report_path.is_file():
+        return None
+    try:
+        report = json.loads(report_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    identity = _prepare(input_path, config or FrontendConfig(), camera, crop)[3]
+    same = isinstance(report, dict) and same_identity(report.get("identity"), identity)
+    return report if same else None
+
+
+def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig | None = None,
+                 camera: str | Path | None = None, crop: Crop | None = None, overwrite: bool = False,
+                 restart: bool = False, progress: Progress | None = None, matcher=None,
+                 log: Callable[[str], None] | None = None, discard_other_runs: bool = False) -> FrontendResult:
+    """Turn a video (or frame folder) into a sequence folder at ``out``; resumes an interrupted run.
+
+    ``discard_other_runs``: an unfinished run of another input or other settings in the work folder
+    is discarded instead of refused (for callers that own the output, like ``colonslam batch``).
+    """
+    import pycolmap
+
+    start = time.perf_counter()
+    config = config or FrontendConfig()
+    log = log or (lambda _: None)
+    out = Path(out)
+    source, cam, guessed, identity = _prepare(input_path, config, camera, crop)
+    s = config.source
+    work, state, resumed = open_work(out, identity, overwrite, restart, discard_other_runs)
     if resumed:
         log(f"resuming the unfinished run: {len(state.submaps)} submaps done, going on from frame {state.resume_at}")
     clock = _Clock()
@@ -138,6 +170,7 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     finally:
         pycolmap.logging.minloglevel = level
     report = _report(source, config, cam, guessed, state, clock.seconds, time.perf_counter() - start)
+    report["identity"] = identity
     if not state.submaps:
         shutil.rmtree(work, ignore_errors=True)
         raise SequenceError(source.path, f"no submap could be tracked ({_skipped_text(state.counters)}); "

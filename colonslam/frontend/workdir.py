@@ -51,7 +51,8 @@ class RunState:
                 "short_runs": self.short_runs, "losses": self.losses, "submaps": self.submaps}
 
 
-def open_work(out: Path, identity: dict, overwrite: bool, restart: bool) -> tuple[Path, RunState, bool]:
+def open_work(out: Path, identity: dict, overwrite: bool, restart: bool,
+              discard_other_runs: bool = False) -> tuple[Path, RunState, bool]:
     """The work folder and its state: fresh, or resumed when it belongs to the same run."""
     if out.exists() and not overwrite:
         raise SequenceError(out, "output already exists (pass --overwrite to replace it, or choose another --out)")
@@ -63,12 +64,15 @@ def open_work(out: Path, identity: dict, overwrite: bool, restart: bool) -> tupl
         try:
             data = json.loads(state_path.read_text(encoding="utf-8"))
             ok = data.get("format") == WORK_FORMAT and data.get("version") == WORK_VERSION
-        except (OSError, ValueError):
+        except (OSError, ValueError, AttributeError):
             ok = False
+        if discard_other_runs and not (ok and same_identity(data.get("identity"), identity)):
+            shutil.rmtree(work)
+            return open_work(out, identity, overwrite, restart=False)
         if not ok:
             raise SequenceError(work, "an unfinished run left a work folder that cannot be read; pass --restart to "
                                       "discard it")
-        if _comparable(data["identity"]) != _comparable(identity):
+        if not same_identity(data["identity"], identity):
             raise SequenceError(work, "holds an unfinished run of a different input or different settings; rerun "
                                       "that command to resume it, or pass --restart to discard it")
         state = RunState(identity=identity, resume_at=data["resume_at"], counters=data["counters"], log=data["log"],
@@ -81,8 +85,11 @@ def open_work(out: Path, identity: dict, overwrite: bool, restart: bool) -> tupl
     return work, state, False
 
 
-def _comparable(identity: dict) -> str:
-    return json.dumps(identity, sort_keys=True, default=str)
+def same_identity(a: dict | None, b: dict | None) -> bool:
+    """Whether two runs have the same input and settings (as JSON would store them)."""
+    def comparable(identity: dict | None) -> str:
+        return json.dumps(identity, sort_keys=True, default=str)
+    return a is not None and comparable(a) == comparable(b)
 
 
 def _remove_unfinished(work: Path, state: RunState) -> None:
