@@ -48,7 +48,7 @@ from colonslam.frontend.evaluation import (
     submap_accuracy,
     summarize,
 )
-from colonslam.frontend.pipeline import run_frontend
+from colonslam.frontend.pipeline import completed_frontend, run_frontend
 from colonslam.io.sequence import read_sequence
 from colonslam.sim.video import read_video_truth, video_path
 
@@ -86,19 +86,32 @@ def slam_scores(sequence, labels) -> dict:
     return evaluate_nodes(slam.map.nodes, labels).summary()
 
 
-def bench_video(video: Path, config: FrontendConfig, work: Path, slam: bool) -> dict:
+def bench_video(video: Path, config: FrontendConfig, work: Path, slam: bool, reuse: bool = False) -> dict:
     truth = read_video_truth(video)
     config = dataclasses.replace(config, source=dataclasses.replace(config.source, fps=truth["fps"]))
     out = work / f"frontend-{video.name}"
     before = load()
     start, cpu = time.perf_counter(), time.process_time()
-    result = run_frontend(video_path(video), out, config, camera=video / "camera.json", overwrite=True, restart=True)
-    seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
-    after = load()
-    report = result.report
+    report = completed_frontend(video_path(video), out, config, camera=video / "camera.json") if reuse else None
+    if report is not None:  # the same video and settings ran before: its own timings, not this process's
+        print(f"reusing {out} (same video and settings; speed figures are that run's)", flush=True)
+        seconds, cpu = report["seconds"], report.get("cpu_seconds", float("nan"))
+        before, _, after = report.get("load", "load not recorded").partition(" -> ")
+    else:
+        report = run_frontend(video_path(video), out, config, camera=video / "camera.json", overwrite=True,
+                              restart=True).report
+        seconds, cpu = time.perf_counter() - start, time.process_time() - cpu
+        after = load()
+        report["cpu_seconds"], report["load"] = cpu, f"{before} -> {after}"
+        (out / "frontend.json").write_text(json.dumps(report, indent=1) + "\n")  # the bench's own record
+        before, after = report["load"].split(" -> ")
     duration = report["duration_s"]
     spans = [(s["t_start"], s["t_end"]) for s in report["submaps"]]
-    score = boundary_score(predicted_gaps(spans), [(b["t_start"], b["t_end"]) for b in truth["boundaries"]])
+    true_gaps = [(b["t_start"], b["t_end"]) for b in truth["boundaries"]]
+    score = boundary_score(predicted_gaps(spans), true_gaps)
+    # The same without the deliberate cuts of long stretches (``max_keyframes``): only where tracking was lost.
+    lost_gaps = [g for g, s in zip(predicted_gaps(spans), report["submaps"]) if s.get("end") != "split"]
+    lost_score = boundary_score(lost_gaps, true_gaps)
     sequence = read_sequence(out)
     accuracy = submap_accuracy(sequence, truth, WallDistance(truth))
     row = {"video": video.name, "duration_s": duration, "frames": report["frames"]["input"], "seconds": seconds,
@@ -106,6 +119,8 @@ def bench_video(video: Path, config: FrontendConfig, work: Path, slam: bool) -> 
            "timings": report["timings"], "load_before": before,
            "load_after": after, "boundary_precision": score.precision, "boundary_recall": score.recall,
            "boundaries": f"{score.matched} matched / {score.predicted} predicted / {score.true} true",
+           "loss_boundary_precision": lost_score.precision, "loss_boundary_recall": lost_score.recall,
+           "loss_boundaries": f"{lost_score.matched} matched / {lost_score.predicted} predicted / {lost_score.true} true",
            "submaps": len(report["submaps"]), "posed": sum(s["posed"] for s in report["submaps"]),
            "keyframes_per_submap": summarize([s["keyframes"] for s in report["submaps"]]),
            "seconds_per_submap": summarize([b - a for a, b in spans]),
@@ -141,6 +156,8 @@ def print_row(row: dict) -> None:
     print("  stages  " + ", ".join(f"{k} {v:.1f} s ({100 * v / max(total, 1e-9):.0f}%)" for k, v in t.items()))
     print(f"segments  boundaries P {row['boundary_precision']:.3f}  R {row['boundary_recall']:.3f}  "
           f"({row['boundaries']}); {row['submaps']} submaps, {row['short_runs']} short runs dropped")
+    print(f"  where tracking was lost (no splits of long stretches): P {row['loss_boundary_precision']:.3f}  "
+          f"R {row['loss_boundary_recall']:.3f}  ({row['loss_boundaries']})")
     print(f"  keyframes per submap {fmt(row['keyframes_per_submap'])}; seconds per submap "
           f"{fmt(row['seconds_per_submap'])}")
     print(f"  skipped {row['skipped']}")
@@ -164,6 +181,9 @@ def main() -> int:
     parser.add_argument("--config", help="front-end TOML")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     parser.add_argument("--json", help="also write the rows here")
+    parser.add_argument("--reuse", action="store_true",
+                        help="score an earlier front-end run in --work of the same video and settings instead of "
+                             "running it again (e.g. to add --slam)")
     args = parser.parse_args()
     import torch
 
@@ -180,7 +200,7 @@ def main() -> int:
           f"window {config.reconstruction.window}")
     rows = []
     for video in videos:
-        row = bench_video(video, config, work, args.slam)
+        row = bench_video(video, config, work, args.slam, args.reuse)
         print_row(row)
         rows.append(row)
     if len(rows) > 1:

@@ -127,7 +127,9 @@ class WallDistance:
 
         self.truth = truth
         seed = int(truth["seed"])
-        self.config = apply_overrides(SimulationConfig(), truth["config"], source="video.json")
+        # the wall depends on the world and appearance only: ground-truth settings of another version do not matter
+        geometry = {k: v for k, v in truth["config"].items() if k != "ground_truth"}
+        self.config = apply_overrides(SimulationConfig(), geometry, source="video.json")
         self.world = procedural_world(self.config, seed)
         self.deformation = Deformation.random(stream(seed, "deformation"), self.config.appearance.deformation_mm,
                                               self.config.appearance.insufflation)
