@@ -145,3 +145,15 @@ def test_unreadable_file(tmp_path, capsys):
     path.chmod(0)
     code, err = run(capsys, path, "--out", tmp_path / "seq", "--quiet")
     assert code == 2 and "permission denied" in err[0]
+
+
+def test_unreadable_file_as_root_too(tmp_path, capsys, monkeypatch):
+    """CI runs as root, which reads any file: the permission check is exercised by denying access."""
+    import colonslam.frontend.source as source
+
+    path = tiny_video(tmp_path / "locked.mp4")
+    real_access = os.access
+    monkeypatch.setattr(source.os, "access", lambda p, mode: False if str(p) == str(path) else real_access(p, mode))
+    code, err = run(capsys, path, "--out", tmp_path / "seq", "--quiet")
+    assert code == 2 and len(err) == 1 and "locked.mp4" in err[0] and "permission denied" in err[0]
+    assert not (tmp_path / "seq").exists()
