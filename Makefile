@@ -56,7 +56,7 @@ demo-video: install
 	  $(VENV)/bin/colonslam video $(DEMO_VIDEO_DIR)/video/video.mp4 --camera $(DEMO_VIDEO_DIR)/video/camera.json \
 	  --out $(DEMO_VIDEO_DIR)/sequence --overwrite
 	@test $(DEMO_VIDEO_DIR)/map/map.json -nt $(DEMO_VIDEO_DIR)/sequence/sequence.json || \
-	  $(VENV)/bin/colonslam run $(DEMO_VIDEO_DIR)/sequence --out $(DEMO_VIDEO_DIR)/map --mode full $(DEMO_FAST)
+	  $(VENV)/bin/colonslam run $(DEMO_VIDEO_DIR)/sequence --out $(DEMO_VIDEO_DIR)/map --mode full $(DEMO_FAST) --overwrite
 	$(VENV)/bin/colonslam explore $(DEMO_VIDEO_DIR)/map --port $(PORT)
 
 clean-demo:
