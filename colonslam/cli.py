@@ -186,7 +186,7 @@ def _add_video(sub) -> None:
     p.add_argument("--camera", help="camera JSON (sequence.json's camera object); default: a guessed fisheye")
     p.add_argument("--fps", type=float, help="frame rate of a frame folder (default 25), or override the video's")
     p.add_argument("--crop", metavar="X,Y,W,H", help="use only this rectangle of each frame (pixels)")
-    p.add_argument("--stride", type=int, help="process every n-th frame (default 2)")
+    p.add_argument("--stride", type=int, help="process every n-th frame (default: about 12.5 frames per second)")
     p.add_argument("--max-frames", type=int, help="stop after this many input frames")
     p.add_argument("--quality", action="store_true", help="every frame, 1024 keypoints at 640 px (slower)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing output folder")
