@@ -127,6 +127,22 @@ def test_fisheye_rays_invert_the_projection():
     assert guess.fx == pytest.approx(sim.f)
 
 
+def test_pinhole_cameras_with_and_without_distortion():
+    """OpenCV's k1, k2, p1, p2: rays come back through the distortion, and COLMAP gets the same model."""
+    from colonslam.frontend.camera import colmap_camera
+
+    rng = np.random.default_rng(2)
+    rays = np.c_[rng.uniform(-0.6, 0.6, (40, 2)), np.ones(40)]
+    for k in ([], [-0.2, 0.05, 0.001, -0.002]):
+        camera = Camera("pinhole", 640, 480, 500.0, 505.0, 319.5, 239.5, k)
+        K = np.array([[500.0, 0, 319.5], [0, 505.0, 239.5], [0, 0, 1]])
+        pixels, _ = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, np.array((k + [0.0] * 4)[:4]))
+        assert np.allclose(normalised(camera, pixels.reshape(-1, 2)), rays[:, :2], atol=1e-4)
+        colmap = colmap_camera(camera)
+        assert colmap.model.name == ("OPENCV" if k else "PINHOLE")
+        assert np.allclose(colmap.params[:4], [500.0, 505.0, 320.0, 240.0])  # COLMAP's pixel centres at +0.5
+
+
 def test_frame_source_stride_numbers_and_crop(tmp_path):
     folder = frames_folder(tmp_path / "f", [(32, 24)] * 7)
     source = FrameSource(folder, crop=(4, 2, 20, 16), fps=10, stride=3)
