@@ -165,7 +165,7 @@ def test_unreadable_file(tmp_path, capsys):
 
 def test_unreadable_file_as_root_too(tmp_path, capsys, monkeypatch):
     """CI runs as root, which reads any file: the permission check is exercised by denying access."""
-    import colonslam.frontend.source as source
+    from colonslam.frontend import source
 
     path = tiny_video(tmp_path / "locked.mp4")
     real_access = os.access
