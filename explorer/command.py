@@ -28,8 +28,8 @@ def check_bindable(host: str, port: int) -> None:
         infos = socket.getaddrinfo(host, 0, type=socket.SOCK_STREAM)
         with socket.socket(infos[0][0], socket.SOCK_STREAM) as probe:
             probe.bind((host, 0))
-    except OSError as exc:
-        raise ConfigError(None, f"cannot listen on host {host!r} ({exc.strerror or exc})") from None
+    except (OSError, UnicodeError) as exc:  # UnicodeError: a name the resolver cannot encode ('a..b')
+        raise ConfigError(None, f"cannot listen on host {host!r} ({getattr(exc, 'strerror', None) or exc})") from None
 
 
 def listening_on(host: str, port: int) -> str:
@@ -179,7 +179,8 @@ def export_command(args) -> int:
     if args.node is not None and not args.out:
         raise ConfigError(None, "--node needs --out FILE.ply")
     if args.node is not None:
-        check_output_file(args.out)
+        map_dir = Path(args.map) if Path(args.map).is_dir() else Path(args.map).parent
+        check_output_file(args.out, not_inside=[map_dir], replaces=(".ply",))
     else:
         check_output_folder(args.all)
     data = load_explorer_data(args.map)

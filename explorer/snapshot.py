@@ -21,6 +21,7 @@ import numpy as np
 
 from colonslam.errors import ConfigError
 from colonslam.io.atomic import atomic_write_text
+from colonslam.io.paths import check_output_file
 from colonslam.topo.map import replay
 from colonslam_explorer import state
 from colonslam_explorer.data import ExplorerData, load_explorer_data
@@ -134,8 +135,8 @@ def snapshot_command(args) -> int:
     out = Path(args.out)
     if out.is_dir():
         raise ConfigError(out, "is a folder; --out names the HTML file to write")
-    if not out.parent.is_dir() and str(out.parent):
-        raise ConfigError(out, f"its folder {out.parent} does not exist")
+    map_dir = Path(args.map) if Path(args.map).is_dir() else Path(args.map).parent
+    check_output_file(out, not_inside=[map_dir], replaces=(".html", ".htm"))
     data = load_explorer_data(args.map, args.labels)
     report = write_snapshot(data, out, int(args.max_mb * 1e6), args.thumbs)
     print(f"colonslam snapshot: {report.line()}")

@@ -112,3 +112,21 @@ def snapshot(root: Path) -> dict[str, str]:
             else:
                 state[key] = "dir"
     return state
+
+
+def assert_refused(case: Case, tmp: Path, capfd) -> str:
+    """Run ``case`` through the CLI in this process: exit 2, one line with both strings, disk untouched."""
+    from colonslam.cli import main
+
+    argv = case.build(tmp)
+    capfd.readouterr()
+    before = snapshot(tmp)
+    code = main(argv)
+    out, err = capfd.readouterr()
+    lines = err.strip().splitlines()
+    assert code == 2, (out, err)
+    assert len(lines) == 1, err
+    assert case.where.replace("{tmp}", str(tmp)) in lines[0] and case.reason in lines[0], lines[0]
+    assert "Traceback" not in err and out == ""
+    assert snapshot(tmp) == before
+    return lines[0]

@@ -11,6 +11,7 @@ from colonslam.batch.executor import Resources, make_executor
 from colonslam.batch.runner import plan, run_batch
 from colonslam.batch.sequences import SequenceResult, VideoOptions
 from colonslam.errors import ConfigError
+from colonslam.io.paths import check_new_output
 
 # A GPU is shared by this many sequences when the cluster has GPUs (L and LightGlue need < 2 GB each).
 DEFAULT_GPU_SHARE = 0.25
@@ -45,6 +46,26 @@ def video_options(args) -> VideoOptions:
         read_camera(camera)  # a bad camera file is one error now, not one per video
         camera = str(Path(camera).resolve())
     return VideoOptions(config, camera, parse_crop(getattr(args, "crop", None)))
+
+
+def check_batch_flags(args) -> None:
+    """The executor flags, checked before anything is planned or written."""
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError("--workers", f"must be >= 1, got {args.workers}")
+    if args.retries is not None and args.retries < 0:
+        raise ConfigError("--retries", f"must be >= 0, got {args.retries}")
+    if not float(args.cpus_per_task) > 0:
+        raise ConfigError("--cpus-per-task", f"must be > 0, got {args.cpus_per_task}")
+    if args.gpus_per_task is not None and not args.gpus_per_task >= 0:
+        raise ConfigError("--gpus-per-task", f"must be >= 0, got {args.gpus_per_task}")
+
+
+def is_batch_folder(path: Path) -> bool:
+    """An earlier batch's output (what a rerun resumes): its summary, its logs or a map folder."""
+    from colonslam.topo.map import is_map_folder
+
+    return ((path / "summary.csv").is_file() or (path / "logs").is_dir()
+            or any(is_map_folder(d) for d in path.iterdir() if d.is_dir()))
 
 
 def _row_line(r: SequenceResult) -> str:
@@ -108,11 +129,16 @@ def batch_command(args) -> int:
 
     out = Path(args.out)
     config = slam_config(args)
+    check_batch_flags(args)
+    # An earlier batch's folder is resumed; the inputs, an unrelated folder, a path under a file are refused.
+    check_new_output(out, overwrite=True, inputs=args.sequences, is_ours=is_batch_folder, what="batch output")
     batch_plan = plan(args.sequences, out, config, video_options(args))
+    if not batch_plan.jobs:
+        if len(batch_plan.rejected) == 1:
+            raise ConfigError(None, batch_plan.rejected[0].error)
+        raise ConfigError(args.sequences[0], "no sequence to map among the given folders")
     for r in batch_plan.rejected:
         print(f"colonslam batch: {r.error} (the other sequences go on)", file=sys.stderr)
-    if not batch_plan.jobs:
-        raise ConfigError(args.sequences[0], "no sequence to map among the given folders")
     out.mkdir(parents=True, exist_ok=True)
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
     started = time.perf_counter()

@@ -28,6 +28,8 @@ def read_camera(path: str | Path) -> Camera:
         raise SequenceError(path, "camera file does not exist") from None
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise SequenceError(path, f"not a valid JSON camera file ({exc})") from None
+    except OSError as exc:  # a folder, no permission
+        raise SequenceError(path, f"cannot read camera file ({exc.strerror or exc})") from None
     if isinstance(data, dict) and isinstance(data.get("camera"), dict):
         data = data["camera"]
     if not isinstance(data, dict):

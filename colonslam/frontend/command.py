@@ -8,9 +8,12 @@ from pathlib import Path
 
 from colonslam.config import load_config
 from colonslam.errors import SequenceError
+from colonslam.frontend.camera import read_camera
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.source import parse_crop
 from colonslam.frontend.workdir import work_dir_for
+from colonslam.io.layout import is_sequence_folder
+from colonslam.io.paths import check_new_output
 from colonslam.progress import progress_bar
 
 
@@ -29,6 +32,13 @@ def video_command(args) -> int:
     config = frontend_config(args)
     crop = parse_crop(args.crop)
     out = Path(args.out)
+    if not Path(args.input).exists():
+        raise SequenceError(args.input, "input does not exist")
+    if args.camera:
+        read_camera(args.camera)  # a bad camera file is reported before the progress bar starts
+    # before any work: not the input, not an unrelated folder, writable (a resumed run's work folder sits beside it)
+    check_new_output(out, overwrite=args.overwrite, inputs=[args.input, args.camera], is_ours=is_sequence_folder,
+                     what="sequence")
     start = time.perf_counter()
     log = (lambda msg: None) if args.quiet else (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True))
     try:
@@ -81,6 +91,12 @@ def simulate_video_command(args) -> int:
     from colonslam.sim.profiles import profile_config
     from colonslam.sim.video import VideoConfig, simulate_video
 
+    from colonslam.sim.command import check_seed
+    from colonslam.sim.video import VIDEO_TRUTH
+
+    check_seed(args.seed)
+    check_new_output(args.out, overwrite=args.overwrite, what="simulated video",
+                     is_ours=lambda p: (p / "ground_truth" / VIDEO_TRUTH).is_file())
     config = load_config(profile_config(args.profile), args.config, args.set, table="sim")
     if args.submaps is not None:
         if args.submaps < 1:

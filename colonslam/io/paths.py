@@ -78,11 +78,22 @@ def check_new_output(out: str | Path, overwrite: bool = False, inputs: Iterable[
     check_folder_writable(out.parent, out)
 
 
-def check_output_file(path: str | Path) -> None:
-    """A file that will be written (atomically): not a folder, and its folder writable."""
+def check_output_file(path: str | Path, not_inside: Iterable[str | Path | None] = (),
+                      replaces: tuple[str, ...] = ()) -> None:
+    """A file that will be written (atomically): not a folder, and its folder writable.
+
+    It must not land inside any of the ``not_inside`` folders (a map folder: its files would be
+    replaced, and a re-save drops anything else), and an existing file is replaced only when its
+    suffix is one of ``replaces`` (when given): ``--out map.json`` must not turn a map into HTML.
+    """
     path = Path(path)
     if path.is_dir():
         raise OutputError(path, "is a folder; give a file name")
+    for folder in not_inside:
+        if folder is not None and Path(folder).is_dir() and _same_or_inside(path, Path(folder)):
+            raise OutputError(path, f"is inside the input folder {Path(folder)}; write it elsewhere")
+    if replaces and os.path.lexists(path) and path.suffix.lower() not in replaces:
+        raise OutputError(path, f"exists and is not a {' or '.join(replaces)} file; refusing to replace it")
     check_folder_writable(path.parent, path)
 
 

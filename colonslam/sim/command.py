@@ -43,6 +43,12 @@ def load_world(config: SimulationConfig, seed: int, mesh: list[str] | None, cent
     return load_ct_world([Path(m) for m in mesh], Path(centerline), config, seed)
 
 
+def check_seed(seed: int) -> None:
+    """Seeds feed numpy's SeedSequence, which takes only non-negative integers."""
+    if seed < 0:
+        raise ConfigError("--seed", f"must be a non-negative integer, got {seed}")
+
+
 def configure(args, seed: int) -> SimulationConfig:
     """The profile, varied for ``seed`` with ``--vary``, then the TOML file and ``--set`` on top."""
     base = profile_config(args.profile)
@@ -71,6 +77,7 @@ def _holds_sequences(path: Path) -> bool:
 
 
 def simulate_command(args) -> int:
+    check_seed(args.seed)
     config = configure(args, args.seed)
     log = (lambda msg: print(f"  {msg}", file=sys.stderr, flush=True)) if not getattr(args, "quiet", False) else None
     out = Path(args.out)

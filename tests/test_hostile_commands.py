@@ -1,0 +1,102 @@
+"""Hostile arguments of the newer commands (video, simulate-video, batch, snapshot, explore, export).
+
+Same contract as test_hostile_outputs: exit code 2, one stderr line naming the path or option and
+the problem, no traceback, nothing on disk changed, and no model loaded: every refusal comes
+before the work (a video tracked for an hour must not then fail to write, or replace the input).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from colonslam.io.images import write_image
+from hostile import Case, assert_refused, sequence, tiny_map
+
+
+def _file(tmp: Path, name: str = "a_file") -> Path:
+    (tmp / name).write_text("not a folder\n")
+    return tmp / name
+
+
+def _nonempty(tmp: Path) -> Path:
+    (tmp / "notes").mkdir()
+    (tmp / "notes" / "thesis.tex").write_text("precious\n")
+    return tmp / "notes"
+
+
+def _frames(tmp: Path) -> Path:
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        write_image(tmp / "frames" / f"frame_{i:04d}.png", rng.integers(0, 255, (48, 64, 3), dtype=np.uint8))
+    return tmp / "frames"
+
+
+def _video(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
+    return ["video", str(_frames(tmp)), "--out", str(out or tmp / "vout"), *extra]
+
+
+def _simulate_video(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
+    return ["simulate-video", "--out", str(out or tmp / "svout"), *extra]
+
+
+def _batch(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
+    return ["batch", str(sequence(tmp / "seq")), "--out", str(out or tmp / "bout"), "--sequential", *extra]
+
+
+CASES = {
+    # video
+    "video input missing": Case(lambda t: ["video", str(t / "nope.mp4"), "--out", str(t / "o")], "nope.mp4",
+                                "input does not exist"),
+    "video --out under a file": Case(lambda t: _video(t, out=_file(t) / "o"), "a_file", "is a file, not a folder"),
+    "video --out the input frames": Case(lambda t: _video(t, out=t / "frames"), "frames", "would replace the input"),
+    "video --overwrite of an unrelated folder": Case(lambda t: _video(t, "--overwrite", out=_nonempty(t)), "notes",
+                                                     "holds no sequence; refusing to replace it"),
+    "video --camera a folder": Case(lambda t: _video(t, "--camera", str(t)), "{tmp}", "cannot read camera file"),
+    # simulate-video, simulate
+    "simulate-video --out under a file": Case(lambda t: _simulate_video(t, out=_file(t) / "o"), "a_file",
+                                              "is a file, not a folder"),
+    "simulate-video --overwrite of an unrelated folder": Case(
+        lambda t: _simulate_video(t, "--overwrite", out=_nonempty(t)), "notes", "refusing to replace it"),
+    "simulate-video --seed -1": Case(lambda t: _simulate_video(t, "--seed", "-1"), "--seed", "non-negative integer"),
+    "simulate --seed -1": Case(lambda t: ["simulate", "--profile", "tiny", "--seed", "-1", "--out", str(t / "s")],
+                               "--seed", "non-negative integer"),
+    # batch
+    "batch --out under a file": Case(lambda t: _batch(t, out=_file(t) / "o"), "a_file", "is a file, not a folder"),
+    "batch --out the input": Case(lambda t: _batch(t, out=t / "seq"), "seq", "would replace the input"),
+    "batch --out a folder holding the input": Case(lambda t: _batch(t, out=t), "{tmp}", "would replace the input"),
+    "batch --out an unrelated non-empty folder": Case(lambda t: _batch(t, out=_nonempty(t)), "notes",
+                                                      "holds no batch output"),
+    "batch --workers 0": Case(lambda t: _batch(t, "--workers", "0"), "--workers", "must be >= 1"),
+    "batch --retries -1": Case(lambda t: _batch(t, "--retries", "-1"), "--retries", "must be >= 0"),
+    "batch --cpus-per-task 0": Case(lambda t: _batch(t, "--cpus-per-task", "0"), "--cpus-per-task", "must be > 0"),
+    "batch --gpus-per-task -1": Case(lambda t: _batch(t, "--gpus-per-task", "-1"), "--gpus-per-task", "must be >= 0"),
+    "batch of one missing folder": Case(lambda t: ["batch", str(t / "nope"), "--out", str(t / "o"), "--sequential"],
+                                        "nope", "does not exist"),
+    # snapshot, export: never into the map folder, never over a file of another kind
+    "snapshot --out the map.json": Case(lambda t: ["snapshot", str(tiny_map(t)), "--out", str(t / "map" / "map.json")],
+                                        "map.json", "is inside the input folder"),
+    "snapshot --out over labels.txt": Case(lambda t: ["snapshot", str(tiny_map(t)), "--out",
+                                                      str(t / "seq" / "labels.txt")], "labels.txt",
+                                           "is not a .html or .htm file"),
+    "snapshot --out under a file": Case(lambda t: ["snapshot", str(tiny_map(t)), "--out", str(_file(t) / "s.html")],
+                                        "a_file", "is a file, not a folder"),
+    "export --out the map.json": Case(lambda t: ["export", str(tiny_map(t)), "--node", "0", "--out",
+                                                 str(t / "map" / "map.json")], "map.json", "is inside the input folder"),
+    "export --out over labels.txt": Case(lambda t: ["export", str(tiny_map(t)), "--node", "0", "--out",
+                                                    str(t / "seq" / "labels.txt")], "labels.txt", "not a .ply file"),
+    # explore
+    "explore --host a..b": Case(lambda t: ["explore", str(tiny_map(t)), "--port", "0", "--host", "a..b"], "'a..b'",
+                                "cannot listen on host"),
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
+    import colonslam.topo.models
+
+    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
+                        lambda self, config: pytest.fail("a hostile case reached model loading"))
+    assert_refused(CASES[name], tmp_path, capfd)
