@@ -87,6 +87,21 @@ CASES = {
                                                  str(t / "map" / "map.json")], "map.json", "is inside the input folder"),
     "export --out over labels.txt": Case(lambda t: ["export", str(tiny_map(t)), "--node", "0", "--out",
                                                     str(t / "seq" / "labels.txt")], "labels.txt", "not a .ply file"),
+    # relabel, evaluate --ceiling (simulated sequences only; options checked before the sequence is read)
+    "relabel --set place_threshold=-1": Case(lambda t: ["relabel", str(t / "nope"), "--set", "place_threshold=-1"],
+                                             "--set place_threshold=-1", "must be in [0.0, 1.0]"),
+    "relabel --set keyframe_threshold=nan": Case(lambda t: ["relabel", str(t), "--set", "keyframe_threshold=nan"],
+                                                 "keyframe_threshold", "must be in [0.0, 1.0]"),
+    "relabel of a sequence the simulator did not write": Case(lambda t: ["relabel", str(sequence(t / "seq"))],
+                                                              "simulation.json", "not a simulated sequence"),
+    "evaluate --ceiling --out under a file": Case(lambda t: ["evaluate", "--ceiling", str(sequence(t / "seq")),
+                                                             "--out", str(_file(t) / "o")], "a_file", "is a file"),
+    "evaluate --ceiling of a sequence without ground truth": Case(
+        lambda t: ["evaluate", "--ceiling", str(sequence(t / "seq"))], "seq", "ground-truth"),
+    "evaluate --noise without --ceiling": Case(lambda t: ["evaluate", str(tiny_map(t)), "--noise", "0.1"], "--noise",
+                                               "only applies to --ceiling"),
+    "evaluate MAP and --ceiling together": Case(lambda t: ["evaluate", str(tiny_map(t)), "--ceiling", str(t / "seq")],
+                                                "--ceiling", "runs alone"),
     # explore
     "explore --host a..b": Case(lambda t: ["explore", str(tiny_map(t)), "--port", "0", "--host", "a..b"], "'a..b'",
                                 "cannot listen on host"),
@@ -100,3 +115,12 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
     monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
                         lambda self, config: pytest.fail("a hostile case reached model loading"))
     assert_refused(CASES[name], tmp_path, capfd)
+
+
+def test_corrupt_keyframe_cells_are_a_sequence_error(tmp_path):
+    from colonslam.errors import SequenceError
+    from colonslam.sim.groundtruth import KeyframeCells
+
+    (tmp_path / "keyframe_cells.npz").write_bytes(b"PK\x03\x04 not a zip archive")
+    with pytest.raises(SequenceError, match="unreadable ground-truth keyframe cells"):
+        KeyframeCells.load(tmp_path / "keyframe_cells.npz")

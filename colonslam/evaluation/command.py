@@ -84,7 +84,7 @@ def evaluate_maps(args) -> int:
         if out is not None:
             suffix = f"_{name}" if len(args.maps) > 1 else ""
             plot_chain_and_graph(tmap, out / f"fig3{suffix}.png", evaluation, title=name)
-    _print_table("Precision / recall (DESIGN.md §5 protocol)",
+    _print_table("Precision / recall (the paper's protocol)",
                  ["Map", "Submaps", "Nodes", "TP", "FP", "TN", "FN", "P", "R", "F0.5"], rows)
     print("\n".join(notes))
     if out is not None:
@@ -243,10 +243,12 @@ def ceiling_command(args) -> int:
     if not noises or any(not 0 <= n <= 1 for n in noises):
         raise ConfigError("--noise", f"noise levels must be in [0, 1], got {args.noise!r}")
     base = load_config(SLAMConfig(), args.config, args.set, table="slam")
+    if args.out:
+        check_output_folder(args.out)  # before the loops, not after them
+    sequences = [read_sequence(path) for path in args.ceiling]  # every input checked before the first loop
     header = ["Ground truth as", "Sequence", "Noise", "AUC", "th_sim", "Nodes", "P", "R", "F0.5"]
     rows, csv_rows = [], []
-    for path in args.ceiling:
-        sequence = read_sequence(path)
+    for sequence in sequences:
         for row in ceiling(sequence, base, noises).rows:
             s = row.evaluation.summary()
             th = "–" if row.th_sim is None else f"{row.th_sim:.2f}"
@@ -269,7 +271,11 @@ def ceiling_command(args) -> int:
 
 def evaluate_command(args) -> int:
     if getattr(args, "ceiling", None):
+        if args.maps or args.ablation or getattr(args, "sweep", None):
+            raise ConfigError("--ceiling", "runs alone: give MAP folders, --ablation or --sweep in another command")
         return ceiling_command(args)
+    if str(getattr(args, "noise", "0")) != "0":
+        raise ConfigError("--noise", "only applies to --ceiling SEQUENCE...")
     if args.ablation:
         return ablation(args)
     if getattr(args, "sweep", None):

@@ -149,6 +149,11 @@ class GroundTruthConfig:
     local_revisit_submaps: int = 3  # ... and at most this many submaps before
     write_depth: bool = False
 
+    def __post_init__(self) -> None:
+        above(self, cell_s_mm=0, max_range_mm=0)
+        at_least(self, cell_angle_bins=1, min_pixels_per_cell=1, local_revisit_seconds=0.0, local_revisit_submaps=0)
+        within(self, place_threshold=(0.0, 1.0), keyframe_threshold=(0.0, 1.0))
+
 
 @dataclass
 class SimulationConfig:

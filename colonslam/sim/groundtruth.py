@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -81,7 +82,7 @@ class KeyframeCells:
                 return cls(data["offsets"], data["cells"], data["pixels"])
         except FileNotFoundError:
             raise SequenceError(path, "missing ground-truth file (simulate the sequence again)") from None
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
             raise SequenceError(path, f"unreadable ground-truth keyframe cells ({exc})") from None
 
 
