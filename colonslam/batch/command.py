@@ -61,10 +61,10 @@ def check_batch_flags(args) -> None:
 
 
 def is_batch_folder(path: Path) -> bool:
-    """An earlier batch's output (what a rerun resumes): its summary, its logs or a map folder."""
+    """An earlier batch's output (what a rerun resumes): its summary, logs, videos' sequences or a map folder."""
     from colonslam.topo.map import is_map_folder
 
-    return ((path / "summary.csv").is_file() or (path / "logs").is_dir()
+    return ((path / "summary.csv").is_file() or (path / "logs").is_dir() or (path / "sequences").is_dir()
             or any(is_map_folder(d) for d in path.iterdir() if d.is_dir()))
 
 
