@@ -3,6 +3,7 @@ checkpoint round trip, threshold calibration on the loop's own rule, the CLI end
 
 from __future__ import annotations
 
+import copy
 import json
 import shutil
 import tempfile
@@ -16,6 +17,7 @@ import torch
 from colonslam.errors import ColonSLAMError, WeightsError
 from colonslam.features.backbones import BackboneConfig, build_backbone
 from colonslam.features.cache import ArrayCache
+from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.io import CovisibilityLabels, Keyframe, Sequence, Submap, write_sequence
 from colonslam.io.images import write_image
 from colonslam.training.calibration import (LoopDecisions, best_loop_threshold, emulate_localization, roc_auc)
@@ -270,3 +272,25 @@ def test_train_command_end_to_end(tmp_path):
     assert main(["train", "--sequences", str(root / "train"), "--val", str(root / "val"), "--out", str(out),
                  "--set", "no_such_option=1"]) == 2
     assert main(["train", "--sequences", str(root / "nope"), "--val", str(root / "val"), "--out", str(out)]) == 2
+
+
+def test_head_only_training_keeps_the_backbone_and_stops_at_the_time_budget(sequences, backbone):
+    train, _ = sequences
+    config = TrainConfig(backbone=SMALL, queries_per_epoch=64, remine_every=32, batch_size=16, max_epochs=4,
+                         patience=4, lr_head=2e-3, lr_backbone=0.0, seed=1, max_minutes=1e-6, temperature=True)
+    train_set = PairSet.build(train, config)
+    events = []
+    head_before = PlaceMLP((backbone.dim, *HIDDEN, 2))
+    trainer = Trainer(copy.deepcopy(backbone), train_set, train_set, config, log=events.append)
+    head_before.load_state_dict(trainer.head.state_dict())
+    result = trainer.run()
+    assert [e["epoch"] for e in events if e["event"] == "epoch"] == [0, 1]  # the budget stopped epoch 2
+    assert any(e["event"] == "budget" for e in events)
+    tuned, base = result.backbone.tail_state(), backbone.tail_state()
+    assert all(torch.equal(tuned[k], base[k]) for k in tuned)  # lr_backbone = 0: the tail never moved
+    moved = [not torch.equal(a, b) for a, b in zip(result.head.state_dict().values(),
+                                                  head_before.state_dict().values())]
+    assert any(moved)
+    temperature = next(e for e in events if e["event"] == "temperature")
+    assert temperature["nll"] <= temperature["nll_at_1"] and result.temperature == {
+        k: v for k, v in temperature.items() if k != "event"}

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import torch
@@ -67,9 +67,10 @@ def train_self_supervised(paths: list[Path], val_paths: list[Path], config: Trai
     if progress is not None:
         task = progress.add_task("training (queries)", total=config.queries_per_epoch * config.max_epochs)
         on_queries = lambda n: progress.advance(task, n)
-    result = Trainer(network.backbone, train, val, config, log, on_queries, head=network.head).run()
-
     labelled = all(read_sequence(p).labels is not None for p in val_paths)
+    # a new temperature rescales the scores: only when the thresholds are re-calibrated too
+    trainer_config = replace(config, temperature=config.temperature and labelled)
+    result = Trainer(network.backbone, train, val, trainer_config, log, on_queries, head=network.head).run()
     thresholds, calibration = dict(network.thresholds), {"kept_from": str(init)}
     if labelled:
         from colonslam.training.data import load_training_sequence
@@ -85,7 +86,7 @@ def train_self_supervised(paths: list[Path], val_paths: list[Path], config: Trai
         "initial_info": {k: network.info.get(k) for k in ("train_seeds", "val_seeds", "train_sequences")},
         "train_sequences": [str(p) for p in paths], "val_sequences": [str(p) for p in val_paths],
         "history": result.history, "best_epoch": result.best_epoch, "train_seconds": result.seconds,
-        "calibration": calibration,
+        "temperature": result.temperature, "calibration": calibration,
         "data": {"train_keyframes": len(train.features), "val_keyframes": len(val.features)},
     }
     return PlaceNetwork(result.backbone, result.head, thresholds, info)

@@ -134,6 +134,7 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
         "history": result.history,
         "best_epoch": result.best_epoch,
         "train_seconds": result.seconds,
+        "temperature": result.temperature,
         "calibration": calibration,
         "validation": validation,
         "data": {"train_keyframes": int(len(train.features)), "val_keyframes": int(len(val.features))},

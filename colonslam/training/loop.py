@@ -5,17 +5,20 @@ and the hardest negative of its own sequence, re-mined from the current descript
 ``remine_every`` queries. Unlike the paper, half of the negative loss goes to a uniformly drawn
 negative (``random_negative_weight``): trained on hardest negatives alone, the head scored
 unrelated places as the same (validation keyframe-pair AUC 0.55 against 0.75 for plain cosine on
-five simulated training colons); the paper had far more data. Only the backbone's tail (the last two stages) and the MLP learn; the
-trunk's activations were computed once (``data.trunk_features``). Training stops when the
-validation loss has not improved for ``patience`` epochs and keeps the best trained epoch.
+five simulated training colons); the paper had far more data. Only the backbone's tail (the last
+two stages) and the MLP learn; the trunk's activations were computed once (``data.trunk_features``).
+With ``lr_backbone=0`` only the MLP learns and every descriptor is computed once: on a loaded 2-core
+CPU a tail step costs seconds and a head step milliseconds, which is what made 20 training colons
+affordable there. Training stops when the validation loss has not improved for ``patience``
+epochs, or before an epoch that would end past ``max_minutes``, and keeps the best trained epoch.
 """
 
 from __future__ import annotations
 
 import copy
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import torch
@@ -26,8 +29,13 @@ from colonslam.features.backbones import Backbone, BackboneConfig
 from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.training.calibration import roc_auc
 from colonslam.training.data import PairMasks, TrainingSequence, pair_masks
-from colonslam.training.mining import (hardest_negatives, nearest_per_submap, random_negatives, random_positives,
-                                       valid_queries)
+from colonslam.training.mining import (
+    hardest_negatives,
+    nearest_per_submap,
+    random_negatives,
+    random_positives,
+    valid_queries,
+)
 
 
 @dataclass
@@ -50,6 +58,8 @@ class TrainConfig:
     calibration_prior: bool = True  # ... with the topological prior, as `colonslam run` uses it
     calibration_m: int = 5  # ... and its window radius
     precision_floor: float | None = None  # instead: the most recall whose pooled precision reaches this
+    temperature: bool = False  # fit one logit temperature on the validation pairs, folded into the head
+    max_minutes: float = 0.0  # wall-clock budget: no epoch starts that would end past it (0: none)
     far_seconds: float = 0.0  # self-supervised: same-exploration keyframes this far apart are negatives (0: off)
     seed: int = 0
     half: bool = True  # store the checkpoint's tensors in float16
@@ -59,7 +69,7 @@ class TrainConfig:
         at_least(self, queries_per_epoch=1, remine_every=1, batch_size=1, max_epochs=1, patience=0, lr_head=0.0,
                  lr_backbone=0.0, weight_decay=0.0, same_submap_window=0, positives_per_submap=0, top_k=1,
                  calibration_beta=0.0, trunk_batch=1, calibration_m=0,
-                 far_seconds=0.0)
+                 far_seconds=0.0, max_minutes=0.0)
         within(self, random_negative_weight=(0.0, 1.0))
         if self.precision_floor is not None:
             within(self, precision_floor=(0.0, 1.0))
@@ -77,8 +87,8 @@ class PairSet:
     queries: np.ndarray  # global indices of keyframes with a positive and a negative
 
     @classmethod
-    def build(cls, sequences: list[TrainingSequence], config: "TrainConfig",
-              masks_of: Callable[[TrainingSequence], PairMasks] | None = None) -> "PairSet":
+    def build(cls, sequences: list[TrainingSequence], config: TrainConfig,
+              masks_of: Callable[[TrainingSequence], PairMasks] | None = None) -> PairSet:
         """``masks_of``: another pair rule than the labels' (self-supervised training)."""
         offsets = np.concatenate([[0], np.cumsum([len(s) for s in sequences])]).astype(np.int64)
         masks_list, queries = [], []
@@ -156,18 +166,20 @@ def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray)
 
 
 def pair_loss(backbone: Backbone, head: PlaceMLP, pairs: PairSet, q: np.ndarray, p: np.ndarray, n: np.ndarray,
-              grad: bool, n_random: np.ndarray | None = None, random_weight: float = 0.0
-              ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+              grad: bool, n_random: np.ndarray | None = None, random_weight: float = 0.0,
+              descriptors: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Cross-entropy of (q, p) -> same against (q, n) -> different; also the two P(same).
 
     With ``n_random``, the negative half of the loss is split between the hardest negative and a
     uniformly drawn one (weight ``random_weight``): a head that only ever sees near-duplicates as
-    negatives has never learnt that a very different place is different.
+    negatives has never learnt that a very different place is different. ``descriptors``: every
+    keyframe's, when the backbone is frozen (computed once instead of per step).
     """
     groups = [q, p, n] if n_random is None else [q, p, n, n_random]
     unique, inverse = np.unique(np.concatenate(groups), return_inverse=True)
     with torch.set_grad_enabled(grad):
-        d = describe(backbone, pairs, unique, batch=len(unique) or 1, grad=grad)
+        d = (descriptors[torch.from_numpy(unique)] if descriptors is not None
+             else describe(backbone, pairs, unique, batch=len(unique) or 1, grad=grad))
         idx = np.split(inverse, len(groups))
         diffs = [d[idx[0]] - d[i] for i in idx[1:]]
         logits = head(torch.cat(diffs))
@@ -189,6 +201,7 @@ class TrainResult:
     history: list[dict]
     best_epoch: int
     seconds: float
+    temperature: dict | None = None  # the fitted logit temperature and its likelihoods (``temperature.py``)
 
 
 class Trainer:
@@ -202,7 +215,13 @@ class Trainer:
         torch.manual_seed(config.seed)
         self.head = head if head is not None else PlaceMLP((backbone.dim, *HIDDEN, 2))
         self.fine_tuning = head is not None  # then the starting model competes with the trained epochs
+        # lr_backbone = 0 trains the head alone: descriptors are fixed, computed once per split
+        self.frozen = config.lr_backbone == 0
+        if self.frozen:
+            for p in backbone.tail_parameters():
+                p.requires_grad_(False)
         self.rng = np.random.default_rng(config.seed)
+        self._fixed: dict[int, torch.Tensor] = {}
         self.optimizer = torch.optim.AdamW(
             [{"params": backbone.tail_parameters(), "lr": config.lr_backbone},
              {"params": self.head.parameters(), "lr": config.lr_head}], weight_decay=config.weight_decay)
@@ -213,10 +232,19 @@ class Trainer:
                                       config.positives_per_submap)
         self.val_random = draw_negatives(val, val.queries, np.random.default_rng(config.seed + 2))
 
+    def _descriptors(self, pairs: PairSet) -> torch.Tensor:
+        if not self.frozen:
+            return describe(self.backbone, pairs)
+        key = id(pairs)
+        if key not in self._fixed:
+            self._fixed[key] = describe(self.backbone, pairs)
+        return self._fixed[key]
+
     def validation(self) -> dict:
         self.backbone.eval()
         self.head.eval()
-        d = describe(self.backbone, self.val_set).numpy()
+        full = self._descriptors(self.val_set)
+        d = full.numpy()
         neg = mine_negatives(d, self.val_set, self.val_queries)
         weight = self.config.random_negative_weight
         losses, pos_p, neg_p = [], [], []
@@ -224,7 +252,7 @@ class Trainer:
             s = slice(start, start + 256)
             loss, pp, pn = pair_loss(self.backbone, self.head, self.val_set, self.val_queries[s], self.val_pos[s],
                                      neg[s], grad=False, n_random=self.val_random[s] if weight > 0 else None,
-                                     random_weight=weight)
+                                     random_weight=weight, descriptors=full if self.frozen else None)
             losses.append(float(loss) * len(pp))
             pos_p.append(pp.numpy())
             neg_p.append(pn.numpy())
@@ -241,7 +269,8 @@ class Trainer:
         for block_start in range(0, len(queries), cfg.remine_every):
             block = queries[block_start:block_start + cfg.remine_every]
             self.backbone.eval()
-            d = describe(self.backbone, self.train_set).numpy()
+            full = self._descriptors(self.train_set)
+            d = full.numpy()
             pos = draw_positives(d, self.train_set, block, self.rng, cfg.positives_per_submap)
             neg = mine_negatives(d, self.train_set, block)
             rand = draw_negatives(self.train_set, block, self.rng) if cfg.random_negative_weight > 0 else None
@@ -251,7 +280,8 @@ class Trainer:
                 sl = slice(s, s + cfg.batch_size)
                 loss, _, _ = pair_loss(self.backbone, self.head, self.train_set, block[sl], pos[sl], neg[sl], grad=True,
                                        n_random=None if rand is None else rand[sl],
-                                       random_weight=cfg.random_negative_weight)
+                                       random_weight=cfg.random_negative_weight,
+                                       descriptors=full if self.frozen else None)
                 self.optimizer.zero_grad()
                 loss.backward()
                 self.optimizer.step()
@@ -266,7 +296,14 @@ class Trainer:
         history = [{"epoch": 0, **self.validation()}]  # untrained: a reference, kept only when fine-tuning
         self.log({"event": "epoch", **history[0]})
         best = (history[0]["val_loss"] if self.fine_tuning else float("inf"), 0, self._state())
+        budget = self.config.max_minutes * 60.0
         for epoch in range(1, self.config.max_epochs + 1):
+            if budget and epoch > 1:
+                spent = time.perf_counter() - t0
+                per_epoch = spent / (epoch - 1)  # includes the validations
+                if spent + per_epoch > budget:
+                    self.log({"event": "budget", "epoch": epoch, "spent_seconds": spent, "budget_seconds": budget})
+                    break
             stats = {"epoch": epoch, **self.epoch(epoch), **self.validation()}
             history.append(stats)
             self.log({"event": "epoch", **stats})
@@ -277,7 +314,19 @@ class Trainer:
         self._restore(best[2])
         self.backbone.eval()
         self.head.eval()
-        return TrainResult(self.backbone, self.head, self.pretrained, history, best[1], time.perf_counter() - t0)
+        temperature = None
+        if self.config.temperature:
+            from colonslam.training.temperature import (
+                fit_temperature,
+                fold_temperature,
+                validation_margins,
+            )
+
+            t, temperature = fit_temperature(*validation_margins(self))
+            fold_temperature(self.head, t)
+            self.log({"event": "temperature", **temperature})
+        return TrainResult(self.backbone, self.head, self.pretrained, history, best[1], time.perf_counter() - t0,
+                           temperature)
 
     def _state(self) -> tuple[dict, dict]:
         return self.backbone.tail_state(), copy.deepcopy(self.head.state_dict())
