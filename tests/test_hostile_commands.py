@@ -124,3 +124,13 @@ def test_corrupt_keyframe_cells_are_a_sequence_error(tmp_path):
     (tmp_path / "keyframe_cells.npz").write_bytes(b"PK\x03\x04 not a zip archive")
     with pytest.raises(SequenceError, match="unreadable ground-truth keyframe cells"):
         KeyframeCells.load(tmp_path / "keyframe_cells.npz")
+
+
+def test_explorer_names_the_address_it_listens_on_readably():
+    """--host localhost is this machine only; --host :: warns with '[::]:PORT', not ':::PORT'."""
+    from colonslam_explorer.command import safety_notice
+
+    local, warns = safety_notice("localhost", 8080)
+    assert not warns and "localhost:8080 only" in local
+    message, warns = safety_notice("::", 8080)
+    assert warns and "[::]:8080 (every IPv6 interface" in message and ":::" not in message
