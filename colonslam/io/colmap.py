@@ -11,7 +11,7 @@ import math
 import os
 from pathlib import Path, PurePosixPath
 
-import cv2  # noqa: F401  -- before pycolmap (ENVIRONMENT.md)
+import cv2  # noqa: F401  -- OpenCV before pycolmap: the other order crashes PNG writing
 import numpy as np
 
 from colonslam.errors import SequenceError

@@ -1,4 +1,4 @@
-"""Sequence folders (DESIGN.md §3.1): read, validate, write.
+"""Sequence folders (layout: README and docs/input-checks.md): read, validate, write.
 
 A bare ColonSLAM-layout folder (``<submap>/KeyFrames/*.png`` only) is a valid sequence; every
 other file is optional and adds poses, points, camera or labels.
