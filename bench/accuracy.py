@@ -32,14 +32,14 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config  # noqa: E402
-from colonslam.evaluation.ablation import PAPER, Variant, run_ablation  # noqa: E402
-from colonslam.evaluation.command import machine_description  # noqa: E402
-from colonslam.features.network import DEFAULT_CHECKPOINT  # noqa: E402
+from colonslam.evaluation.ablation import run_ablation  # noqa: E402
+from colonslam.evaluation.tables import PAPER, Variant  # noqa: E402
+from colonslam.evaluation.tables import machine_description  # noqa: E402
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, read_checkpoint  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402
 from colonslam.sim.groundtruth import read_simulation_seed  # noqa: E402
 from colonslam.topo.config import SLAMConfig  # noqa: E402
 from colonslam.topo.models import Models  # noqa: E402
-from colonslam.training.checkpoint import read_checkpoint  # noqa: E402
 
 ROWS = (
     Variant("Retrieval (cosine)", "retrieval", False),

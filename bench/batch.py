@@ -50,7 +50,7 @@ def simulate(data: Path, profile: str, n: int) -> list[Path]:
 
 
 def _simulate_one(item: tuple[Path, str, int]) -> None:
-    from colonslam.sim.command import simulate_profile
+    from colonslam.sim.sequences import simulate_profile
 
     path, profile, seed = item
     simulate_profile(path, profile, seed=seed, overwrite=True)

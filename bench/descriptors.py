@@ -145,7 +145,7 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer images and queries")
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     args = parser.parse_args()
-    from colonslam.evaluation.command import machine_description
+    from colonslam.evaluation.tables import machine_description
 
     print(f"ColonSLAM localization network benchmark on {machine_description()}")
     print("1. descriptor extraction (320x256 input -> 224x224)")

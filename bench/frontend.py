@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config
-from colonslam.evaluation.command import machine_description
+from colonslam.evaluation.tables import machine_description
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.evaluation import (
     WallDistance,
@@ -54,7 +54,7 @@ from colonslam.sim.video import read_video_truth, video_path
 
 
 def render(spec: str, fps: float, work: Path) -> Path:
-    from colonslam.sim.command import with_submaps
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
     from colonslam.sim.video import VideoConfig, simulate_video
 

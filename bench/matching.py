@@ -47,7 +47,7 @@ def real_frames() -> tuple[list[list[Keyframe]], list[list[Keyframe]]] | None:
 def simulated_frames(workdir: Path) -> tuple[list[list[Keyframe]], dict[int, set[int]]] | None:
     """Per-submap keyframes of a simulated sequence and its covisibility labels."""
     try:
-        from colonslam.sim.command import simulate_profile
+        from colonslam.sim.sequences import simulate_profile
     except ImportError:
         return None
     out = workdir / "sim"

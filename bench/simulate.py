@@ -22,7 +22,7 @@ from pathlib import Path
 
 
 from colonslam.sim.appearance import Appearance
-from colonslam.sim.command import simulate_profile
+from colonslam.sim.sequences import simulate_profile
 from colonslam.sim.geometry import FisheyeCamera, look_rotation, make_pose
 from colonslam.sim.mesh import Deformation
 from colonslam.sim.profiles import profile_config

@@ -31,7 +31,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from colonslam.evaluation.command import machine_description  # noqa: E402
+from colonslam.evaluation.tables import machine_description  # noqa: E402
 from colonslam.evaluation.metrics import evaluate_nodes  # noqa: E402
 from colonslam.features.cache import ArrayCache  # noqa: E402
 from colonslam.io.model import Sequence, Submap  # noqa: E402

@@ -38,7 +38,7 @@ def artifacts() -> Path:
 @pytest.fixture(scope="session")
 def tiny_sequence(tmp_path_factory) -> Path:
     """The simulator's ``tiny`` profile (seed 0: 10 submaps, labels, ground truth), built once per session."""
-    from colonslam.sim.command import simulate_profile
+    from colonslam.sim.sequences import simulate_profile
 
     out = tmp_path_factory.mktemp("simulated") / "tiny"
     simulate_profile(out, "tiny", seed=0)

@@ -41,7 +41,7 @@ def local_ray():
 def sequences(tiny_sequence, tmp_path_factory) -> list[Path]:
     """The session's tiny colon (10 submaps) and two small ones of other seeds (4 submaps)."""
     from colonslam.config import load_config
-    from colonslam.sim.command import simulate_profile
+    from colonslam.sim.sequences import simulate_profile
     from colonslam.sim.profiles import profile_config
 
     root = tmp_path_factory.mktemp("batch_sequences")

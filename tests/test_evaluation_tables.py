@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from colonslam.cli import main
-from colonslam.evaluation.ablation import TABLE1, run_ablation, table_rows, to_csv, to_markdown
+from colonslam.evaluation.ablation import run_ablation
+from colonslam.evaluation.tables import TABLE1, table_rows, to_csv, to_markdown
 from colonslam.evaluation.figures import plot_chain_and_graph, plot_pr_curves
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.sweep import pooled, sweep_sequence
@@ -174,7 +175,7 @@ def test_evaluate_without_labels_says_so(tmp_path, capsys):
 
 
 def test_a_row_is_reused_only_when_the_parameters_it_depends_on_agree():
-    from colonslam.evaluation.command import relevant
+    from colonslam.evaluation.ablation import relevant
 
     lightglue, network = SLAMConfig(mode="lightglue"), SLAMConfig(mode="network")
     assert relevant(lightglue) == relevant(SLAMConfig(mode="lightglue", checkpoint="other.pt", cache_dir="c"))

@@ -230,7 +230,7 @@ def oracle_localization(first: Path, second: Path, nodes: list[list[int]], near_
 @pytest.fixture(scope="module")
 def second_exploration(tiny_sequence, tmp_path_factory):
     """The tiny simulated colon explored a second time (another trajectory seed, the same world)."""
-    from colonslam.sim.command import with_submaps
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
     from colonslam.sim.simulate import procedural_world, simulate_sequence
 

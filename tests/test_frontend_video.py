@@ -29,7 +29,7 @@ FPS = 5.0
 
 
 def video_config():
-    from colonslam.sim.command import with_submaps
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
 
     config = with_submaps(profile_config("tiny"), 3)

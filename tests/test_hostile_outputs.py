@@ -216,7 +216,7 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
 
 def test_num_submaps_is_honoured_for_one_sequence_profiles():
     from colonslam.config import load_config
-    from colonslam.sim.command import submap_counts
+    from colonslam.sim.sequences import submap_counts
     from colonslam.sim.profiles import profile_config
 
     profile = profile_config("tiny")

@@ -10,7 +10,8 @@ from colonslam.errors import ConfigError, WeightsError
 from colonslam.features.api import PlaceScorer
 from colonslam.features.backbones import BackboneConfig, build_backbone, masked_pool
 from colonslam.features.descriptors import DescriptorExtractor, preprocess
-from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP, load_scorer
+from colonslam.features.checkpoint import load_scorer
+from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP
 from colonslam.io import Keyframe
 from colonslam.io.images import write_image
 from test_training import _octagon, _place_texture

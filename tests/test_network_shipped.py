@@ -13,14 +13,14 @@ import pytest
 from colonslam.features.api import PlaceScorer
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
-from colonslam.features.network import DEFAULT_CHECKPOINT, CosineScorer, NetworkScorer, cosine_similarity, load_scorer
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint, load_scorer
+from colonslam.features.network import CosineScorer, NetworkScorer, cosine_similarity
 from colonslam.io.sequence import read_sequence
 from colonslam.training.calibration import roc_auc
-from colonslam.training.checkpoint import load_checkpoint
-from colonslam.training.command import mlp_similarity
 from colonslam.training.data import from_sequence
 from colonslam.training.evaluate import score_split
 from colonslam.training.loop import PairSet, TrainConfig, describe
+from colonslam.training.evaluate import mlp_similarity
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -41,7 +41,7 @@ def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
 
 @pytest.fixture(scope="module")
 def heldout_colon(tmp_path_factory):
-    from colonslam.sim.command import simulate_profile
+    from colonslam.sim.sequences import simulate_profile
 
     out = tmp_path_factory.mktemp("heldout") / "demo_3000"
     simulate_profile(out, "demo", seed=3000)

@@ -65,7 +65,7 @@ def test_train_self_supervised_cli_fine_tunes_a_checkpoint(tmp_path):
     from test_training import make_place_sequence
 
     from colonslam.cli import main
-    from colonslam.training.checkpoint import load_checkpoint
+    from colonslam.features.checkpoint import load_checkpoint
 
     root = tmp_path / "data"
     make_place_sequence(root / "train" / "a", 30, [0, 1, 2, 1, 3, 0], keyframes=4)

@@ -9,7 +9,7 @@ import json
 import numpy as np
 
 from colonslam.io import read_sequence
-from colonslam.sim.command import simulate_profile
+from colonslam.sim.sequences import simulate_profile
 from colonslam.sim.profiles import profile_config
 from colonslam.sim.geometry import FisheyeCamera, angle_between_rotations, look_rotation, make_pose
 from colonslam.sim.groundtruth import read_ground_truth

@@ -1,15 +1,14 @@
 """``simulate --vary``: per-seed settings are deterministic, differ between seeds and yield to --set."""
 
-import argparse
 import dataclasses
 
-from colonslam.sim.command import configure
 from colonslam.sim.profiles import profile_config
+from colonslam.sim.sequences import simulation_config
 from colonslam.sim.variety import RESOLUTIONS, varied_config
 
 
-def _args(**kw) -> argparse.Namespace:
-    return argparse.Namespace(**{"profile": "demo", "vary": True, "config": None, "set": [], **kw})
+def configure(seed: int, vary: bool = True, sets: tuple[str, ...] = ()):
+    return simulation_config("demo", seed, vary, None, sets)
 
 
 def test_variation_is_a_function_of_the_seed():
@@ -26,8 +25,8 @@ def test_variation_is_a_function_of_the_seed():
 
 
 def test_set_overrides_win_over_the_variation_and_no_vary_is_the_profile():
-    varied = configure(_args(set=["render.width=640", "appearance.vessel_contrast=0.3"]), 1101)
+    varied = configure(1101, sets=("render.width=640", "appearance.vessel_contrast=0.3"))
     assert varied.render.width == 640 and varied.appearance.vessel_contrast == 0.3
     assert varied.render.fov_deg == varied_config(profile_config("demo"), 1101).render.fov_deg
-    assert configure(_args(vary=False), 1101) == profile_config("demo")
+    assert configure(1101, vary=False) == profile_config("demo")
     assert dataclasses.asdict(profile_config("demo"))["appearance"]["mucosa_tint"] == (1.0, 1.0, 1.0)

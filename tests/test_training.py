@@ -21,7 +21,7 @@ from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.io import CovisibilityLabels, Keyframe, Sequence, Submap, write_sequence
 from colonslam.io.images import write_image
 from colonslam.training.calibration import (LoopDecisions, best_loop_threshold, emulate_localization, roc_auc)
-from colonslam.training.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
+from colonslam.features.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
 from colonslam.training.data import from_sequence, pair_masks
 from colonslam.training.loop import (PairSet, TrainConfig, Trainer, describe, draw_negatives, draw_positives,
                                     mine_negatives,

@@ -125,10 +125,10 @@ class LiveDisplay:
 
 
 def batch_command(args) -> int:
-    from colonslam.topo.command import slam_config  # the same run options as ``colonslam run``
+    from colonslam.topo.config import slam_config  # the same run options as ``colonslam run``
 
     out = Path(args.out)
-    config = slam_config(args)
+    config = slam_config(args.config, args.set, args.mode, args.no_prior)
     check_batch_flags(args)
     # An earlier batch's folder is resumed; the inputs, an unrelated folder, a path under a file are refused.
     check_new_output(out, overwrite=True, inputs=args.sequences, is_ours=is_batch_folder, what="batch output")

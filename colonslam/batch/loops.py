@@ -49,7 +49,7 @@ class SeedJob:
 
 def simulate_seed(job: SeedJob):
     """One seed's sequence (``simulate_sequence``, atomic); None when it exists and is kept."""
-    from colonslam.sim.command import load_world
+    from colonslam.sim.sequences import load_world
     from colonslam.sim.simulate import simulate_sequence
 
     if Path(job.out).exists() and not job.overwrite:
@@ -65,7 +65,7 @@ def simulate_seeds(out: str | Path, config, seeds: Sequence[int], executor, mesh
     """``<out>/seed_<n>`` per seed, as many at once as the executor runs; existing ones are kept
     (a rerun after an interrupt simulates only the missing seeds) unless ``overwrite``.
     ``config_of(seed)``: a configuration per seed (``simulate --vary``) instead of ``config``."""
-    from colonslam.sim.command import with_submaps
+    from colonslam.sim.sequences import with_submaps
 
     if len(config.sequences) != 1:
         raise ConfigError("--seeds", f"the profile has {len(config.sequences)} sequences per seed; --seeds makes "

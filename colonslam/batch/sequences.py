@@ -254,7 +254,7 @@ def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: flo
     result.nodes, result.edges = len(tmap.nodes), len(tmap.edges)
     report = None
     if sequence.labels is not None:
-        from colonslam.evaluation.command import evaluation_report
+        from colonslam.evaluation.maps import evaluation_report
         from colonslam.evaluation.metrics import evaluate_nodes
 
         evaluation = evaluate_nodes(tmap.nodes, sequence.labels)

@@ -2,93 +2,29 @@
 
 Per-keyframe work (global descriptors, local features) is done once per sequence before any row
 is timed and reported on its own line, so each row's runtime is the loop's own cost with warm
-caches, comparable across rows. No pair result is shared between rows.
+caches, comparable across rows. No pair result is shared between rows. ``ablation_into`` runs
+the table into a folder: each row's map is saved there, and a rerun into the same folder scores
+a row from its saved map when nothing the row depends on changed (``relevant``).
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
-import math
+import json
 import time
-from dataclasses import dataclass
+from pathlib import Path
 from typing import Callable
 
-import numpy as np
 
-from colonslam.errors import SequenceError
-from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+from colonslam.errors import MapError, SequenceError, warn
+from colonslam.evaluation.metrics import evaluate_nodes
+from colonslam.evaluation.tables import TABLE1, AblationResult, Row, Variant, machine_description, to_csv, to_markdown
+from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
-from colonslam.topo.config import SLAMConfig
-from colonslam.topo.map import TopologicalMap
+from colonslam.topo.config import SLAMConfig, config_from_map
+from colonslam.topo.map import TopologicalMap, load_map, save_map
 from colonslam.topo.scoring import sample_indices
 from colonslam.topo.slam import map_sequence
-
-
-@dataclass(frozen=True)
-class Variant:
-    label: str  # as printed in the table (indented "+ prior" rows read like the paper's)
-    mode: str
-    prior: bool
-
-    @property
-    def key(self) -> str:
-        return f"{self.mode}{'+prior' if self.prior else ''}"
-
-
-TABLE1 = (
-    Variant("Retrieval (cosine)", "retrieval", False),
-    Variant("  + prior", "retrieval", True),
-    Variant("LightGlue", "lightglue", False),
-    Variant("  + prior", "lightglue", True),
-    Variant("L (network)", "network", False),
-    Variant("  + prior", "network", True),
-    Variant("  + prior + LightGlue (full)", "full", True),
-)
-
-# The paper's Table 1 on real Endomapper data (GPU), mean of Seq_027 and Seq_035 (DESIGN.md §5).
-PAPER = {("lightglue", False): (0.95, 0.39, "~56 min"), ("lightglue", True): (None, None, "~11 min"),
-         ("network", True): (0.94, 0.64, "~50 s"), ("full", True): (0.90, 0.70, "~25 min")}
-
-
-@dataclass
-class Row:
-    variant: Variant
-    sequence: str
-    submaps: int
-    evaluation: Evaluation
-    runtime_s: float
-    latencies_ms: list[float]
-    nodes: int
-
-    @property
-    def median_ms(self) -> float:
-        return float(np.median(self.latencies_ms)) if self.latencies_ms else math.nan
-
-    @property
-    def p95_ms(self) -> float:
-        return float(np.percentile(self.latencies_ms, 95)) if self.latencies_ms else math.nan
-
-
-@dataclass
-class AblationResult:
-    rows: list[Row]
-    sequences: list[str]
-    variants: list[Variant]
-    warmup_s: dict[str, float]  # sequence -> seconds spent describing / extracting before timing
-
-    def cell(self, variant: Variant, sequence: str) -> Row | None:
-        return next((r for r in self.rows if r.variant == variant and r.sequence == sequence), None)
-
-    def mean(self, variant: Variant) -> tuple[float, float, float, float]:
-        """Mean over sequences of (P, R, F0.5, runtime s); NaN precision rows are skipped for P."""
-        rows = [r for r in self.rows if r.variant == variant]
-        def avg(values):
-            values = [v for v in values if not math.isnan(v)]
-            return float(np.mean(values)) if values else math.nan
-        return (avg([r.evaluation.precision for r in rows]), avg([r.evaluation.recall for r in rows]),
-                avg([r.evaluation.f05 for r in rows]), avg([r.runtime_s for r in rows]))
 
 
 def variant_config(base: SLAMConfig, variant: Variant) -> SLAMConfig:
@@ -165,62 +101,86 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
     return AblationResult(rows, [s.name for s in sequences], list(variants), warmup)
 
 
-def _fmt(value: float, digits: int = 2) -> str:
-    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+SLAM_FIELDS = [f.name for f in dataclasses.fields(SLAMConfig)]
+# Parameters a row without a place scorer / without LightGlue does not depend on.
+SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisibility_threshold",
+                 "vote_threshold", "vote_candidates", "vote_lightglue"}
+MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints"}
 
 
-def _runtime(seconds: float) -> str:
-    if math.isnan(seconds):
-        return "–"
-    return f"{seconds:.1f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+def relevant(config: SLAMConfig) -> dict:
+    """The parameters a row's result depends on (caches and map-reuse settings never matter)."""
+    ignore = {"cache_dir", "lost_after"}
+    ignore |= set() if config.scorer_mode else SCORER_FIELDS
+    ignore |= set() if config.uses_lightglue else MATCHER_FIELDS
+    return {k: v for k, v in dataclasses.asdict(config).items() if k not in ignore}
 
 
-def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
-    """Header and rows of the printed table: P/R per sequence, mean P/R/F0.5, mean runtime."""
-    header = ["Method"]
-    for name in result.sequences:
-        header += [f"{name} P", f"{name} R"]
-    header += ["Mean P", "Mean R", "Mean F0.5", "Runtime / seq"]
-    body = []
-    for variant in result.variants:
-        line = [variant.label]
-        for name in result.sequences:
-            row = result.cell(variant, name)
-            line += [_fmt(row.evaluation.precision), _fmt(row.evaluation.recall)] if row else ["", ""]
-        p, r, f, t = result.mean(variant)
-        line += [_fmt(p), _fmt(r), _fmt(f), _runtime(t)]
-        body.append(line)
-    return header, body
+def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig) -> TopologicalMap | None:
+    """The map saved in ``folder`` when it was built from ``sequence`` with the same relevant
+    parameters as ``config`` (then the row is scored, not re-run), else None."""
+    if not (folder / "map.json").exists():
+        return None
+    try:
+        tmap = load_map(folder)
+    except MapError:
+        return None
+    same = (tmap.sequence_root == Path(sequence.root).resolve() and tmap.num_submaps == len(sequence)
+            and set(SLAM_FIELDS) <= set(tmap.config)
+            and relevant(config_from_map(tmap.config)) == relevant(config))
+    return tmap if same else None
 
 
-def to_markdown(result: AblationResult, machine: str = "") -> str:
-    header, body = table_rows(result)
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
-    lines += ["| " + " | ".join(cell.replace("  + ", "+ ") for cell in line) + " |" for line in body]
-    warm = ", ".join(f"{k}: {_runtime(v)}" for k, v in result.warmup_s.items())
-    lines += ["", f"Runtime: the loop per sequence with descriptors and local features already extracted "
-                  f"(extraction, once per sequence: {warm}){'; ' + machine if machine else ''}."]
-    return "\n".join(lines) + "\n"
+def read_warmup(path: Path) -> dict:
+    """Warm-up times of earlier runs into the same folder; a damaged file only loses them."""
+    try:
+        known = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        known = None
+    if not isinstance(known, dict) or not all(isinstance(v, (int, float)) for v in known.values()):
+        warn(path, "unreadable; the warm-up times it held are measured again")
+        return {}
+    return known
 
 
-CSV_FIELDS = ["method", "mode", "prior", "sequence", "submaps", "nodes", "TP", "FP", "TN", "FN", "precision",
-              "recall", "f05", "runtime_s", "median_ms", "p95_ms"]
+def unique_names(sequences: list[Sequence]) -> None:
+    """Two sequences with one name would share a column: number them."""
+    names = [s.name for s in sequences]
+    if len(set(names)) != len(names):
+        for i, s in enumerate(sequences):
+            s.name = f"{s.name}#{i}"
 
 
-def to_csv(result: AblationResult) -> str:
-    buffer = io.StringIO()
-    writer = csv.DictWriter(buffer, fieldnames=CSV_FIELDS, lineterminator="\n")
-    writer.writeheader()
-    for row in result.rows:
-        ev = row.evaluation
-        writer.writerow({"method": row.variant.key, "mode": row.variant.mode, "prior": row.variant.prior,
-                         "sequence": row.sequence, "submaps": row.submaps, "nodes": row.nodes, "TP": ev.tp,
-                         "FP": ev.fp, "TN": ev.tn, "FN": ev.fn, "precision": _fmt(ev.precision, 4),
-                         "recall": _fmt(ev.recall, 4), "f05": _fmt(ev.f05, 4), "runtime_s": f"{row.runtime_s:.3f}",
-                         "median_ms": f"{row.median_ms:.1f}", "p95_ms": f"{row.p95_ms:.1f}"})
-    for variant in result.variants:
-        p, r, f, t = result.mean(variant)
-        writer.writerow({"method": variant.key, "mode": variant.mode, "prior": variant.prior,
-                         "sequence": "mean", "precision": _fmt(p, 4), "recall": _fmt(r, 4), "f05": _fmt(f, 4),
-                         "runtime_s": f"{t:.3f}"})
-    return buffer.getvalue()
+def ablation_into(out: str | Path, sequences: list[Sequence], base: SLAMConfig, models,
+                  runner: Callable[..., AblationResult] = run_ablation, on_row: Callable[[Row], None] | None = None,
+                  on_reused: Callable[[Variant, Sequence, Path], None] | None = None) -> AblationResult:
+    """``colonslam evaluate --ablation``: the table into ``out`` (``ablation.csv``, ``ablation.md``,
+    ``maps/<sequence>/<row>/``, ``fig3_<sequence>.png``, ``warmup.json``).
+
+    ``runner`` has ``run_ablation``'s signature (the batch executor's parallel version fits).
+    """
+    out = Path(out)
+    unique_names(sequences)
+    warmup_file = out / "warmup.json"
+    known = read_warmup(warmup_file)
+
+    def on_map(variant: Variant, sequence: Sequence, tmap: TopologicalMap) -> None:
+        save_map(tmap, out / "maps" / sequence.name / variant.key)
+        if variant.mode == "full":
+            from colonslam.evaluation.figures import plot_chain_and_graph
+
+            plot_chain_and_graph(tmap, out / f"fig3_{sequence.name}.png",
+                                 evaluate_nodes(tmap.nodes, sequence.labels), title=f"{sequence.name} · full")
+
+    def reuse(variant: Variant, sequence: Sequence, config: SLAMConfig) -> TopologicalMap | None:
+        folder = out / "maps" / sequence.name / variant.key
+        tmap = saved_row(folder, sequence, config)
+        if tmap is not None and on_reused is not None:
+            on_reused(variant, sequence, folder)
+        return tmap
+
+    result = runner(sequences, base, models, on_row=on_row, on_map=on_map, reuse=reuse, warmup_known=known)
+    atomic_write_text(warmup_file, json.dumps(known | result.warmup_s, indent=1) + "\n")
+    atomic_write_text(out / "ablation.csv", to_csv(result))
+    atomic_write_text(out / "ablation.md", to_markdown(result, machine_description()))
+    return result

@@ -17,7 +17,9 @@ Two levels of knowledge:
 
 from __future__ import annotations
 
+import csv
 import dataclasses
+import io
 import math
 from collections.abc import Callable
 from collections.abc import Sequence as Seq
@@ -27,8 +29,9 @@ from typing import Literal
 
 import numpy as np
 
-from colonslam.errors import SequenceError
+from colonslam.errors import ConfigError, SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+from colonslam.evaluation.tables import format_value
 from colonslam.io.model import Keyframe, Sequence
 from colonslam.sim.groundtruth import (
     GroundTruth,
@@ -241,3 +244,41 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
             if on_row is not None:
                 on_row(row)
     return result
+
+
+def parse_noises(text: str) -> list[float]:
+    """``--noise``: comma-separated noise levels in [0, 1]."""
+    try:
+        noises = [float(x) for x in str(text).split(",") if x.strip()]
+    except ValueError:
+        raise ConfigError("--noise", f"expected comma-separated numbers, got {text!r}") from None
+    if not noises or any(not 0 <= n <= 1 for n in noises):
+        raise ConfigError("--noise", f"noise levels must be in [0, 1], got {text!r}")
+    return noises
+
+
+CEILING_HEADER = ["Ground truth as", "Sequence", "Noise", "AUC", "th_sim", "Nodes", "P", "R", "F0.5"]
+CEILING_CSV_FIELDS = ["variant", "sequence", "noise", "pair_auc", "th_sim", "nodes", "TP", "FP", "TN", "FN",
+                      "precision", "recall", "f05"]
+
+
+def ceiling_table(rows: Seq[CeilingRow]) -> list[list[str]]:
+    """The printed table's rows (header: ``CEILING_HEADER``)."""
+    body = []
+    for row in rows:
+        s = row.evaluation.summary()
+        th = "–" if row.th_sim is None else f"{row.th_sim:.2f}"
+        body.append([row.variant.label, row.sequence, f"{row.noise:g}", format_value(row.auc, 3), th,
+                     str(row.nodes), *(format_value(s[k], 3) for k in ("precision", "recall", "f05"))])
+    return body
+
+
+def ceiling_csv(rows: Seq[CeilingRow]) -> str:
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(CEILING_CSV_FIELDS)
+    for row in rows:
+        s = row.evaluation.summary()
+        writer.writerow([row.key, row.sequence, row.noise, row.auc, row.th_sim, row.nodes, s["TP"], s["FP"], s["TN"],
+                         s["FN"], s["precision"], s["recall"], s["f05"]])
+    return buffer.getvalue()

@@ -5,13 +5,18 @@ match counts are shared between the runs of one sequence, which makes a sweep ch
 
 from __future__ import annotations
 
+import csv
 import dataclasses
-from dataclasses import dataclass
+import io
+from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from colonslam.config import apply_overrides
 from colonslam.errors import SequenceError
+from colonslam.io.atomic import atomic_write_text
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
@@ -70,3 +75,47 @@ def pooled(curves: dict[str, list[SweepPoint]]) -> list[SweepPoint]:
             for submap, outcome in point.evaluation.outcome.items():
                 merged.outcome[(name, submap)] = outcome
     return [SweepPoint(t, e) for t, e in sorted(by_threshold.items())]
+
+
+@dataclass
+class Sweep:
+    """PR curves over th_sim, one per mode (pooled over the sequences), and every point's counts."""
+
+    curves: dict[str, list[tuple[float, float, float]]] = field(default_factory=dict)  # (th, P, R)
+    marks: dict[str, float] = field(default_factory=dict)  # the threshold each curve runs at by default
+    table: list[list] = field(default_factory=list)  # method, sequence, th_sim, TP, FP, FN, P, R
+
+
+def sweep_modes(sequences: list[Sequence], base: SLAMConfig, modes: list[str], models) -> Sweep:
+    """``colonslam evaluate --sweep``: each mode's curve over the default thresholds."""
+    result = Sweep()
+    for mode in modes:
+        config = apply_overrides(base, {"mode": mode}, source="--sweep-modes")
+        scorer, matcher = models.for_config(config)
+        per_sequence = {}
+        for sequence in sequences:
+            points = sweep_sequence(sequence, dataclasses.replace(config, th_sim=None), scorer, matcher)
+            per_sequence[sequence.name] = points
+            result.table += [[config.label(), sequence.name, p.threshold, p.evaluation.tp, p.evaluation.fp,
+                              p.evaluation.fn, p.precision, p.recall] for p in points]
+        points = pooled(per_sequence) if len(sequences) > 1 else next(iter(per_sequence.values()))
+        label = f"{config.label()} ({'all sequences' if len(sequences) > 1 else sequences[0].name})"
+        result.curves[label] = [(p.threshold, p.precision, p.recall) for p in points]
+        result.marks[label] = config.th_sim if config.th_sim is not None else scorer.threshold
+    return result
+
+
+def sweep_into(out: str | Path, sequences: list[Sequence], base: SLAMConfig, modes: list[str], models
+               ) -> tuple[Path, Path]:
+    """``sweep_modes`` written to ``out/pr_sweep.png`` and ``out/pr_sweep.csv``."""
+    from colonslam.evaluation.figures import plot_pr_curves
+
+    out = Path(out)
+    result = sweep_modes(sequences, base, modes, models)
+    plot_pr_curves(result.curves, out / "pr_sweep.png", result.marks)
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(["method", "sequence", "th_sim", "TP", "FP", "FN", "precision", "recall"])
+    writer.writerows(result.table)
+    atomic_write_text(out / "pr_sweep.csv", buffer.getvalue())
+    return out / "pr_sweep.png", out / "pr_sweep.csv"

@@ -9,19 +9,15 @@ descriptor, never once per pair.
 
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Sequence as Seq
 
 import numpy as np
 import torch
 from torch import nn
 
-from colonslam.errors import ConfigError, WeightsError
 from colonslam.features.descriptors import DescriptorExtractor
 from colonslam.io.model import Keyframe
 
-ASSETS = Path(__file__).resolve().parents[2] / "assets"
-DEFAULT_CHECKPOINT = ASSETS / "colonslam-L-efficientnet-lite0.pt"
 HIDDEN = (512, 256, 128, 64)
 PAIR_BLOCK = 1 << 15  # (query, map) pairs per chunk of the batched head: bounds memory to ~64 MB
 
@@ -113,42 +109,3 @@ class CosineScorer:
 
     def similarity(self, query: np.ndarray, reference: np.ndarray) -> np.ndarray:
         return cosine_similarity(query, reference)
-
-
-def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cache_dir: str | Path | None = None,
-                threshold: float | None = None, pretrained_backbone: bool = False,
-                endofm_weights: str | None = None, batch_size: int = 8):
-    """A ready PlaceScorer. With no ``checkpoint`` the shipped one in assets/ is used.
-
-    ``mode="retrieval"`` scores by cosine with the checkpoint's fine-tuned backbone; with
-    ``pretrained_backbone`` the untouched ImageNet (or Endo-FM) backbone is used instead: the
-    untrained baseline. Each uses its own threshold calibrated on validation sequences and stored
-    in the checkpoint, unless ``threshold`` is given.
-    """
-    from colonslam.training.checkpoint import load_checkpoint
-
-    if mode not in ("network", "retrieval"):
-        raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
-    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-    if not path.is_file():
-        hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
-                "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")
-        raise WeightsError(path, hint)
-    network = load_checkpoint(path, endofm_weights=endofm_weights)
-    if mode == "network" and pretrained_backbone:
-        raise ConfigError(None, "pretrained_backbone applies to mode='retrieval' only (the MLP was trained "
-                                "with the fine-tuned backbone)")
-    key = "retrieval-pretrained" if pretrained_backbone else mode
-    if threshold is None:
-        if key not in network.thresholds:
-            raise WeightsError(path, f"checkpoint holds no calibrated threshold for {key!r}; pass one explicitly")
-        threshold = network.thresholds[key]
-    backbone, model_id = network.backbone, network.model_id
-    if pretrained_backbone:
-        from colonslam.features.backbones import build_backbone
-
-        backbone, model_id = build_backbone(backbone.config), "pretrained"
-    extractor = DescriptorExtractor(backbone, model_id, disk_dir=cache_dir, batch_size=batch_size)
-    if mode == "network":
-        return NetworkScorer(extractor, network.head, threshold)
-    return CosineScorer(extractor, threshold)

@@ -87,11 +87,11 @@ def format_report(report: dict, out: Path, resumed: bool = False) -> str:
 
 
 def simulate_video_command(args) -> int:
-    from colonslam.sim.command import with_submaps
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
     from colonslam.sim.video import VideoConfig, simulate_video
 
-    from colonslam.sim.command import check_seed
+    from colonslam.sim.sequences import check_seed
     from colonslam.sim.video import VIDEO_TRUTH
 
     check_seed(args.seed)

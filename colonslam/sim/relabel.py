@@ -58,6 +58,17 @@ def recorded_simulation(root: Path) -> tuple[SimulationConfig, int, str]:
         raise SequenceError(path, f"unreadable simulation record ({exc})") from None
 
 
+def recorded_world(root: str | Path, mesh: list[str] | None, centerline: str | None) -> World | None:
+    """The CT world a sequence was simulated in, rebuilt from ``mesh`` and ``centerline`` with the
+    recorded settings and seed; None (the procedural colon) when neither is given."""
+    if not mesh and not centerline:
+        return None
+    from colonslam.sim.sequences import load_world
+
+    config, seed, _ = recorded_simulation(Path(root))
+    return load_world(config, seed, mesh, centerline)
+
+
 def relabel_sequence(root: str | Path, ground_truth: GroundTruthConfig | None = None, world: World | None = None,
                      log: Callable[[str], None] | None = None) -> LabelStatistics:
     """Rewrite labels.txt and the ground-truth covisibility of a simulated sequence in place.

@@ -7,23 +7,15 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from colonslam.config import load_config
 from colonslam.errors import MapError
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
-from colonslam.topo.config import SLAMConfig, config_from_map
+from colonslam.topo.config import SLAMConfig, config_from_map, slam_config
 from colonslam.topo.map import Decision, is_map_folder, load_map, save_map
 from colonslam.topo.models import Models
 from colonslam.topo.reuse import localize, save_localization
 from colonslam.topo.slam import map_sequence
-
-
-def slam_config(args, base: SLAMConfig | None = None) -> SLAMConfig:
-    """Defaults (or ``base``) < ``--config`` TOML < ``--set`` < ``--mode`` / ``--no-prior``."""
-    flags = {"--mode": {"mode": getattr(args, "mode", None)},
-             "--no-prior": {"prior": False if getattr(args, "no_prior", False) else None}}
-    return load_config(base or SLAMConfig(), args.config, args.set, table="slam", flags=flags)
 
 
 def check_cache_dir(config: SLAMConfig) -> None:
@@ -33,7 +25,7 @@ def check_cache_dir(config: SLAMConfig) -> None:
 
 def run_command(args) -> int:
     out = Path(args.out)
-    config = slam_config(args)
+    config = slam_config(args.config, args.set, args.mode, args.no_prior)
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
@@ -71,15 +63,15 @@ def localize_command(args) -> int:
     tmap = load_map(args.map)
     if tmap.sequence_root is None:
         raise MapError(args.map, "the map does not name its sequence; map reuse needs the map's keyframes")
-    map_sequence = read_sequence(tmap.sequence_root)
+    mapped = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
-    config = slam_config(args, base=config_from_map(tmap.config))
+    config = slam_config(args.config, args.set, base=config_from_map(tmap.config))
     check_cache_dir(config)
     start_node = getattr(args, "start_node", None)
     scorer, matcher = Models(config).for_config(config)
     with progress_bar() as progress:
         task = progress.add_task(f"localize {query.name}", total=len(query))
-        result = localize(tmap, map_sequence, query, scorer, matcher, config, start_node=start_node,
+        result = localize(tmap, mapped, query, scorer, matcher, config, start_node=start_node,
                           on_decision=lambda d: progress.update(
                               task, advance=1, status=f"submap {d.submap} → "
                                                       f"{'lost' if d.node is None else f'node {d.node}'}"))

@@ -10,7 +10,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Literal
 
-from colonslam.config import apply_overrides, at_least, one_of, within
+from colonslam.config import apply_overrides, at_least, load_config, one_of, within
 from colonslam.errors import ConfigError
 
 MODES = ("full", "network", "retrieval", "lightglue", "voting")
@@ -93,3 +93,10 @@ def config_from_map(recorded: dict) -> SLAMConfig:
         return apply_overrides(SLAMConfig(), {k: v for k, v in recorded.items() if k in names}, source="map.json")
     except ConfigError:
         return SLAMConfig()
+
+
+def slam_config(path: str | None = None, sets: list[str] | tuple[str, ...] = (), mode: str | None = None,
+                no_prior: bool = False, base: SLAMConfig | None = None) -> SLAMConfig:
+    """The options of ``colonslam run``: defaults (or ``base``) < TOML < ``--set`` < ``--mode`` / ``--no-prior``."""
+    flags = {"--mode": {"mode": mode}, "--no-prior": {"prior": False if no_prior else None}}
+    return load_config(base or SLAMConfig(), path, sets or (), table="slam", flags=flags)

@@ -23,7 +23,7 @@ class Models:
 
     def scorer(self, mode: str):
         if mode not in self._scorers:
-            from colonslam.features.network import load_scorer
+            from colonslam.features.checkpoint import load_scorer
 
             self._scorers[mode] = load_scorer(mode=mode, checkpoint=self.checkpoint, cache_dir=self.cache_dir)
         return self._scorers[mode]

@@ -20,12 +20,12 @@ import torch
 from colonslam.errors import SequenceError
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
-from colonslam.features.network import DEFAULT_CHECKPOINT
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, PlaceNetwork, load_checkpoint
 from colonslam.io.sequence import read_sequence
-from colonslam.training.checkpoint import PlaceNetwork, load_checkpoint
 from colonslam.training.data import from_sequence
 from colonslam.training.loop import PairSet, TrainConfig, Trainer
 from colonslam.training.selfsup import merge, structural_masks
+from colonslam.training.threshold import calibrate_modes
 
 Log = Callable[[dict], None]
 
@@ -46,8 +46,6 @@ def structural_pairs(paths: list[Path], network: PlaceNetwork, cache: ArrayCache
 def train_self_supervised(paths: list[Path], val_paths: list[Path], config: TrainConfig,
                           init: str | Path | None = None, cache_dir: str | Path | None = None,
                           log: Log = lambda e: None, progress=None) -> PlaceNetwork:
-    from colonslam.training.command import calibrate_modes
-
     torch.manual_seed(config.seed)
     init = Path(init) if init is not None else DEFAULT_CHECKPOINT
     network = load_checkpoint(init)

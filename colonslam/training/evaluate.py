@@ -9,13 +9,18 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from colonslam.training.calibration import (LoopDecisions, SimilarityFn, accuracy_threshold, best_loop_threshold,
                                             emulate_localization, roc_auc, sequence_similarity, submap_pair_scores)
+from colonslam.features.backbones import Backbone
+from colonslam.features.network import cosine_similarity
 from colonslam.training.data import pair_masks
+from colonslam.training.loop import PairSet, TrainConfig, describe
 from colonslam.training.mining import random_negatives, random_positives, valid_queries
 
 
@@ -86,3 +91,25 @@ def metrics(scores: SplitScores, threshold: float, pair_threshold: float, beta: 
         "loop_precision": p, "loop_recall": r, "loop_f05": f, "threshold": threshold,
         "pair_threshold": pair_threshold,
     }
+
+
+def split_descriptors(backbone: Backbone, pairs: PairSet) -> list[np.ndarray]:
+    d = describe(backbone, pairs).numpy()
+    return [d[a:b] for a, b in zip(pairs.offsets[:-1], pairs.offsets[1:])]
+
+
+def mlp_similarity(head) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    def sim(q: np.ndarray, r: np.ndarray) -> np.ndarray:
+        return head.same_probability(torch.from_numpy(q), torch.from_numpy(r)).numpy()
+    return sim
+
+
+def evaluate_modes(network_head, backbone: Backbone, pretrained: Backbone, pairs: PairSet, config: TrainConfig,
+                   seed: int) -> dict[str, SplitScores]:
+    """SplitScores of the three scoring modes on one split (same pairs for all)."""
+    tuned = split_descriptors(backbone, pairs)
+    base = split_descriptors(pretrained, pairs)
+    seqs, w, k = pairs.sequences, config.same_submap_window, config.top_k
+    return {"network": score_split(seqs, tuned, mlp_similarity(network_head), w, seed, k),
+            "retrieval": score_split(seqs, tuned, cosine_similarity, w, seed, k),
+            "retrieval-pretrained": score_split(seqs, base, cosine_similarity, w, seed, k)}

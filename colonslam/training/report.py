@@ -21,9 +21,9 @@ import torch
 
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
-from colonslam.features.network import DEFAULT_CHECKPOINT, cosine_similarity
-from colonslam.training.checkpoint import load_checkpoint
-from colonslam.training.command import evaluate_modes, split_descriptors
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+from colonslam.features.network import cosine_similarity
+from colonslam.training.evaluate import evaluate_modes, split_descriptors
 from colonslam.training.data import find_sequences, load_training_sequence
 from colonslam.training.evaluate import metrics, score_split
 from colonslam.training.loop import PairSet, TrainConfig

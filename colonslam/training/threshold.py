@@ -22,12 +22,18 @@ import dataclasses
 import math
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 
 from colonslam.evaluation.sweep import SweepPoint, pooled, sweep_sequence
+from colonslam.features.backbones import Backbone
+from colonslam.features.network import cosine_similarity
 from colonslam.io.model import Keyframe, Sequence
+from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import SLAMConfig
+from colonslam.training.evaluate import mlp_similarity, split_descriptors
+from colonslam.training.loop import PairSet, TrainConfig
 
 
 def calibration_grid() -> list[float]:
@@ -111,6 +117,24 @@ def _nan_none(x: float) -> float | None:
     return None if math.isnan(x) else round(float(x), 4)
 
 
+def calibrate_modes(head, backbone: Backbone, pretrained: Backbone, pairs: PairSet, paths: list[Path],
+                    config: TrainConfig) -> dict[str, LoopCalibration]:
+    """Each scoring mode's th_sim from the real loop on the validation sequences."""
+    sequences = [read_sequence(p) for p in paths]
+    modes = {"network": (backbone, mlp_similarity(head), "network"),
+             "retrieval": (backbone, cosine_similarity, "retrieval"),
+             "retrieval-pretrained": (pretrained, cosine_similarity, "retrieval")}
+    out = {}
+    for mode, (net, similarity, loop_mode) in modes.items():
+        per_sequence = split_descriptors(net, pairs)
+        table = {str(kf.image_path): d for seq, ds in zip(pairs.sequences, per_sequence)
+                 for kf, d in zip(seq.keyframes, ds)}
+        base = SLAMConfig(mode=loop_mode, prior=config.calibration_prior, m=config.calibration_m)
+        out[mode] = calibrate_in_loop(sequences, PrecomputedScorer(table, similarity), base,
+                                      beta=config.calibration_beta, precision_floor=config.precision_floor)
+    return out
+
+
 def recalibrate_checkpoint(checkpoint, val_paths, out, cache_dir=None, precision_floor: float | None = None,
                            prior: bool = True, m: int = 5) -> dict:
     """Re-calibrate a checkpoint's thresholds in the loop on ``val_paths`` (weights unchanged) and
@@ -120,10 +144,8 @@ def recalibrate_checkpoint(checkpoint, val_paths, out, cache_dir=None, precision
     from colonslam.features.backbones import build_backbone
     from colonslam.features.cache import ArrayCache
     from colonslam.sim.groundtruth import read_simulation_seed
-    from colonslam.training.checkpoint import load_checkpoint, save_checkpoint
-    from colonslam.training.command import calibrate_modes
+    from colonslam.features.checkpoint import load_checkpoint, save_checkpoint
     from colonslam.training.data import load_training_sequence
-    from colonslam.training.loop import PairSet, TrainConfig
 
     network = load_checkpoint(checkpoint)
     stored = {k: v for k, v in network.info.get("config", {}).items()
@@ -152,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
 
     from colonslam.errors import ColonSLAMError
-    from colonslam.features.network import DEFAULT_CHECKPOINT
+    from colonslam.features.checkpoint import DEFAULT_CHECKPOINT
     from colonslam.training.data import find_sequences
 
     parser = argparse.ArgumentParser(description="re-calibrate a checkpoint's th_sim by running the loop")

@@ -22,8 +22,8 @@ import torch
 
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
-from colonslam.features.network import DEFAULT_CHECKPOINT, cosine_similarity
-from colonslam.training.checkpoint import PlaceNetwork, load_checkpoint
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, PlaceNetwork, load_checkpoint
+from colonslam.features.network import cosine_similarity
 from colonslam.training.data import from_sequence
 from colonslam.training.loop import PairSet, describe
 from colonslam.training.selfsup import merge, within_vs_cross_auc

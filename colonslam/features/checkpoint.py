@@ -1,4 +1,6 @@
-"""The localization network's checkpoint: only what training changed, plus how to rebuild the rest.
+"""The localization network's checkpoint, and the ready PlaceScorer loaded from one.
+
+A checkpoint holds only what training changed, plus how to rebuild the rest.
 
 A checkpoint names its backbone and base weights (ImageNet from the wheel, or an Endo-FM file by
 digest), and stores the fine-tuned tail and the MLP (float16 by default: the shipped file stays a
@@ -15,9 +17,14 @@ from pathlib import Path
 import torch
 
 from colonslam import __version__
-from colonslam.errors import WeightsError
+from colonslam.errors import ConfigError, WeightsError
 from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone
+from colonslam.features.descriptors import DescriptorExtractor
+from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP, head_dims
 from colonslam.io.atomic import atomic_path
+
+ASSETS = Path(__file__).resolve().parents[2] / "assets"
+DEFAULT_CHECKPOINT = ASSETS / "colonslam-L-efficientnet-lite0.pt"
 
 CHECKPOINT_FORMAT = "colonslam-place-network"
 CHECKPOINT_VERSION = 1
@@ -40,8 +47,6 @@ def _pack(state: dict[str, torch.Tensor], half: bool) -> dict[str, torch.Tensor]
 
 
 def save_checkpoint(path: str | Path, network: PlaceNetwork, half: bool = True) -> None:
-    from colonslam.features.network import head_dims
-
     payload = {
         "format": CHECKPOINT_FORMAT,
         "version": CHECKPOINT_VERSION,
@@ -93,8 +98,6 @@ def weights_digest(payload: dict) -> str:
 
 def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> PlaceNetwork:
     """Rebuild the network: base weights from their source, then the stored tail and head."""
-    from colonslam.features.network import PlaceMLP
-
     path = Path(path)
     payload = read_checkpoint(path)
     stored = dict(payload["backbone"])
@@ -119,11 +122,36 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
                         model_id)
 
 
-def convert_checkpoint(source: str | Path, target: str | Path, half: bool = True) -> None:
-    """Rewrite a checkpoint with float16 (or float32) tensors, everything else unchanged."""
-    payload = read_checkpoint(source)
-    for part in ("tail", "head"):
-        payload[part] = {k: (v.half() if half else v.float()) if v.is_floating_point() else v
-                         for k, v in payload[part].items()}
-    with atomic_path(target) as tmp:
-        torch.save(payload, tmp)
+def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cache_dir: str | Path | None = None,
+                threshold: float | None = None, pretrained_backbone: bool = False,
+                endofm_weights: str | None = None, batch_size: int = 8):
+    """A ready PlaceScorer. With no ``checkpoint`` the shipped one in assets/ is used.
+
+    ``mode="retrieval"`` scores by cosine with the checkpoint's fine-tuned backbone; with
+    ``pretrained_backbone`` the untouched ImageNet (or Endo-FM) backbone is used instead: the
+    untrained baseline. Each uses its own threshold calibrated on validation sequences and stored
+    in the checkpoint, unless ``threshold`` is given.
+    """
+    if mode not in ("network", "retrieval"):
+        raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
+                "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")
+        raise WeightsError(path, hint)
+    network = load_checkpoint(path, endofm_weights=endofm_weights)
+    if mode == "network" and pretrained_backbone:
+        raise ConfigError(None, "pretrained_backbone applies to mode='retrieval' only (the MLP was trained "
+                                "with the fine-tuned backbone)")
+    key = "retrieval-pretrained" if pretrained_backbone else mode
+    if threshold is None:
+        if key not in network.thresholds:
+            raise WeightsError(path, f"checkpoint holds no calibrated threshold for {key!r}; pass one explicitly")
+        threshold = network.thresholds[key]
+    backbone, model_id = network.backbone, network.model_id
+    if pretrained_backbone:
+        backbone, model_id = build_backbone(backbone.config), "pretrained"
+    extractor = DescriptorExtractor(backbone, model_id, disk_dir=cache_dir, batch_size=batch_size)
+    if mode == "network":
+        return NetworkScorer(extractor, network.head, threshold)
+    return CosineScorer(extractor, threshold)

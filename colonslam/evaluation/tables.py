@@ -1,0 +1,153 @@
+"""The ablation table: its rows (the paper's Table 1 variants), printed, as Markdown and as CSV."""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import platform
+from dataclasses import dataclass
+
+import numpy as np
+
+from colonslam.evaluation.metrics import Evaluation
+
+
+@dataclass(frozen=True)
+class Variant:
+    label: str  # as printed in the table (indented "+ prior" rows read like the paper's)
+    mode: str
+    prior: bool
+
+    @property
+    def key(self) -> str:
+        return f"{self.mode}{'+prior' if self.prior else ''}"
+
+
+TABLE1 = (
+    Variant("Retrieval (cosine)", "retrieval", False),
+    Variant("  + prior", "retrieval", True),
+    Variant("LightGlue", "lightglue", False),
+    Variant("  + prior", "lightglue", True),
+    Variant("L (network)", "network", False),
+    Variant("  + prior", "network", True),
+    Variant("  + prior + LightGlue (full)", "full", True),
+)
+
+# The paper's own Table 1 (real Endomapper sequences, on a GPU, mean of two sequences): (P, R, runtime)
+# by (mode, prior), for tables that print them beside ours (bench/accuracy.py).
+PAPER = {("lightglue", False): (0.95, 0.39, "~56 min"), ("lightglue", True): (None, None, "~11 min"),
+         ("network", True): (0.94, 0.64, "~50 s"), ("full", True): (0.90, 0.70, "~25 min")}
+
+@dataclass
+class Row:
+    variant: Variant
+    sequence: str
+    submaps: int
+    evaluation: Evaluation
+    runtime_s: float
+    latencies_ms: list[float]
+    nodes: int
+
+    @property
+    def median_ms(self) -> float:
+        return float(np.median(self.latencies_ms)) if self.latencies_ms else math.nan
+
+    @property
+    def p95_ms(self) -> float:
+        return float(np.percentile(self.latencies_ms, 95)) if self.latencies_ms else math.nan
+
+
+@dataclass
+class AblationResult:
+    rows: list[Row]
+    sequences: list[str]
+    variants: list[Variant]
+    warmup_s: dict[str, float]  # sequence -> seconds spent describing / extracting before timing
+
+    def cell(self, variant: Variant, sequence: str) -> Row | None:
+        return next((r for r in self.rows if r.variant == variant and r.sequence == sequence), None)
+
+    def mean(self, variant: Variant) -> tuple[float, float, float, float]:
+        """Mean over sequences of (P, R, F0.5, runtime s); NaN precision rows are skipped for P."""
+        rows = [r for r in self.rows if r.variant == variant]
+        def avg(values):
+            values = [v for v in values if not math.isnan(v)]
+            return float(np.mean(values)) if values else math.nan
+        return (avg([r.evaluation.precision for r in rows]), avg([r.evaluation.recall for r in rows]),
+                avg([r.evaluation.f05 for r in rows]), avg([r.runtime_s for r in rows]))
+
+
+def machine_description() -> str:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    try:
+        import torch
+
+        threads = f", torch {torch.get_num_threads()} threads"
+    except ImportError:  # pragma: no cover
+        threads = ""
+    return f"{platform.machine()} CPU, {cores} cores{threads}, no GPU"
+
+
+def format_value(value: float | None, digits: int = 2) -> str:
+    return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
+
+
+def format_runtime(seconds: float) -> str:
+    if math.isnan(seconds):
+        return "–"
+    return f"{seconds:.1f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
+
+
+def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
+    """Header and rows of the printed table: P/R per sequence, mean P/R/F0.5, mean runtime."""
+    header = ["Method"]
+    for name in result.sequences:
+        header += [f"{name} P", f"{name} R"]
+    header += ["Mean P", "Mean R", "Mean F0.5", "Runtime / seq"]
+    body = []
+    for variant in result.variants:
+        line = [variant.label]
+        for name in result.sequences:
+            row = result.cell(variant, name)
+            line += [format_value(row.evaluation.precision), format_value(row.evaluation.recall)] if row else ["", ""]
+        p, r, f, t = result.mean(variant)
+        line += [format_value(p), format_value(r), format_value(f), format_runtime(t)]
+        body.append(line)
+    return header, body
+
+
+def to_markdown(result: AblationResult, machine: str = "") -> str:
+    header, body = table_rows(result)
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
+    lines += ["| " + " | ".join(cell.replace("  + ", "+ ") for cell in line) + " |" for line in body]
+    warm = ", ".join(f"{k}: {format_runtime(v)}" for k, v in result.warmup_s.items())
+    lines += ["", f"Runtime: the loop per sequence with descriptors and local features already extracted "
+                  f"(extraction, once per sequence: {warm}){'; ' + machine if machine else ''}."]
+    return "\n".join(lines) + "\n"
+
+
+CSV_FIELDS = ["method", "mode", "prior", "sequence", "submaps", "nodes", "TP", "FP", "TN", "FN", "precision",
+              "recall", "f05", "runtime_s", "median_ms", "p95_ms"]
+
+
+def to_csv(result: AblationResult) -> str:
+    buffer = io.StringIO()
+    writer = csv.DictWriter(buffer, fieldnames=CSV_FIELDS, lineterminator="\n")
+    writer.writeheader()
+    for row in result.rows:
+        ev = row.evaluation
+        writer.writerow({"method": row.variant.key, "mode": row.variant.mode, "prior": row.variant.prior,
+                         "sequence": row.sequence, "submaps": row.submaps, "nodes": row.nodes, "TP": ev.tp,
+                         "FP": ev.fp, "TN": ev.tn, "FN": ev.fn, "precision": format_value(ev.precision, 4),
+                         "recall": format_value(ev.recall, 4), "f05": format_value(ev.f05, 4),
+                         "runtime_s": f"{row.runtime_s:.3f}",
+                         "median_ms": f"{row.median_ms:.1f}", "p95_ms": f"{row.p95_ms:.1f}"})
+    for variant in result.variants:
+        p, r, f, t = result.mean(variant)
+        writer.writerow({"method": variant.key, "mode": variant.mode, "prior": variant.prior,
+                         "sequence": "mean", "precision": format_value(p, 4), "recall": format_value(r, 4),
+                         "f05": format_value(f, 4),
+                         "runtime_s": f"{t:.3f}"})
+    return buffer.getvalue()
