@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import threading
-from collections import OrderedDict
+import functools
+from pathlib import Path
 
 import cv2
 import numpy as np
 
 from colonslam.errors import ColonSLAMError
+from colonslam.io.images import read_image
 from colonslam.io.model import Keyframe, Submap
 
 THUMB_WIDTH = 160
@@ -31,30 +32,23 @@ def placeholder(width: int = THUMB_WIDTH, height: int = 120) -> np.ndarray:
 
 
 class ThumbnailCache:
-    """Keyframe path -> thumbnail. Shared by callbacks running in viser's thread pool."""
+    """Keyframe path -> thumbnail, the most recent ``capacity`` kept (functools' thread-safe LRU:
+    callbacks run in viser's thread pool)."""
 
     def __init__(self, capacity: int = 2048, width: int = THUMB_WIDTH):
         self.capacity, self.width = capacity, width
-        self._items: OrderedDict = OrderedDict()
-        self._lock = threading.Lock()
         self.failures: dict[str, str] = {}
+        self._thumb = functools.lru_cache(maxsize=capacity)(self._make)
 
     def get(self, keyframe: Keyframe) -> np.ndarray:
-        key = str(keyframe.image_path)
-        with self._lock:
-            if key in self._items:
-                self._items.move_to_end(key)
-                return self._items[key]
+        return self._thumb(keyframe.image_path)
+
+    def _make(self, path: Path) -> np.ndarray:
         try:
-            thumb = thumbnail(keyframe.load_image(), self.width)
+            return thumbnail(read_image(path), self.width)
         except ColonSLAMError as exc:  # a broken image must not break the page
-            self.failures[key] = exc.reason
-            thumb = placeholder(self.width)
-        with self._lock:
-            self._items[key] = thumb
-            while len(self._items) > self.capacity:
-                self._items.popitem(last=False)
-        return thumb
+            self.failures[str(path)] = exc.reason
+            return placeholder(self.width)
 
 
 def sample_keyframes(submap: Submap, count: int) -> list[Keyframe]:

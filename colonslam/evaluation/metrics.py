@@ -1,4 +1,4 @@
-"""Precision and recall of a topological map, with the paper's protocol (DESIGN.md §5).
+"""Precision and recall of a topological map, with the paper's protocol (docs/evaluation.md).
 
 For each estimated node, its submaps in join order: the first is TN when it starts a ground-truth
 place, else FN (it should have been localized); each later one is TP when, among the node's
@@ -13,6 +13,35 @@ from dataclasses import dataclass, field
 from colonslam.io.model import CovisibilityLabels
 
 OUTCOMES = ("TP", "FP", "TN", "FN")
+
+
+def precision(tp: int, fp: int) -> float:
+    """TP / (TP + FP); NaN when nothing was localized (no claim made, none to be right or wrong about).
+
+    The one convention for an empty precision: the evaluation reports it and threshold calibration
+    chooses under it (training/calibration.py, training/threshold.py), printed as '–'.
+    """
+    return tp / (tp + fp) if tp + fp else math.nan
+
+
+def recall(tp: int, fn: int) -> float:
+    """TP / (TP + FN); NaN when there was no revisit to find."""
+    return tp / (tp + fn) if tp + fn else math.nan
+
+
+def f_beta(p: float, r: float, beta: float = 0.5) -> float:
+    """F_beta of a precision and a recall: NaN when either is undefined, 0 when both are 0."""
+    if math.isnan(p) or math.isnan(r):
+        return math.nan
+    if p + r == 0:
+        return 0.0
+    b2 = beta * beta
+    return (1 + b2) * p * r / (b2 * p + r)
+
+
+def ranking_score(value: float) -> float:
+    """A figure to maximise when choosing among settings: an undefined one ranks as 0."""
+    return 0.0 if math.isnan(value) else value
 
 
 @dataclass
@@ -40,26 +69,18 @@ class Evaluation:
 
     @property
     def precision(self) -> float:
-        """NaN when nothing was localized (no claim made, so none to be right or wrong about)."""
-        return self.tp / (self.tp + self.fp) if self.tp + self.fp else math.nan
+        return precision(self.tp, self.fp)
 
     @property
     def recall(self) -> float:
-        return self.tp / (self.tp + self.fn) if self.tp + self.fn else math.nan
+        return recall(self.tp, self.fn)
 
     def f_beta(self, beta: float = 0.5) -> float:
-        p, r = self.precision, self.recall
-        if math.isnan(p) or math.isnan(r) or p + r == 0:
-            return math.nan if (math.isnan(p) or math.isnan(r)) else 0.0
-        b2 = beta * beta
-        return (1 + b2) * p * r / (b2 * p + r)
+        return f_beta(self.precision, self.recall, beta)
 
     @property
     def f05(self) -> float:
         return self.f_beta(0.5)
-
-    def is_correct(self, submap: int) -> bool:
-        return self.outcome[submap] in ("TP", "TN")
 
     def false_localizations(self, nodes: list[list[int]]) -> dict[int, list[int]]:
         """Per node, the submaps wrongly merged into it (the ones the explorer paints red)."""

@@ -6,11 +6,11 @@ and a changed file or setting misses. Both local features and global descriptors
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import threading
 from collections import OrderedDict
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -18,22 +18,16 @@ from colonslam.io.atomic import atomic_path
 
 Arrays = dict[str, np.ndarray]
 
-_digest_lock = threading.Lock()
-_digests: dict[tuple[str, int, int], str] = {}
-
-
 def image_digest(path: str | Path) -> str:
-    """Content hash of an image file (memoised by path, size and mtime)."""
+    """Content hash of an image file (memoised by path, size and mtime: an edited file is hashed again)."""
     path = Path(path)
     stat = path.stat()
-    key = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
-    with _digest_lock:
-        if key in _digests:
-            return _digests[key]
-    digest = hashlib.blake2b(path.read_bytes(), digest_size=16).hexdigest()
-    with _digest_lock:
-        _digests[key] = digest
-    return digest
+    return _file_digest(str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=1 << 16)
+def _file_digest(path: str, size: int, mtime_ns: int) -> str:
+    return hashlib.blake2b(Path(path).read_bytes(), digest_size=16).hexdigest()
 
 
 def config_key(*parts: object) -> str:
@@ -86,13 +80,6 @@ class ArrayCache:
             self.disk_dir.mkdir(parents=True, exist_ok=True)
             with atomic_path(self.disk_dir / f"{key}.npz") as tmp:
                 np.savez(tmp, **arrays)
-
-    def get_or_compute(self, key: str, compute: Callable[[], Arrays]) -> Arrays:
-        arrays = self.get(key)
-        if arrays is None:
-            arrays = compute()
-            self.put(key, arrays)
-        return arrays
 
     def _remember(self, key: str, arrays: Arrays) -> None:
         with self._lock:

@@ -100,13 +100,6 @@ def make_pose(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
     return pose
 
 
-def invert_pose(pose: np.ndarray) -> np.ndarray:
-    inv = np.eye(4)
-    inv[:3, :3] = pose[:3, :3].T
-    inv[:3, 3] = -pose[:3, :3].T @ pose[:3, 3]
-    return inv
-
-
 def angle_between_rotations(a: np.ndarray, b: np.ndarray) -> float:
     cos = (np.trace(a.T @ b) - 1) / 2
     return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))

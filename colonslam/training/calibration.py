@@ -2,7 +2,7 @@
 
 The loop never thresholds a single keyframe pair: score_L is the median, over the keyframes that
 voted for a node, of each keyframe's mean top-3 similarity against the node's best submap
-(DESIGN.md §4.3). ``emulate_localization`` replays exactly that rule on a labelled sequence with
+(docs/algorithm.md). ``emulate_localization`` replays exactly that rule on a labelled sequence with
 every earlier submap as its own candidate node (no prior, no LightGlue): each submap either joins
 its most-voted earlier submap or not, and that decision is a TP (labelled covisible), an FP (not)
 or an FN (a covisible earlier submap existed). The threshold maximises F0.5 of those decisions,
@@ -17,6 +17,7 @@ from typing import Callable
 
 import numpy as np
 
+from colonslam.evaluation.metrics import f_beta, precision, ranking_score, recall
 from colonslam.io.model import CovisibilityLabels
 from colonslam.topo.rules import score_l, trigger_b
 from colonslam.topo.scoring import topk_mean_per_submap
@@ -78,11 +79,11 @@ class LoopDecisions:
         return tp, fp, fn
 
     def precision_recall(self, threshold: float, beta: float = 0.5) -> tuple[float, float, float]:
+        """(P, R, F_beta) of the decisions at ``threshold``, under the evaluation's conventions
+        (an empty precision is NaN)."""
         tp, fp, fn = self.counts(threshold)
-        p = tp / (tp + fp) if tp + fp else 1.0
-        r = tp / (tp + fn) if tp + fn else 0.0
-        f = (1 + beta ** 2) * p * r / (beta ** 2 * p + r) if p + r else 0.0
-        return p, r, f
+        p, r = precision(tp, fp), recall(tp, fn)
+        return p, r, f_beta(p, r, beta)
 
 
 def emulate_localization(sim: np.ndarray, submap_lengths: np.ndarray, labels: CovisibilityLabels, k: int = 3
@@ -127,6 +128,7 @@ def best_loop_threshold(decisions: LoopDecisions, beta: float = 0.5) -> tuple[fl
     best_t, best = 1.0, (-1.0, 0.0, 0.0)
     for t in _candidates(decisions.score):
         p, r, f = decisions.precision_recall(float(t), beta)
+        f = ranking_score(f)
         if f > best[0] + 1e-12:
             best_t, best = float(t), (f, p, r)
     return best_t, {"f_beta": best[0], "precision": best[1], "recall": best[2], "beta": beta,

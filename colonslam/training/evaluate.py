@@ -25,19 +25,6 @@ from colonslam.training.mining import random_negatives, random_positives, valid_
 
 
 @dataclass
-class LabelledKeyframes:
-    """What evaluation needs of a sequence: submap id and in-submap index per keyframe, and labels."""
-
-    submap: np.ndarray
-    index: np.ndarray
-    labels: object  # CovisibilityLabels
-
-    @property
-    def submap_lengths(self) -> np.ndarray:
-        return np.bincount(self.submap)
-
-
-@dataclass
 class SplitScores:
     keyframe_pos: np.ndarray
     keyframe_neg: np.ndarray

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from colonslam.evaluation.metrics import f_beta, ranking_score
 from colonslam.evaluation.sweep import SweepPoint, pooled, sweep_sequence
 from colonslam.features.backbones import Backbone
 from colonslam.features.network import cosine_similarity
@@ -74,9 +75,8 @@ class LoopCalibration:
 
 
 def _f_beta(p: float, r: float, beta: float) -> float:
-    if math.isnan(p) or math.isnan(r) or p + r == 0:
-        return 0.0
-    return (1 + beta ** 2) * p * r / (beta ** 2 * p + r)
+    """F_beta to choose by (the evaluation's f_beta; undefined ranks as 0)."""
+    return ranking_score(f_beta(p, r, beta))
 
 
 def choose_threshold(curve: list[SweepPoint], beta: float = 0.5, precision_floor: float | None = None
