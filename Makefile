@@ -18,7 +18,7 @@ DEMO_VIDEO_SEED ?= 7
 
 install: $(STAMP)
 
-# torch goes first so that nothing later resolves a multi-GB CUDA build (ENVIRONMENT.md).
+# torch goes first so that nothing later resolves a multi-GB CUDA build of it.
 $(STAMP): pyproject.toml setup.py requirements-weights.txt
 	@ldconfig -p | grep -q libusb-1.0.so.0 || { \
 	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \

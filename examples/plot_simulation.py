@@ -3,7 +3,7 @@
     colonslam simulate --profile demo --seed 7 --out demo_data/sequence
     python examples/plot_simulation.py demo_data/sequence --out simulation.png --strip frames.png
     python examples/plot_simulation.py demo_data/sequence --out docs/images/sim_overview.png \
-        --readme-strip docs/images/sim_strip.png --real ../shared/data/endomapper_keyframes \
+        --readme-strip docs/images/sim_strip.png --real path/to/endomapper_keyframes \
         --pick "landmark: polyp=6:15"
 
 ``--readme-strip`` draws the README's strip: six simulated keyframes chosen from the ground truth

@@ -1,4 +1,4 @@
-"""Shared fixtures: the real sample data (when ../shared is present) and tiny generated sequences."""
+"""Shared fixtures: the real sample data (when COLONSLAM_SHARED names it) and tiny generated sequences."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The paper's P/R protocol (DESIGN.md §5) on hand-built labels and results, worked out by hand."""
+"""The paper's P/R protocol (docs/evaluation.md) on hand-built labels and results, worked out by hand."""
 
 from __future__ import annotations
 

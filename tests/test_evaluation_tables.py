@@ -19,7 +19,7 @@ from colonslam.evaluation.sweep import pooled, sweep_sequence
 from colonslam.io.labels import parse_labels
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.fakes import TableMatcher, TableScorer, make_submap
+from topo_fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.map import save_map
 from colonslam.topo.slam import ColonSLAM
 

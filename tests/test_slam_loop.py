@@ -1,4 +1,4 @@
-"""Each rule of the loop (DESIGN.md §4.3) on constructed similarities and match counts."""
+"""Each rule of the loop (docs/algorithm.md) on constructed similarities and match counts."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import pytest
 
 from colonslam.errors import ConfigError
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.fakes import TableMatcher, TableScorer, make_submap
+from topo_fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.scoring import (largest_covisible_set, max_per_node, sample_indices, topk_mean_per_submap,
                                     vote, voting_scores)
 from colonslam.topo.slam import ColonSLAM

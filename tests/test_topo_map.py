@@ -9,7 +9,7 @@ import pytest
 
 from colonslam.errors import MapError
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.fakes import TableScorer, make_submap
+from topo_fakes import TableScorer, make_submap
 from colonslam.topo.map import export_graphml, load_map, replay, save_map
 from colonslam.topo.slam import ColonSLAM
 

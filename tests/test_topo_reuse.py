@@ -9,7 +9,7 @@ import pytest
 from colonslam.errors import MapError
 from colonslam.io.model import Sequence, Submap
 from colonslam.topo.config import SLAMConfig
-from colonslam.topo.fakes import TableMatcher, TableScorer, make_submap
+from topo_fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.reuse import load_localization, localize, save_localization
 from colonslam.topo.slam import ColonSLAM
 

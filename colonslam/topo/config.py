@@ -1,4 +1,4 @@
-"""Configuration of the topological SLAM loop, with the paper's defaults (DESIGN.md §4.3).
+"""Configuration of the topological SLAM loop, with the paper's defaults (docs/algorithm.md).
 
 Everything a run depends on lives here so that ``map.json`` can record it whole and a TOML file
 or ``--set slam.m=3`` can change it (through ``colonslam.config.load_config``).

@@ -1,4 +1,4 @@
-"""Scoring rules of the ColonSLAM loop (DESIGN.md §4.3, steps 3-4), as pure array functions.
+"""Scoring rules of the ColonSLAM loop (docs/algorithm.md, steps 2-3), as pure array functions.
 
 Inputs are one similarity matrix ``sim`` (K query keyframes x R map keyframes) for the whole
 search window, with the map keyframes laid out submap by submap and the submaps node by node,

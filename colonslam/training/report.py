@@ -1,7 +1,7 @@
 """Held-out evaluation of a checkpoint, as reported in the model card (assets/README.md).
 
     python -m colonslam.training.report --checkpoint assets/colonslam-L-efficientnet-lite0.pt \\
-        --sequences /work/data/test --cache-dir /work/data/cache --json metrics.json
+        --sequences data/test --cache-dir data/cache --json metrics.json
 
 Every scoring mode is scored on the same pairs (``evaluate``): the network (fine-tuned backbone +
 MLP), cosine on the fine-tuned backbone, and cosine on the untouched pre-trained backbone (the
