@@ -1,7 +1,7 @@
 """Local features + LightGlue cost: extraction ms/image, matching ms/pair, cached second run.
 
 For each matcher and keypoint budget, on simulated frames (the simulator's ``tiny`` profile) and
-on the real Endomapper keyframes (../shared/data, skipped when absent):
+on the real Endomapper keyframes (from COLONSLAM_SHARED, skipped when absent):
   extraction   ms per image, one image per call (min / median), cold cache;
   matching     ms per LightGlue pair (min / median) and the median match count;
   second run   a new matcher on the same disk cache: time of features() for the same images as a

@@ -134,7 +134,7 @@ def test_a_perfect_localizer_scores_the_tiny_colon_perfectly(tiny_sequence):
 
 @pytest.mark.slow
 def test_a_perfect_localizer_scores_a_demo_colon_perfectly(tmp_path_factory):
-    from colonslam.sim.command import simulate_profile
+    from colonslam.sim.sequences import simulate_profile
 
     root = tmp_path_factory.mktemp("demo") / "demo"
     simulate_profile(root, "demo", seed=21)

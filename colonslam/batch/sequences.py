@@ -181,12 +181,12 @@ _FRONTEND_MATCHERS: dict[tuple, object] = {}
 def cut_video(job: SequenceJob, log: IO[str]) -> Path:
     """The front end on the job's video: its sequence folder, reused when it is already complete for
     this video and these settings, resumed when an earlier task was interrupted."""
-    from colonslam.frontend.command import format_report
     from colonslam.frontend.pipeline import (
         build_matcher,
         completed_frontend,
         run_frontend,
     )
+    from colonslam.frontend.report import format_report
 
     options, out = job.video, job.frontend_dir
     out.parent.mkdir(parents=True, exist_ok=True)

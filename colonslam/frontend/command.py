@@ -10,6 +10,7 @@ from colonslam.config import load_config
 from colonslam.errors import SequenceError
 from colonslam.frontend.camera import read_camera
 from colonslam.frontend.config import FrontendConfig
+from colonslam.frontend.report import format_report
 from colonslam.frontend.source import parse_crop
 from colonslam.frontend.workdir import work_dir_for
 from colonslam.io.layout import is_sequence_folder
@@ -61,34 +62,9 @@ def video_command(args) -> int:
     return 0
 
 
-def format_report(report: dict, out: Path, resumed: bool = False) -> str:
-    f = report["frames"]
-    skipped = {k: v for k, v in f["skipped"].items() if v}
-    submaps = report["submaps"]
-    posed = [s for s in submaps if s["posed"]]
-    keyframes = sum(s["keyframes"] for s in submaps)
-    duration = report["duration_s"]
-    lines = [(f"wrote {out}{' (resumed)' if resumed else ''}: {len(submaps)} submaps, {keyframes} keyframes, "
-              f"{len(posed)} with poses and {sum(s['points'] for s in posed)} points"),
-             (f"  frames: {f['input']} in the input ({duration:.1f} s), {f['processed']} processed (stride "
-              f"{report['stride']}), {f['usable']} usable, {f['tracked']} tracked"),
-             "  skipped: " + (", ".join(f"{v} {k.replace('_', ' ')}" for k, v in skipped.items()) or "none"),
-             (f"  tracking lost {report['tracking_losses']} times; {len(report['short_runs'])} tracked runs too short "
-              f"for a submap")]
-    unposed = [s for s in submaps if not s["posed"]]
-    if unposed:
-        lines.append("  without poses: " + ", ".join(f"{s['name']} ({s['status']})" for s in unposed))
-    t = report["timings"]
-    lines.append(f"  time: {report['seconds']:.1f} s ({report['seconds'] / max(duration, 1e-9):.2f}x the video's "
-                 f"duration): " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
-    if report.get("camera_guessed"):
-        lines.append("  camera: guessed (a fisheye of the default field of view); pass --camera for metric accuracy")
-    return "\n".join(lines)
-
-
 def simulate_video_command(args) -> int:
-    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.video import VideoConfig, simulate_video
 
     from colonslam.sim.sequences import check_seed

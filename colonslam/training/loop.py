@@ -1,4 +1,4 @@
-"""Training L (DESIGN.md §4.1): cross-entropy on (query, positive) and (query, hardest negative) pairs.
+"""Training L (docs/training.md): cross-entropy on (query, positive) and (query, hardest negative) pairs.
 
 Each epoch draws ``queries_per_epoch`` query keyframes; each gets one random positive from its pool
 and the hardest negative of its own sequence, re-mined from the current descriptors every
