@@ -35,13 +35,13 @@ sys.path.insert(0, str(REPO))
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
-from colonslam.features.network import DEFAULT_CHECKPOINT, cosine_similarity
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
+from colonslam.features.network import cosine_similarity
 from colonslam.io.model import Sequence
 from colonslam.io.sequence import read_sequence
 from colonslam.sim.groundtruth import read_simulation_seed
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.slam import map_sequence
-from colonslam.training.checkpoint import load_checkpoint
 from colonslam.training.data import trunk_features
 from colonslam.training.threshold import PrecomputedScorer
 

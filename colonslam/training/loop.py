@@ -316,11 +316,7 @@ class Trainer:
         self.head.eval()
         temperature = None
         if self.config.temperature:
-            from colonslam.training.temperature import (
-                fit_temperature,
-                fold_temperature,
-                validation_margins,
-            )
+            from colonslam.training.temperature import fit_temperature, fold_temperature
 
             t, temperature = fit_temperature(*validation_margins(self))
             fold_temperature(self.head, t)
@@ -334,3 +330,26 @@ class Trainer:
     def _restore(self, state: tuple[dict, dict]) -> None:
         self.backbone.load_tail_state(state[0])
         self.head.load_state_dict(state[1])
+
+
+def validation_margins(trainer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Logit margins (same - different), targets and loss weights of the validation pairs the
+    trainer scores its epochs on: fixed positives, hardest negatives, random negatives."""
+    val, queries = trainer.val_set, trainer.val_queries
+    trainer.backbone.eval()
+    trainer.head.eval()
+    d = describe(trainer.backbone, val)
+    hard = mine_negatives(d.numpy(), val, queries)
+    w = trainer.config.random_negative_weight
+    groups = [(trainer.val_pos, 1, 0.5), (hard, 0, 0.5 * (1 - w))]
+    if w > 0:
+        groups.append((trainer.val_random, 0, 0.5 * w))
+    margins, targets, weights = [], [], []
+    with torch.no_grad():
+        for other, target, weight in groups:
+            keep = other >= 0
+            logits = trainer.head(d[queries[keep]] - d[other[keep]])
+            margins.append((logits[:, 1] - logits[:, 0]).numpy())
+            targets.append(np.full(int(keep.sum()), target))
+            weights.append(np.full(int(keep.sum()), weight / max(int(keep.sum()), 1)))
+    return np.concatenate(margins), np.concatenate(targets), np.concatenate(weights)

@@ -51,28 +51,3 @@ def fold_temperature(head: nn.Module, temperature: float) -> None:
     with torch.no_grad():
         last.weight.div_(temperature)
         last.bias.div_(temperature)
-
-
-def validation_margins(trainer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Logit margins (same - different), targets and loss weights of the validation pairs the
-    trainer scores its epochs on: fixed positives, hardest negatives, random negatives."""
-    from colonslam.training.loop import describe, mine_negatives
-
-    val, queries = trainer.val_set, trainer.val_queries
-    trainer.backbone.eval()
-    trainer.head.eval()
-    d = describe(trainer.backbone, val)
-    hard = mine_negatives(d.numpy(), val, queries)
-    w = trainer.config.random_negative_weight
-    groups = [(trainer.val_pos, 1, 0.5), (hard, 0, 0.5 * (1 - w))]
-    if w > 0:
-        groups.append((trainer.val_random, 0, 0.5 * w))
-    margins, targets, weights = [], [], []
-    with torch.no_grad():
-        for other, target, weight in groups:
-            keep = other >= 0
-            logits = trainer.head(d[queries[keep]] - d[other[keep]])
-            margins.append((logits[:, 1] - logits[:, 0]).numpy())
-            targets.append(np.full(int(keep.sum()), target))
-            weights.append(np.full(int(keep.sum()), weight / max(int(keep.sum()), 1)))
-    return np.concatenate(margins), np.concatenate(targets), np.concatenate(weights)
