@@ -75,6 +75,8 @@ CASES = {
     "batch --gpus-per-task -1": Case(lambda t: _batch(t, "--gpus-per-task", "-1"), "--gpus-per-task", "must be >= 0"),
     "batch of one missing folder": Case(lambda t: ["batch", str(t / "nope"), "--out", str(t / "o"), "--sequential"],
                                         "nope", "does not exist"),
+    "train --val a file": Case(lambda t: ["train", "--sequences", str(sequence(t / "seq")), "--val", str(_file(t)),
+                                          "--out", str(t / "L.pt")], "a_file", "is a file, not a sequence folder"),
     # snapshot, export: never into the map folder, never over a file of another kind
     "snapshot --out the map.json": Case(lambda t: ["snapshot", str(tiny_map(t)), "--out", str(t / "map" / "map.json")],
                                         "map.json", "is inside the input folder"),

@@ -67,7 +67,8 @@ def find_sequences(paths: Seq[str | Path]) -> list[Path]:
     found: list[Path] = []
     for path in map(Path, paths):
         if not path.is_dir():
-            raise SequenceError(path, "sequence folder does not exist")
+            raise SequenceError(path, "is a file, not a sequence folder" if path.exists() else
+                                "sequence folder does not exist")
         if any((d / KEYFRAME_DIR).is_dir() for d in path.iterdir() if d.is_dir()):
             found.append(path)
             continue
