@@ -71,3 +71,9 @@ def test_plan_gives_videos_the_front_end_and_keeps_names_apart(tmp_path):
         ("a-exam", False), ("b-exam", True), ("sequences-2", True)]
     assert result.jobs[1].frontend_dir == tmp_path / "out" / "sequences" / "b-exam"
     assert not result.rejected
+
+
+def test_an_input_given_twice_is_mapped_once(tmp_path):
+    seq = sequence(tmp_path / "seq")
+    result = plan([seq, tmp_path / "." / "seq", tmp_path], tmp_path / "out", SLAMConfig(mode="retrieval"))
+    assert [job.name for job in result.jobs] == ["seq"] and len(result.repeated) == 2

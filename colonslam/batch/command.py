@@ -137,6 +137,8 @@ def batch_command(args) -> int:
         if len(batch_plan.rejected) == 1:
             raise ConfigError(None, batch_plan.rejected[0].error)
         raise ConfigError(args.sequences[0], "no sequence to map among the given folders")
+    for path in batch_plan.repeated:
+        print(f"colonslam batch: {path}: given more than once; mapped once", file=sys.stderr)
     for r in batch_plan.rejected:
         print(f"colonslam batch: {r.error} (the other sequences go on)", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)

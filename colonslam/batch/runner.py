@@ -38,6 +38,7 @@ SUMMARY_FIELDS = ["sequence", "status", "submaps", "nodes", "edges", "precision"
 class Plan:
     jobs: list[SequenceJob]
     rejected: list[SequenceResult] = field(default_factory=list)  # inputs that are no sequence at all
+    repeated: list[Path] = field(default_factory=list)  # inputs given more than once (mapped once)
 
 
 def plan(paths: Sequence[str | Path], out: str | Path, config: SLAMConfig, video: VideoOptions | None = None) -> Plan:
@@ -60,6 +61,15 @@ def plan(paths: Sequence[str | Path], out: str | Path, config: SLAMConfig, video
         except ColonSLAMError as exc:
             rejected.append(SequenceResult(path.name or str(path), str(path), "failed",
                                            error=" ".join(str(exc).split())))
+    unique: dict[Path, BatchInput] = {}
+    repeated: list[Path] = []
+    for item in found:
+        key = item.path.resolve()
+        if key in unique:
+            repeated.append(item.path)
+        else:
+            unique[key] = item
+    found = list(unique.values())
     names: list[str] = []
     for item in found:
         name = item.name
@@ -75,7 +85,7 @@ def plan(paths: Sequence[str | Path], out: str | Path, config: SLAMConfig, video
         video = VideoOptions(FrontendConfig())
     jobs = [SequenceJob(str(item.path), name, str(out), config, video if item.needs_frontend else None)
             for item, name in zip(found, names)]
-    return Plan(jobs, rejected)
+    return Plan(jobs, rejected, repeated)
 
 
 @dataclass
@@ -88,7 +98,7 @@ class BatchRun:
         return sum(r.status == status for r in self.results)
 
 
-def run_batch(jobs: Sequence[SequenceJob], executor, resources: Resources = Resources(),
+def run_batch(jobs: Sequence[SequenceJob], executor, resources: Resources | None = None,
               task: Callable[[SequenceJob], SequenceResult] = map_job,
               on_skip: Callable[[SequenceResult], None] | None = None,
               on_start: Callable[[SequenceJob], None] | None = None,
@@ -97,6 +107,7 @@ def run_batch(jobs: Sequence[SequenceJob], executor, resources: Resources = Reso
     """Skip what is done, run the rest, and write the summary into ``out`` (default: the jobs'
     folder) even when interrupted."""
     start = time.perf_counter()
+    resources = resources or Resources()
     results: dict[str, SequenceResult] = {}
     todo: list[SequenceJob] = []
     for job in jobs:
