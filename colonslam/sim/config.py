@@ -113,7 +113,9 @@ class TrajectoryConfig:
 
 
 @dataclass
-class SlamConfig:
+class MultiMapConfig:
+    """The simulated metric multi-map SLAM (``sim/multimap.py``); its TOML / ``--set`` table is ``slam``."""
+
     keyframes_per_submap: tuple[int, int] = (12, 18)
     min_keyframes: int = 6  # shorter surviving stretches do not initialise a map: dropped
     max_speed_mm_s: float = 60.0  # tracking is lost above these camera speeds
@@ -162,7 +164,7 @@ class SimulationConfig:
     appearance: AppearanceConfig = field(default_factory=AppearanceConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
     trajectory: TrajectoryConfig = field(default_factory=TrajectoryConfig)
-    slam: SlamConfig = field(default_factory=SlamConfig)
+    slam: MultiMapConfig = field(default_factory=MultiMapConfig)
     ground_truth: GroundTruthConfig = field(default_factory=GroundTruthConfig)
     sequences: list[int] = field(default_factory=lambda: [35])  # submaps per sequence (paper: five)
 

@@ -38,7 +38,7 @@ from colonslam.sim.groundtruth import (
 )
 from colonslam.sim.mesh import Deformation, TubeSurface
 from colonslam.sim.render import ChunkScene, Renderer
-from colonslam.sim.slam import (
+from colonslam.sim.multimap import (
     cut_submaps,
     detect_tracking_losses,
     random_submap_frame,

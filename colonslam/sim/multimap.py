@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from colonslam.sim.anatomy import Centreline
-from colonslam.sim.config import SlamConfig
+from colonslam.sim.config import MultiMapConfig
 from colonslam.sim.geometry import FisheyeCamera, make_pose, random_rotation, rotation_about
 from colonslam.sim.trajectory import Trajectory
 
@@ -61,7 +61,7 @@ def kinematics(trajectory: Trajectory, line: Centreline) -> tuple[np.ndarray, np
     return speed, angular, wall
 
 
-def detect_tracking_losses(trajectory: Trajectory, line: Centreline, config: SlamConfig
+def detect_tracking_losses(trajectory: Trajectory, line: Centreline, config: MultiMapConfig
                            ) -> tuple[np.ndarray, list[TrackingLoss]]:
     speed, angular, wall = kinematics(trajectory, line)
     kinematic = np.array(["fast_motion" if v > config.max_speed_mm_s else
@@ -84,7 +84,7 @@ def detect_tracking_losses(trajectory: Trajectory, line: Centreline, config: Sla
     return lost, losses
 
 
-def cut_submaps(trajectory: Trajectory, lost: np.ndarray, config: SlamConfig, rng: np.random.Generator
+def cut_submaps(trajectory: Trajectory, lost: np.ndarray, config: MultiMapConfig, rng: np.random.Generator
                 ) -> tuple[list[SubmapPlan], list[tuple[int, int]]]:
     """Submaps from the tracked runs; runs too short to initialise a map are returned apart (dropped)."""
     plans, dropped = [], []
@@ -111,13 +111,13 @@ def cut_submaps(trajectory: Trajectory, lost: np.ndarray, config: SlamConfig, rn
     return plans, dropped
 
 
-def random_submap_frame(rng: np.random.Generator, config: SlamConfig) -> SubmapFrame:
+def random_submap_frame(rng: np.random.Generator, config: MultiMapConfig) -> SubmapFrame:
     lo, hi = np.log(config.scale_range[0]), np.log(config.scale_range[1])
     scale = float(np.exp(rng.uniform(lo, hi)))
     return SubmapFrame(scale=scale, rotation=random_rotation(rng), translation=rng.normal(0.0, 3.0, 3))
 
 
-def submap_poses(world_poses: np.ndarray, frame: SubmapFrame, config: SlamConfig,
+def submap_poses(world_poses: np.ndarray, frame: SubmapFrame, config: MultiMapConfig,
                  rng: np.random.Generator) -> np.ndarray:
     """T_submap_cam per keyframe: the world poses seen from the submap frame, plus random-walk drift."""
     out = np.zeros_like(world_poses)
@@ -140,7 +140,7 @@ def submap_poses(world_poses: np.ndarray, frame: SubmapFrame, config: SlamConfig
 
 
 def submap_points(ranges: list[np.ndarray], images: list[np.ndarray], world_poses: np.ndarray,
-                  local_poses: np.ndarray, frame: SubmapFrame, camera: FisheyeCamera, config: SlamConfig,
+                  local_poses: np.ndarray, frame: SubmapFrame, camera: FisheyeCamera, config: MultiMapConfig,
                   rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """Sparse wall points seen by at least ``min_views`` keyframes, in the submap's frame, with colours."""
     rays = camera.ray_directions().reshape(-1, 3)
