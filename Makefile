@@ -33,6 +33,7 @@ $(STAMP): pyproject.toml setup.py requirements-weights.txt
 	touch $(STAMP)
 
 test: install
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest -q
 
 # The simulated demo colon (seed 7) and its map are cached in $(DEMO_DIR): a rerun only serves.

@@ -33,8 +33,11 @@ sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config  # noqa: E402
 from colonslam.evaluation.ablation import run_ablation  # noqa: E402
-from colonslam.evaluation.tables import PAPER, Variant  # noqa: E402
-from colonslam.evaluation.tables import machine_description  # noqa: E402
+from colonslam.evaluation.tables import (  # noqa: E402
+    PAPER,
+    Variant,
+    machine_description,  # noqa: E402
+)
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, read_checkpoint  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402
 from colonslam.sim.groundtruth import read_simulation_seed  # noqa: E402

@@ -54,8 +54,8 @@ from colonslam.sim.video import read_video_truth, video_path
 
 
 def render(spec: str, fps: float, work: Path) -> Path:
-    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.video import VideoConfig, simulate_video
 
     profile, seed, submaps = spec.split(":")

@@ -20,13 +20,12 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
-
 from colonslam.sim.appearance import Appearance
-from colonslam.sim.sequences import simulate_profile
 from colonslam.sim.geometry import FisheyeCamera, look_rotation, make_pose
 from colonslam.sim.mesh import Deformation
 from colonslam.sim.profiles import profile_config
 from colonslam.sim.render import ChunkScene, Renderer
+from colonslam.sim.sequences import simulate_profile
 from colonslam.sim.simulate import procedural_world, stream
 from colonslam.sim.texture import TextureAtlas
 

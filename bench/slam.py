@@ -31,8 +31,8 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from colonslam.evaluation.tables import machine_description  # noqa: E402
 from colonslam.evaluation.metrics import evaluate_nodes  # noqa: E402
+from colonslam.evaluation.tables import machine_description  # noqa: E402
 from colonslam.features.cache import ArrayCache  # noqa: E402
 from colonslam.io.model import Sequence, Submap  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402

@@ -14,10 +14,10 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterator
 
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_write_text
@@ -42,7 +42,7 @@ class Annotations:
     unsure: frozenset[int] = frozenset()
 
     @classmethod
-    def from_labels(cls, labels: CovisibilityLabels | None, unsure: set[int] = frozenset()) -> "Annotations":
+    def from_labels(cls, labels: CovisibilityLabels | None, unsure: set[int] = frozenset()) -> Annotations:
         places = tuple(frozenset(p) for p in (labels.places if labels else []) if p)
         labelled = set().union(*places) if places else set()
         return cls(places=places, unsure=frozenset(set(unsure) - labelled))
@@ -64,7 +64,7 @@ class Annotations:
     def labels(self) -> CovisibilityLabels:
         return CovisibilityLabels(sorted((sorted(p) for p in self.places), key=lambda p: p[0]))
 
-    def assign(self, submap: int, choice: str, target: int | None = None) -> "Annotations":
+    def assign(self, submap: int, choice: str, target: int | None = None) -> Annotations:
         """The annotations after one click. "same as N" puts ``submap`` into N's place (or makes
         a place of the two when N is not labelled yet); it leaves whatever place it was in."""
         if choice not in CHOICES:

@@ -10,7 +10,7 @@ corrections at the slider's step; labels (possibly being annotated) colour it.
 from __future__ import annotations
 
 import threading
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 import viser
@@ -21,11 +21,24 @@ from colonslam.topo.map import replay
 from colonslam_explorer import state
 from colonslam_explorer.data import ExplorerData
 from colonslam_explorer.export import COLOR_MODES, export_filename, node_ply_bytes
-from colonslam_explorer.layout import (AnchoredLayout, chain_positions, detail_camera, node_layout, overview_camera,
-                                       placements)
+from colonslam_explorer.layout import (
+    AnchoredLayout,
+    chain_positions,
+    detail_camera,
+    node_layout,
+    overview_camera,
+    placements,
+)
 from colonslam_explorer.panels import NEXT, Panel, build_panel, clear_gallery, set_gallery
-from colonslam_explorer.scene import (POINT_COLOR_MODES, ChainScene, DetailLayers, GraphScene, NodeDetail, NodeLook,
-                                      SubmapView)
+from colonslam_explorer.scene import (
+    POINT_COLOR_MODES,
+    ChainScene,
+    DetailLayers,
+    GraphScene,
+    NodeDetail,
+    NodeLook,
+    SubmapView,
+)
 from colonslam_explorer.thumbs import ThumbnailCache, contact_sheet, sample_keyframes
 
 GALLERY_PER_SUBMAP = 6
@@ -194,7 +207,7 @@ class Explorer:
         facts = state.node_facts(members, self.data.decision_of, sequence, outcome, self.corrections)
         self.panel.facts.content = state.facts_markdown(node, facts, state.node_status(members, outcome))
         sheets = []
-        for f, view in zip(facts, views):
+        for f, _view in zip(facts, views):
             result = state.OUTCOME_TEXT.get(f.outcome or "", "unlabelled")
             sheets.append((f"submap {f.submap} · frames {f.frames[0]}–{f.frames[1]} · {result}",
                            self.submap_sheet(f.submap)))

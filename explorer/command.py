@@ -16,8 +16,8 @@ from colonslam_explorer.access import AccessPolicy, choose_token, is_loopback, i
 from colonslam_explorer.annotate import LabelStore, check_writable
 from colonslam_explorer.corrector import check_output, default_output
 from colonslam_explorer.data import ExplorerData, load_explorer_data
-from colonslam_explorer.followup import FollowUp, load_followup
 from colonslam_explorer.export import check_node, export_filename, node_cloud
+from colonslam_explorer.followup import FollowUp, load_followup
 
 
 def check_bindable(host: str, port: int) -> None:

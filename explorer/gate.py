@@ -12,7 +12,8 @@ range and step, an offered option, a boolean, a press of an enabled button.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import viser
 from viser import _messages

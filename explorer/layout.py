@@ -224,7 +224,7 @@ class AnchoredLayout:
     home: dict[int, np.ndarray]  # any submap -> the position of its decisions' node
 
     @classmethod
-    def of(cls, nodes: list[list[int]], positions: np.ndarray) -> "AnchoredLayout":
+    def of(cls, nodes: list[list[int]], positions: np.ndarray) -> AnchoredLayout:
         return cls(anchor={m[0]: positions[n] for n, m in enumerate(nodes) if m},
                    home={s: positions[n] for n, m in enumerate(nodes) for s in m})
 

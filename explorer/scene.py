@@ -7,8 +7,8 @@ thumbnails are sent when it is selected and removed when another one is.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
 
 import numpy as np
 import viser

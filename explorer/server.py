@@ -12,8 +12,8 @@ from __future__ import annotations
 import contextlib
 import io
 import threading
+from collections.abc import Callable
 from http import HTTPStatus
-from typing import Callable
 
 import viser
 

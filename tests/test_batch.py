@@ -41,8 +41,8 @@ def local_ray():
 def sequences(tiny_sequence, tmp_path_factory) -> list[Path]:
     """The session's tiny colon (10 submaps) and two small ones of other seeds (4 submaps)."""
     from colonslam.config import load_config
-    from colonslam.sim.sequences import simulate_profile
     from colonslam.sim.profiles import profile_config
+    from colonslam.sim.sequences import simulate_profile
 
     root = tmp_path_factory.mktemp("batch_sequences")
     short = load_config(profile_config("tiny"), sets=SHORT, table="sim")

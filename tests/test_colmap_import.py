@@ -6,13 +6,13 @@ import cv2  # noqa: F401
 import numpy as np
 import pycolmap
 import pytest
+from conftest import random_rigid
 
 from colonslam.cli import main
 from colonslam.errors import SequenceError
 from colonslam.io import read_sequence
 from colonslam.io.colmap import import_colmap
 from colonslam.io.images import write_image
-from conftest import random_rigid
 
 
 def _write_model(folder, names, num_points, rng, binary):

@@ -9,17 +9,17 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from topo_fakes import TableMatcher, TableScorer, make_submap
 
 from colonslam.cli import main
 from colonslam.evaluation.ablation import run_ablation
-from colonslam.evaluation.tables import TABLE1, table_rows, to_csv, to_markdown
 from colonslam.evaluation.figures import plot_chain_and_graph, plot_pr_curves
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.sweep import pooled, sweep_sequence
+from colonslam.evaluation.tables import TABLE1, table_rows, to_csv, to_markdown
 from colonslam.io.labels import parse_labels
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
-from topo_fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.map import save_map
 from colonslam.topo.slam import ColonSLAM
 

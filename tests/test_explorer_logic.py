@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from explorer_synthetic import synthetic_decisions, visit_order, write_synthetic_dataset
 
 from colonslam.errors import MapError
 from colonslam.evaluation.metrics import evaluate_nodes
@@ -15,7 +16,6 @@ from colonslam.topo.map import Decision, TopologicalMap, replay
 from colonslam_explorer import layout, state
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.export import export_filename, node_cloud, node_ply_bytes
-from explorer_synthetic import synthetic_decisions, visit_order, write_synthetic_dataset
 
 
 def decisions_for(assignments: list[int]) -> list[Decision]:

@@ -15,9 +15,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from chromium import choose, launch, open_explorer, wait_for, wait_text
 from chromium import sync_playwright as chromium_playwright
+from explorer_synthetic import write_synthetic_dataset
+
 from colonslam.cli import build_parser, main
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.labels import format_labels, read_labels
@@ -27,7 +28,6 @@ from colonslam_explorer.annotate import NEW, SAME, UNSURE, Annotations
 from colonslam_explorer.command import prepare, serve_session
 from colonslam_explorer.server import open_server
 from colonslam_explorer.state import evaluate_view
-from explorer_synthetic import write_synthetic_dataset
 
 pytestmark = pytest.mark.browser
 
@@ -102,7 +102,7 @@ def test_annotate_three_submaps_undo_two_tabs_and_reload(tmp_path, browser, arti
             wait_text(other, f"{len(expected.labelled)} of 12 submaps labelled")  # the other tab follows
         sidecar = json.loads(labels_file.with_name("labels.txt.annotation.json").read_text())
         assert sidecar["unsure"] == [s2] and [e["who"] for e in sidecar["log"]] == ["tester"] * 3
-        for n, members in enumerate(ex.view.nodes):  # node colours follow the labels
+        for n, _members in enumerate(ex.view.nodes):  # node colours follow the labels
             assert ex.graph.looks[n].color == ex._looks()[n].color
 
         page.get_by_role("button", name="Undo").click()
@@ -230,8 +230,8 @@ def oracle_localization(first: Path, second: Path, nodes: list[list[int]], near_
 @pytest.fixture(scope="module")
 def second_exploration(tiny_sequence, tmp_path_factory):
     """The tiny simulated colon explored a second time (another trajectory seed, the same world)."""
-    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
+    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.simulate import procedural_world, simulate_sequence
 
     config = with_submaps(profile_config("tiny"), 6)  # a shorter follow-up keeps the test quick
@@ -241,9 +241,10 @@ def second_exploration(tiny_sequence, tmp_path_factory):
 
 
 def test_second_exploration_overlay(tiny_sequence, second_exploration, tmp_path, browser, artifacts):
+    from explorer_synthetic import places_from_labels, write_synthetic_map
+
     from colonslam.io.sequence import read_sequence
     from colonslam.topo.reuse import ReuseResult, save_localization
-    from explorer_synthetic import places_from_labels, write_synthetic_map
 
     first = read_sequence(tiny_sequence)
     tmap = write_synthetic_map(tmp_path / "map", tiny_sequence, places_from_labels(first.labels, len(first)), seed=8)

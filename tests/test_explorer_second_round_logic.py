@@ -8,6 +8,7 @@ import threading
 
 import numpy as np
 import pytest
+from explorer_synthetic import write_synthetic_dataset
 
 from colonslam.errors import SequenceError
 from colonslam.io.labels import format_labels, read_labels
@@ -20,7 +21,6 @@ from colonslam_explorer.followup import caption, walk
 from colonslam_explorer.layout import AnchoredLayout
 from colonslam_explorer.snapshot import render, snapshot_document
 from colonslam_explorer.state import evaluate_view
-from explorer_synthetic import write_synthetic_dataset
 
 
 def test_annotations_assign_same_new_unsure():

@@ -16,6 +16,7 @@ import msgspec
 import pytest
 import viser
 import zstandard
+from explorer_synthetic import write_synthetic_dataset
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
@@ -25,7 +26,6 @@ from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.gate import check_value
 from colonslam_explorer.server import open_server
-from explorer_synthetic import write_synthetic_dataset
 
 TOKEN = "test-token-0123456789"
 PROTOCOL = f"viser-v{viser.__version__}"

@@ -29,8 +29,8 @@ FPS = 5.0
 
 
 def video_config():
-    from colonslam.sim.sequences import with_submaps
     from colonslam.sim.profiles import profile_config
+    from colonslam.sim.sequences import with_submaps
 
     config = with_submaps(profile_config("tiny"), 3)
     return dataclasses.replace(

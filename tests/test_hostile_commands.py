@@ -11,9 +11,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile import Case, assert_refused, sequence, tiny_map
 
 from colonslam.io.images import write_image
-from hostile import Case, assert_refused, sequence, tiny_map
 
 
 def _file(tmp: Path, name: str = "a_file") -> Path:

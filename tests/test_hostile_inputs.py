@@ -17,14 +17,23 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile import (
+    Case,
+    camera,
+    keyframe_entries,
+    sequence,
+    snapshot,
+    with_camera,
+    with_keyframes,
+    with_sequence_json,
+    write_json,
+)
 
 from colonslam.cli import main
 from colonslam.errors import SequenceError
 from colonslam.io import read_sequence
 from colonslam.io.images import MAX_IMAGE_PIXELS, image_size, read_image, write_image
 from colonslam.io.ply import read_points_ply, write_points_ply
-from hostile import Case, camera, keyframe_entries, sequence, snapshot, with_camera, with_keyframes, \
-    with_sequence_json, write_json
 
 REPO = Path(__file__).resolve().parents[1]
 

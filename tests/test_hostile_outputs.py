@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hostile import Case, edited_map, other_map, sequence, snapshot, tiny_map
+from test_colmap_import import _write_model
 
 from colonslam.cli import main
 from colonslam.io.images import write_image
 from colonslam.topo.config import MATCHERS
 from colonslam.topo.map import load_map, save_map
-from hostile import Case, edited_map, other_map, sequence, snapshot, tiny_map
-from test_colmap_import import _write_model
 
 
 def _file(tmp: Path) -> Path:
@@ -216,8 +216,8 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
 
 def test_num_submaps_is_honoured_for_one_sequence_profiles():
     from colonslam.config import load_config
-    from colonslam.sim.sequences import submap_counts
     from colonslam.sim.profiles import profile_config
+    from colonslam.sim.sequences import submap_counts
 
     profile = profile_config("tiny")
     config = submap_counts(profile, load_config(profile, None, ["trajectory.num_submaps=4"], table="sim"))

@@ -5,8 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from colonslam.features.masks import (MaskConfig, border_mask, keep_keypoints, lumen_mask, specular_mask,
-                                      texture_mask)
+from colonslam.features.masks import MaskConfig, border_mask, keep_keypoints, lumen_mask, specular_mask, texture_mask
 
 SIZE = 256
 

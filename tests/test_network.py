@@ -5,16 +5,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from test_training import _octagon, _place_texture
 
 from colonslam.errors import ConfigError, WeightsError
 from colonslam.features.api import PlaceScorer
 from colonslam.features.backbones import BackboneConfig, build_backbone, masked_pool
-from colonslam.features.descriptors import DescriptorExtractor, preprocess
 from colonslam.features.checkpoint import load_scorer
+from colonslam.features.descriptors import DescriptorExtractor, preprocess
 from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP
 from colonslam.io import Keyframe
 from colonslam.io.images import write_image
-from test_training import _octagon, _place_texture
 
 SMALL = BackboneConfig(input_size=128)
 

@@ -18,10 +18,8 @@ from colonslam.features.network import CosineScorer, NetworkScorer, cosine_simil
 from colonslam.io.sequence import read_sequence
 from colonslam.training.calibration import roc_auc
 from colonslam.training.data import from_sequence
-from colonslam.training.evaluate import score_split
+from colonslam.training.evaluate import mlp_similarity, score_split
 from colonslam.training.loop import PairSet, TrainConfig, describe
-from colonslam.training.evaluate import mlp_similarity
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

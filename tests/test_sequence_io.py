@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import numpy as np
-
-from colonslam.io import (Camera, CovisibilityLabels, Keyframe, Sequence, Submap, read_sequence,
-                          write_sequence)
-from colonslam.io.images import write_image
 from conftest import random_rigid
+
+from colonslam.io import Camera, CovisibilityLabels, Keyframe, Sequence, Submap, read_sequence, write_sequence
+from colonslam.io.images import write_image
 
 
 def test_real_endomapper_layout_loads(endomapper):

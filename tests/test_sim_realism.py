@@ -9,15 +9,15 @@ import json
 import numpy as np
 
 from colonslam.io import read_sequence
-from colonslam.sim.sequences import simulate_profile
-from colonslam.sim.profiles import profile_config
+from colonslam.sim.appearance import Appearance
 from colonslam.sim.geometry import FisheyeCamera, angle_between_rotations, look_rotation, make_pose
 from colonslam.sim.groundtruth import read_ground_truth
 from colonslam.sim.mesh import Deformation
+from colonslam.sim.profiles import profile_config
 from colonslam.sim.render import ChunkScene, Renderer
+from colonslam.sim.sequences import simulate_profile
 from colonslam.sim.simulate import procedural_world, stream
 from colonslam.sim.texture import TextureAtlas
-from colonslam.sim.appearance import Appearance
 
 
 def test_same_seed_same_bytes_whatever_the_thread_count(tiny_sequence, tmp_path):

@@ -4,12 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from topo_fakes import TableMatcher, TableScorer, make_submap
 
 from colonslam.errors import ConfigError
 from colonslam.topo.config import SLAMConfig
-from topo_fakes import TableMatcher, TableScorer, make_submap
-from colonslam.topo.scoring import (largest_covisible_set, max_per_node, sample_indices, topk_mean_per_submap,
-                                    vote, voting_scores)
+from colonslam.topo.scoring import (
+    largest_covisible_set,
+    max_per_node,
+    sample_indices,
+    topk_mean_per_submap,
+    vote,
+    voting_scores,
+)
 from colonslam.topo.slam import ColonSLAM
 from colonslam.topo.store import MatchMemo, SimilarityMemo
 

@@ -6,10 +6,10 @@ import json
 
 import networkx as nx
 import pytest
+from topo_fakes import TableScorer, make_submap
 
 from colonslam.errors import MapError
 from colonslam.topo.config import SLAMConfig
-from topo_fakes import TableScorer, make_submap
 from colonslam.topo.map import export_graphml, load_map, replay, save_map
 from colonslam.topo.slam import ColonSLAM
 

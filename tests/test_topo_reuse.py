@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from topo_fakes import TableMatcher, TableScorer, make_submap
 
 from colonslam.errors import MapError
 from colonslam.io.model import Sequence, Submap
 from colonslam.topo.config import SLAMConfig
-from topo_fakes import TableMatcher, TableScorer, make_submap
 from colonslam.topo.reuse import load_localization, localize, save_localization
 from colonslam.topo.slam import ColonSLAM
 

@@ -14,18 +14,25 @@ import numpy as np
 import pytest
 import torch
 
-from colonslam.errors import ColonSLAMError, WeightsError
+from colonslam.errors import WeightsError
 from colonslam.features.backbones import BackboneConfig, build_backbone
 from colonslam.features.cache import ArrayCache
+from colonslam.features.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
 from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.io import CovisibilityLabels, Keyframe, Sequence, Submap, write_sequence
 from colonslam.io.images import write_image
-from colonslam.training.calibration import (LoopDecisions, best_loop_threshold, emulate_localization, roc_auc)
-from colonslam.features.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
+from colonslam.training.calibration import LoopDecisions, best_loop_threshold, emulate_localization, roc_auc
 from colonslam.training.data import from_sequence, pair_masks
-from colonslam.training.loop import (PairSet, TrainConfig, Trainer, describe, draw_negatives, draw_positives,
-                                    mine_negatives,
-                                    pair_loss)
+from colonslam.training.loop import (
+    PairSet,
+    TrainConfig,
+    Trainer,
+    describe,
+    draw_negatives,
+    draw_positives,
+    mine_negatives,
+    pair_loss,
+)
 from colonslam.training.mining import hardest_negatives, nearest_per_submap, valid_queries
 
 SMALL = BackboneConfig(input_size=128)

@@ -8,8 +8,9 @@ function of two keys; ``TableMatcher`` answers match counts the same way. They s
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 from pathlib import Path
-from typing import Callable, Sequence as Seq
 
 import numpy as np
 

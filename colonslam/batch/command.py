@@ -93,7 +93,7 @@ class LiveDisplay:
         self.skipped = 0
         self.task = None
 
-    def __enter__(self) -> "LiveDisplay":
+    def __enter__(self) -> LiveDisplay:
         self.progress.__enter__()
         self.task = self.progress.add_task("batch", total=self.total, status="")
         return self

@@ -86,7 +86,7 @@ class SequentialExecutor:
     def close(self) -> None:
         pass
 
-    def __enter__(self) -> "SequentialExecutor":
+    def __enter__(self) -> SequentialExecutor:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -181,7 +181,7 @@ class RayExecutor:
     def close(self) -> None:
         pass  # Ray stays up for the process (tests share one instance); it stops when the process exits
 
-    def __enter__(self) -> "RayExecutor":
+    def __enter__(self) -> RayExecutor:
         return self
 
     def __exit__(self, *exc) -> None:

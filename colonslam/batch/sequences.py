@@ -100,7 +100,7 @@ class SequenceResult:
                 for k, v in dataclasses.asdict(self).items()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "SequenceResult":
+    def from_dict(cls, data: dict) -> SequenceResult:
         fields = {f.name: f for f in dataclasses.fields(cls)}
         values = {k: (math.nan if v is None and fields[k].type == "float" else v)
                   for k, v in data.items() if k in fields}

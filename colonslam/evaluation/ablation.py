@@ -12,9 +12,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
-
 
 from colonslam.errors import MapError, SequenceError, warn
 from colonslam.evaluation.metrics import evaluate_nodes

@@ -10,8 +10,8 @@ from pathlib import Path
 
 from colonslam.config import load_config
 from colonslam.errors import ConfigError
-from colonslam.io.atomic import atomic_write_text
 from colonslam.evaluation.tables import format_value
+from colonslam.io.atomic import atomic_write_text
 from colonslam.io.paths import check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import SLAMConfig

@@ -8,16 +8,16 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from colonslam.config import apply_overrides
 from colonslam.errors import SequenceError
-from colonslam.io.atomic import atomic_write_text
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.slam import map_sequence

@@ -8,7 +8,8 @@ are tried, in which order, and when to stop is the loop's trigger a (``topo/rule
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence as Seq, runtime_checkable
+from collections.abc import Sequence as Seq
+from typing import Protocol, runtime_checkable
 
 import numpy as np
 

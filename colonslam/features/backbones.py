@@ -103,7 +103,7 @@ class Backbone(nn.Module):
                              f"unexpected {sorted(set(state) - set(own))[:3]}")
         self.network.load_state_dict({k: v.float() for k, v in state.items()}, strict=False)
 
-    def train(self, mode: bool = True) -> "Backbone":
+    def train(self, mode: bool = True) -> Backbone:
         """Training never updates BatchNorm statistics: batches of place pairs are not i.i.d. images."""
         super().train(mode)
         for module in self.modules():

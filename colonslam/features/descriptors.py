@@ -11,7 +11,8 @@ Preprocessing (the same for every backbone, only the normalisation statistics di
 
 from __future__ import annotations
 
-from typing import Callable, Sequence as Seq
+from collections.abc import Callable
+from collections.abc import Sequence as Seq
 
 import cv2
 import numpy as np

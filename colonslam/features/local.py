@@ -13,8 +13,9 @@ different resolutions can be matched.
 from __future__ import annotations
 
 import threading
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
-from typing import Literal, Sequence as Seq
+from typing import Literal
 
 import cv2
 import numpy as np
@@ -57,7 +58,7 @@ class LocalFeatures:
                 "image_size": self.image_size}
 
     @classmethod
-    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> "LocalFeatures":
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> LocalFeatures:
         return cls(arrays["keypoints"], arrays["descriptors"], arrays["scores"], arrays["image_size"])
 
 

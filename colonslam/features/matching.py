@@ -14,17 +14,24 @@ from __future__ import annotations
 
 import re
 import threading
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence as Seq
 
 import numpy as np
 import torch
 
 from colonslam.errors import ConfigError
 from colonslam.features.cache import ArrayCache, image_digest
-from colonslam.features.local import (ExtractorConfig, ExtractorName, LocalExtractor, LocalFeatures, default_device,
-                                      load_checked, load_state)
+from colonslam.features.local import (
+    ExtractorConfig,
+    ExtractorName,
+    LocalExtractor,
+    LocalFeatures,
+    default_device,
+    load_checked,
+    load_state,
+)
 from colonslam.io.model import Keyframe
 
 

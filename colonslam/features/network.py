@@ -9,7 +9,7 @@ descriptor, never once per pair.
 
 from __future__ import annotations
 
-from typing import Sequence as Seq
+from collections.abc import Sequence as Seq
 
 import numpy as np
 import torch

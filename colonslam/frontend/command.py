@@ -64,11 +64,8 @@ def video_command(args) -> int:
 
 def simulate_video_command(args) -> int:
     from colonslam.sim.profiles import profile_config
-    from colonslam.sim.sequences import with_submaps
-    from colonslam.sim.video import VideoConfig, simulate_video
-
-    from colonslam.sim.sequences import check_seed
-    from colonslam.sim.video import VIDEO_TRUTH
+    from colonslam.sim.sequences import check_seed, with_submaps
+    from colonslam.sim.video import VIDEO_TRUTH, VideoConfig, simulate_video
 
     check_seed(args.seed)
     check_new_output(args.out, overwrite=args.overwrite, what="simulated video",

@@ -17,8 +17,15 @@ from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import image_size, read_image
 from colonslam.io.labels import read_labels, write_labels
-from colonslam.io.layout import (KEYFRAME_DIR, MAX_FRAME, RESERVED_DIRS, find_submap_dirs, frame_from_name,
-                                 keyframe_images, natural_key)
+from colonslam.io.layout import (
+    KEYFRAME_DIR,
+    MAX_FRAME,
+    RESERVED_DIRS,
+    find_submap_dirs,
+    frame_from_name,
+    keyframe_images,
+    natural_key,
+)
 from colonslam.io.model import Camera, Keyframe, Sequence, Submap
 from colonslam.io.ply import read_points_ply, write_points_ply
 

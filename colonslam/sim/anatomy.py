@@ -12,8 +12,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from colonslam.sim.config import AnatomyConfig
-from colonslam.sim.geometry import (catmull_rom, parallel_transport_frames, resample_by_arclength,
-                                    smooth_polyline)
+from colonslam.sim.geometry import catmull_rom, parallel_transport_frames, resample_by_arclength, smooth_polyline
 
 SEGMENTS = ("rectum", "sigmoid", "descending", "splenic_flexure", "transverse", "hepatic_flexure",
             "ascending", "cecum")
@@ -82,7 +81,7 @@ class Centreline:
         return self.tangent[i], self.n1[i], self.n2[i]
 
     def segment_at(self, s: float) -> str:
-        for name, s0, s1 in self.segments:
+        for name, _s0, s1 in self.segments:
             if s < s1:
                 return name
         return self.segments[-1][0]

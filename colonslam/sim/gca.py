@@ -146,7 +146,6 @@ def load_ct_world(meshes: list[Path], centerline: Path, config: SimulationConfig
     voxel = _voxel_size(model)
     path_points = read_midline(centerline) * voxel
     seg = np.linalg.norm(np.diff(path_points, axis=0), axis=1)
-    path_s = np.concatenate([[0.0], np.cumsum(seg)])
     vertices, faces, index = [], [], []
     offset = 0
     for mesh in meshes:

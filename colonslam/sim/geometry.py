@@ -119,7 +119,7 @@ class FisheyeCamera:
     cy: float
 
     @classmethod
-    def from_fov(cls, width: int, height: int, fov_deg: float) -> "FisheyeCamera":
+    def from_fov(cls, width: int, height: int, fov_deg: float) -> FisheyeCamera:
         half_diag = 0.5 * np.hypot(width, height)
         return cls(width, height, half_diag / np.radians(fov_deg / 2), width / 2 - 0.5, height / 2 - 0.5)
 

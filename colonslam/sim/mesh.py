@@ -43,7 +43,7 @@ class Deformation:
     insufflation_phase: float
 
     @classmethod
-    def random(cls, rng: np.random.Generator, std_mm: float, insufflation: float, modes: int = 10) -> "Deformation":
+    def random(cls, rng: np.random.Generator, std_mm: float, insufflation: float, modes: int = 10) -> Deformation:
         return cls(wavelength=rng.uniform(25.0, 110.0, modes), phase_s=rng.uniform(0, 2 * np.pi, modes),
                    order=rng.integers(0, 4, modes).astype(float), phase_theta=rng.uniform(0, 2 * np.pi, modes),
                    amplitude=np.full(modes, std_mm * np.sqrt(8.0 / modes)) * rng.uniform(0.6, 1.4, modes),

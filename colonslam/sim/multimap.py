@@ -168,7 +168,7 @@ def submap_points(ranges: list[np.ndarray], images: list[np.ndarray], world_pose
     colors = np.concatenate(colors)
     source = np.concatenate(source)
     views = np.zeros(len(pts_world), int)
-    for j, (rng_map, pose) in enumerate(zip(ranges, world_poses)):
+    for _j, (rng_map, pose) in enumerate(zip(ranges, world_poses)):
         p_cam = (pts_world - pose[:3, 3]) @ pose[:3, :3]
         uv = np.rint(camera.project(p_cam)).astype(int)
         inside = (uv[:, 0] >= 0) & (uv[:, 0] < camera.width) & (uv[:, 1] >= 0) & (uv[:, 1] < camera.height) \

@@ -37,7 +37,6 @@ from colonslam.sim.groundtruth import (
     write_places,
 )
 from colonslam.sim.mesh import Deformation, TubeSurface
-from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.multimap import (
     cut_submaps,
     detect_tracking_losses,
@@ -45,6 +44,7 @@ from colonslam.sim.multimap import (
     submap_points,
     submap_poses,
 )
+from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.texture import TextureAtlas
 from colonslam.sim.trajectory import build_trajectory
 

@@ -138,7 +138,7 @@ class TextureAtlas:
         self.cells_mid = _CellLayer(np.random.default_rng(seeds[14]), self.rows, self.cols, 48)
         self.cells_large = _CellLayer(np.random.default_rng(seeds[15]), self.rows, self.cols, 128)
         # per mip level: albedo RGB and surface (bump gradient x, y, gloss) in one 6-channel image
-        self.levels = [np.zeros((self.rows >> l, self.cols >> l, 6), np.uint8) for l in range(LEVELS)]
+        self.levels = [np.zeros((self.rows >> lvl, self.cols >> lvl, 6), np.uint8) for lvl in range(LEVELS)]
         self.done = np.zeros(self.rows // STRIP_ROWS, bool)
 
     def row_of(self, s: np.ndarray) -> np.ndarray:
@@ -255,13 +255,13 @@ class TextureAtlas:
         lo = np.minimum(level.astype(np.int32), LEVELS - 2)
         frac = (level - lo).astype(np.float32)
         out = np.zeros((len(row), 6), np.float32)
-        for l in range(LEVELS):
-            use = np.flatnonzero((lo == l) | (lo == l - 1))
+        for lvl in range(LEVELS):
+            use = np.flatnonzero((lo == lvl) | (lo == lvl - 1))
             if len(use) == 0:
                 continue
-            f = np.float32(1 << l)
-            texels = _remap(self.levels[l], (col[use] + 0.5) / f - 0.5, (row[use] + 0.5) / f - 0.5)
-            weight = np.where(lo[use] == l, 1 - frac[use], frac[use])
+            f = np.float32(1 << lvl)
+            texels = _remap(self.levels[lvl], (col[use] + 0.5) / f - 0.5, (row[use] + 0.5) / f - 0.5)
+            weight = np.where(lo[use] == lvl, 1 - frac[use], frac[use])
             out[use] += weight[:, None] * texels
         return out
 

@@ -40,8 +40,8 @@ from colonslam.io.images import write_image
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.mesh import Deformation
-from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.multimap import detect_tracking_losses
+from colonslam.sim.render import ChunkScene, Renderer
 from colonslam.sim.texture import TextureAtlas
 
 VIDEO_TRUTH = "video.json"

@@ -31,7 +31,7 @@ class Correction:
         return asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict) -> "Correction":
+    def from_dict(cls, data: dict) -> Correction:
         if not isinstance(data, dict):
             raise ValueError(f"a correction must be an object, got {type(data).__name__}")
         unknown = set(data) - set(cls.__dataclass_fields__)

@@ -24,8 +24,7 @@ from colonslam.io.model import Keyframe, Sequence, Submap
 from colonslam.topo.config import SLAMConfig, validate
 from colonslam.topo.map import Decision, TopologicalMap
 from colonslam.topo.rules import Window, score_l, search_window, trigger_a, trigger_b
-from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, \
-    voting_scores
+from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, voting_scores
 from colonslam.topo.store import DescriptorStore, MatchMemo, SimilarityMemo, window_similarity
 
 NUM_CANDIDATES_RECORDED = 5

@@ -12,8 +12,8 @@ missed one only leaves a duplicate node).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -66,7 +66,7 @@ class LoopDecisions:
     winner_correct: np.ndarray  # that submap is labelled covisible with the query submap
     has_positive: np.ndarray  # some earlier submap is labelled covisible
 
-    def concat(self, other: "LoopDecisions") -> "LoopDecisions":
+    def concat(self, other: LoopDecisions) -> LoopDecisions:
         return LoopDecisions(*(np.concatenate([a, b]) for a, b in
                                zip((self.score, self.winner_correct, self.has_positive),
                                    (other.score, other.winner_correct, other.has_positive))))

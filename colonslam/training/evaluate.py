@@ -15,10 +15,18 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from colonslam.training.calibration import (LoopDecisions, SimilarityFn, accuracy_threshold, best_loop_threshold,
-                                            emulate_localization, roc_auc, sequence_similarity, submap_pair_scores)
 from colonslam.features.backbones import Backbone
 from colonslam.features.network import cosine_similarity
+from colonslam.training.calibration import (
+    LoopDecisions,
+    SimilarityFn,
+    accuracy_threshold,
+    best_loop_threshold,
+    emulate_localization,
+    roc_auc,
+    sequence_similarity,
+    submap_pair_scores,
+)
 from colonslam.training.data import pair_masks
 from colonslam.training.loop import PairSet, TrainConfig, describe
 from colonslam.training.mining import random_negatives, random_positives, valid_queries

@@ -23,9 +23,8 @@ from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
 from colonslam.features.network import cosine_similarity
-from colonslam.training.evaluate import evaluate_modes, split_descriptors
 from colonslam.training.data import find_sequences, load_training_sequence
-from colonslam.training.evaluate import metrics, score_split
+from colonslam.training.evaluate import evaluate_modes, metrics, score_split, split_descriptors
 from colonslam.training.loop import PairSet, TrainConfig
 
 MODE_NAMES = {"network": "L (fine-tuned backbone + MLP)", "retrieval": "cosine, fine-tuned backbone",

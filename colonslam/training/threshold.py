@@ -143,8 +143,8 @@ def recalibrate_checkpoint(checkpoint, val_paths, out, cache_dir=None, precision
 
     from colonslam.features.backbones import build_backbone
     from colonslam.features.cache import ArrayCache
-    from colonslam.sim.groundtruth import read_simulation_seed
     from colonslam.features.checkpoint import load_checkpoint, save_checkpoint
+    from colonslam.sim.groundtruth import read_simulation_seed
     from colonslam.training.data import load_training_sequence
 
     network = load_checkpoint(checkpoint)
