@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from hostile import (
     Case,
+    assert_refused,
     camera,
     keyframe_entries,
     sequence,
-    snapshot,
     with_camera,
     with_keyframes,
     with_sequence_json,
@@ -204,18 +204,7 @@ CASES = {
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_sequence_is_one_clear_line(name, tmp_path, capfd):
-    case = CASES[name]
-    argv = case.build(tmp_path)
-    capfd.readouterr()
-    before = snapshot(tmp_path)
-    code = main(argv)
-    out, err = capfd.readouterr()
-    lines = err.strip().splitlines()
-    assert code == 2, (out, err)
-    assert len(lines) == 1, err
-    assert case.where in lines[0] and case.reason in lines[0], lines[0]
-    assert "Traceback" not in err and out == ""
-    assert snapshot(tmp_path) == before
+    assert_refused(CASES[name], tmp_path, capfd)
 
 
 def test_oversized_png_is_refused_before_decoding(tmp_path, monkeypatch):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, edited_map, other_map, sequence, snapshot, tiny_map
+from hostile import Case, assert_refused, edited_map, other_map, sequence, tiny_map
 from test_colmap_import import _write_model
 
 from colonslam.cli import main
@@ -200,18 +200,7 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
 
     monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
                         lambda self, config: pytest.fail("a hostile case reached model loading"))
-    case = CASES[name]
-    argv = case.build(tmp_path)
-    capfd.readouterr()
-    before = snapshot(tmp_path)
-    code = main(argv)
-    out, err = capfd.readouterr()
-    lines = err.strip().splitlines()
-    assert code == 2, (out, err)
-    assert len(lines) == 1, err
-    assert case.where.replace("{tmp}", str(tmp_path)) in lines[0] and case.reason in lines[0], lines[0]
-    assert "Traceback" not in err and out == ""
-    assert snapshot(tmp_path) == before
+    assert_refused(CASES[name], tmp_path, capfd)
 
 
 def test_num_submaps_is_honoured_for_one_sequence_profiles():
