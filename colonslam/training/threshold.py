@@ -38,10 +38,14 @@ from colonslam.training.loop import PairSet, TrainConfig
 
 
 def calibration_grid() -> list[float]:
-    """Fine everywhere and finer near 1, where the softmax of a trained head puts its scores."""
-    coarse = np.round(np.arange(0.05, 0.9, 0.025), 4)
-    fine = 1.0 - np.round(np.geomspace(0.1, 0.0005, 24), 6)
-    return sorted({float(t) for t in np.concatenate([coarse, fine])})
+    """Steps of 0.025 below 0.5, 0.005 over [0.5, 0.9] and finer still near 1. Cosine and a head
+    trained on random negatives put their operating points in 0.8-0.9, where one step of 0.025
+    moved a checkpoint's validation precision from 0.24 to 0.42; a saturating softmax puts them
+    above 0.99."""
+    low = np.round(np.arange(0.05, 0.5, 0.025), 4)
+    mid = np.round(np.arange(0.5, 0.9, 0.005), 4)
+    high = 1.0 - np.round(np.geomspace(0.1, 0.0005, 24), 6)
+    return sorted({float(t) for t in np.concatenate([low, mid, high])})
 
 
 @dataclass
