@@ -6,6 +6,7 @@ result format) and ``map.graphml`` (for graph tools). The decisions alone determ
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import asdict, dataclass, field
@@ -158,21 +159,27 @@ def is_map_folder(path: str | Path) -> bool:
 
 def corrected(decisions: list[Decision], corrections: list[Correction], config: dict | None = None
               ) -> TopologicalMap:
-    """The map the decisions make, then ``corrections`` applied (ValueError when one does not fit)."""
+    """The map the decisions make, then ``corrections`` applied (ValueError when one does not fit).
+
+    The corrected map is built like any other, through ``apply``: each decision re-pointed at its
+    submap's corrected node (nodes numbered by first submap, edges between consecutive submaps, as
+    if the algorithm had decided so). Its record keeps the algorithm's own decisions; the
+    corrections are the layer on top.
+    """
     tmap = replay(decisions, config=config)
     if not corrections:
         return tmap
     localized = [d for d in decisions if d.node is not None]
     placement = apply_corrections(tmap.nodes, [d.submap for d in localized],
                                   [(d.submap, d.adds_edge) for d in localized], corrections)
-    tmap.nodes = placement.nodes
-    tmap._node_of = {s: n for n, members in enumerate(tmap.nodes) for s in members}
-    tmap.graph = nx.Graph()
-    tmap.graph.add_nodes_from(range(len(tmap.nodes)))
-    tmap.graph.add_edges_from(placement.edges)
-    tmap.position = placement.position
-    tmap.corrections = list(corrections)
-    return tmap
+    node_of = {s: n for n, members in enumerate(placement.nodes) for s in members}
+    fixed = TopologicalMap(config, sequence_root=tmap.sequence_root)
+    for d in decisions:
+        node = node_of.get(d.submap) if d.node is not None else None
+        fixed.apply(dataclasses.replace(d, node=node, new_node=node is not None and node == len(fixed.nodes)))
+    fixed.decisions = list(decisions)
+    fixed.corrections = list(corrections)
+    return fixed
 
 
 def save_map(tmap: TopologicalMap, map_dir: str | Path) -> Path:
