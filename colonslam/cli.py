@@ -166,7 +166,7 @@ def _add_import_colmap(sub) -> None:
     p.add_argument("out", help="sequence folder to write")
     p.add_argument("--link", action="store_true", help="hard-link images instead of copying")
     p.add_argument("--fps", type=float, help="video frame rate, for keyframe timestamps")
-    p.set_defaults(entry="colonslam.io.colmap:import_colmap_command")
+    p.set_defaults(entry="colonslam.io.command:import_colmap_command")
 
 
 def _add_export(sub) -> None:
@@ -220,14 +220,14 @@ def _add_snapshot(sub) -> None:
     p.add_argument("--labels", help="labels.txt to colour localizations by correctness")
     p.add_argument("--max-mb", type=float, default=8.0, help="size budget in MB (default 8): thumbnails shrink to fit")
     p.add_argument("--thumbs", type=int, default=4, help="keyframe thumbnails per submap (default 4)")
-    p.set_defaults(entry="colonslam_explorer.snapshot:snapshot_command")
+    p.set_defaults(entry="colonslam_explorer.command:snapshot_command")
 
 
 def _add_info(sub) -> None:
     p = sub.add_parser("info", help="summarise a sequence folder")
     p.add_argument("sequence")
     p.add_argument("--no-check-images", action="store_true", help="skip decoding every image")
-    p.set_defaults(entry="colonslam.io.summary:info_command")
+    p.set_defaults(entry="colonslam.io.command:info_command")
 
 
 def build_parser() -> argparse.ArgumentParser:

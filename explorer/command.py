@@ -210,3 +210,22 @@ def export_command(args) -> int:
         print(f"colonslam export: skipped {len(empty)} node(s) without 3D points: "
               f"{', '.join(map(str, empty[:20]))}{' ...' if len(empty) > 20 else ''}")
     return 0
+
+
+def snapshot_command(args) -> int:
+    from colonslam_explorer.snapshot import write_snapshot
+
+    if not args.max_mb > 0:
+        raise ConfigError(None, f"--max-mb must be > 0, got {args.max_mb}")
+    if not 0 <= args.thumbs <= 12:
+        raise ConfigError(None, f"--thumbs must be between 0 and 12, got {args.thumbs}")
+    out = Path(args.out)
+    if out.is_dir():
+        raise ConfigError(out, "is a folder; --out names the HTML file to write")
+    map_dir = Path(args.map) if Path(args.map).is_dir() else Path(args.map).parent
+    check_output_file(out, not_inside=[map_dir], replaces=(".html", ".htm"))
+    data = load_explorer_data(args.map, args.labels)
+    report = write_snapshot(data, out, int(args.max_mb * 1e6), args.thumbs)
+    print(f"colonslam snapshot: {report.line()}")
+    print("colonslam snapshot: the file holds patient images: share it only as you would share them")
+    return 0

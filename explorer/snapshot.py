@@ -21,10 +21,9 @@ import numpy as np
 
 from colonslam.errors import ConfigError
 from colonslam.io.atomic import atomic_write_text
-from colonslam.io.paths import check_output_file
 from colonslam.topo.map import replay
 from colonslam_explorer import state
-from colonslam_explorer.data import ExplorerData, load_explorer_data
+from colonslam_explorer.data import ExplorerData
 from colonslam_explorer.layout import AnchoredLayout, node_layout
 from colonslam_explorer.thumbs import ThumbnailCache, sample_keyframes
 
@@ -125,20 +124,3 @@ def write_snapshot(data: ExplorerData, out: str | Path, budget_bytes: int, per_s
     count = sum(len(s["thumbs"]) for s in document["submaps"].values())
     return SnapshotReport(out, size, budget_bytes, len(document["nodes"]), len(document["submaps"]), count,
                           width if k else 0)
-
-
-def snapshot_command(args) -> int:
-    if not args.max_mb > 0:
-        raise ConfigError(None, f"--max-mb must be > 0, got {args.max_mb}")
-    if not 0 <= args.thumbs <= 12:
-        raise ConfigError(None, f"--thumbs must be between 0 and 12, got {args.thumbs}")
-    out = Path(args.out)
-    if out.is_dir():
-        raise ConfigError(out, "is a folder; --out names the HTML file to write")
-    map_dir = Path(args.map) if Path(args.map).is_dir() else Path(args.map).parent
-    check_output_file(out, not_inside=[map_dir], replaces=(".html", ".htm"))
-    data = load_explorer_data(args.map, args.labels)
-    report = write_snapshot(data, out, int(args.max_mb * 1e6), args.thumbs)
-    print(f"colonslam snapshot: {report.line()}")
-    print("colonslam snapshot: the file holds patient images: share it only as you would share them")
-    return 0

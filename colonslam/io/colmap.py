@@ -139,12 +139,3 @@ def import_colmap(sparse_dir: str | Path, images_dir: str | Path, out: str | Pat
     source = "; ".join([f"imported from COLMAP models in {sparse_dir.resolve()}"] + notes)
     sequence = Sequence(name=out.name, root=out, submaps=submaps, camera=camera, fps=fps, source=source)
     return write_sequence(sequence, out, overwrite=overwrite, link_images=link)
-
-
-def import_colmap_command(args) -> int:
-    from colonslam.io.summary import format_summary
-
-    sequence = import_colmap(args.sparse_dir, args.images_dir, args.out, link=args.link, fps=args.fps)
-    print(f"wrote {args.out}")
-    print(format_summary(sequence))
-    return 0

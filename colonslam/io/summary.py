@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from colonslam.io.model import Sequence
-from colonslam.io.sequence import read_sequence
 
 
 @dataclass
@@ -56,9 +55,3 @@ def format_summary(sequence: Sequence) -> str:
                      f"{'yes' if submap.has_poses else 'no':<5} "
                      f"{len(submap.points) if submap.points is not None else '-'}")
     return "\n".join(lines)
-
-
-def info_command(args) -> int:
-    sequence = read_sequence(args.sequence, check_images=not args.no_check_images)
-    print(format_summary(sequence))
-    return 0
