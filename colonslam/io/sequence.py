@@ -16,6 +16,7 @@ import numpy as np
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import image_size, read_image
+from colonslam.io.jsonfile import read_json
 from colonslam.io.labels import read_labels, write_labels
 from colonslam.io.layout import (
     KEYFRAME_DIR,
@@ -65,17 +66,6 @@ def validate_images(sequence: Sequence) -> None:
             read_image(kf.image_path)
 
 
-def _read_json(path: Path):
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise SequenceError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    except RecursionError:
-        raise SequenceError(path, "not valid JSON (nested too deeply)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SequenceError(path, f"cannot read ({getattr(exc, 'strerror', None) or exc})") from None
-
-
 def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -83,7 +73,7 @@ def _is_number(value) -> bool:
 def _read_sequence_json(path: Path) -> dict:
     if not path.exists():
         return {}
-    meta = _read_json(path)
+    meta = read_json(path)
     if not isinstance(meta, dict):
         raise SequenceError(path, "must hold a JSON object")
     if meta.get("format", SEQUENCE_FORMAT) != SEQUENCE_FORMAT:
@@ -165,7 +155,7 @@ def _read_submap(submap_id: int, folder: Path, fps: float | None) -> Submap:
 
 
 def _parse_keyframes_json(path: Path, images: dict[str, Path], fps: float | None) -> list[Keyframe]:
-    entries = _read_json(path)
+    entries = read_json(path)
     if not isinstance(entries, list) or not entries:
         raise SequenceError(path, "must hold a non-empty JSON list of keyframes")
     keyframes, listed = [], {}

@@ -18,6 +18,7 @@ import networkx as nx
 from colonslam import __version__
 from colonslam.errors import MapError
 from colonslam.io.atomic import atomic_directory, atomic_path, atomic_write_text
+from colonslam.io.jsonfile import read_json
 from colonslam.topo.corrections import Correction, apply_corrections
 from colonslam.topo.map_schema import TRIGGERS, check_map_document
 
@@ -209,14 +210,7 @@ def _read_document(path: Path):
             raise MapError(path.parent, f"missing: an interrupted save left the previous map at {interrupted[0]} "
                                         f"(rename it back to {path.parent.name})")
         raise MapError(path, "map file does not exist (expected a map folder holding map.json)")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise MapError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
-    except RecursionError:
-        raise MapError(path, "not valid JSON for a map (nested too deeply)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise MapError(path, f"cannot read ({getattr(exc, 'strerror', None) or exc})") from None
+    return read_json(path, MapError, "JSON for a map")
 
 
 def _list(value, key: str, path: Path) -> list:

@@ -1,0 +1,21 @@
+"""JSON files read with one-line errors that name the file (the format checks are the caller's)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from colonslam.errors import ColonSLAMError, SequenceError
+
+
+def read_json(path: Path, error: type[ColonSLAMError] = SequenceError, kind: str = "JSON"):
+    """The parsed document; ``error`` (naming ``path``) when it cannot be read or is not valid
+    ``kind`` (a document nested deeper than Python can parse is refused the same way)."""
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise error(path, f"not valid {kind} (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise error(path, f"not valid {kind} (nested too deeply)") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(path, f"cannot read ({getattr(exc, 'strerror', None) or exc})") from None
