@@ -90,9 +90,10 @@ def mlp_similarity(head):
 
 
 def f05(e: Evaluation) -> float:
-    """F0.5, and 0 (not undefined) when a colon has revisits but nothing was localized."""
+    """F0.5, and 0 (not undefined) when nothing was right: revisits missed, or submaps localized
+    where the colon has no revisit."""
     value = e.f05
-    return 0.0 if math.isnan(value) and not math.isnan(e.recall) else value
+    return 0.0 if math.isnan(value) and not (math.isnan(e.recall) and math.isnan(e.precision)) else value
 
 
 def pooled(evaluations: list[Evaluation]) -> str:

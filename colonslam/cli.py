@@ -147,7 +147,8 @@ def _add_train(sub) -> None:
     p.add_argument("--self-supervised", nargs="+", metavar="SEQUENCE",
                    help="instead: fine-tune on unlabelled sequences, one exploration each (pairs from the SLAM "
                         "structure: same submap = same place, other exploration = other place)")
-    p.add_argument("--init", help="checkpoint to start from with --self-supervised (default: the shipped one)")
+    p.add_argument("--init", help="checkpoint to start from: with --self-supervised its whole network (default: the "
+                   "shipped one); with --sequences its backbone, under a fresh head")
     p.add_argument("--val", nargs="+", required=True,
                    help="validation sequences (labelled; with --self-supervised labels are optional)")
     p.add_argument("--out", required=True, help="checkpoint file to write")

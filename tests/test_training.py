@@ -275,6 +275,18 @@ def test_train_command_end_to_end(tmp_path):
     assert all(0.0 <= t <= 1.0 for t in network.thresholds.values())
     assert network.info["config"]["queries_per_epoch"] == 32
     assert any((tmp_path / "cache" / "trunk").iterdir())
+    # --init: a fresh head on that checkpoint's backbone (frozen here: the tail stays the same)
+    again = tmp_path / "L2.pt"
+    assert main(["train", "--sequences", str(root / "train"), "--val", str(root / "val"), "--out", str(again),
+                 "--init", str(out), "--cache-dir", str(tmp_path / "cache"), "--set", "backbone.input_size=96",
+                 "--set", "queries_per_epoch=32", "--set", "remine_every=16", "--set", "batch_size=16",
+                 "--set", "max_epochs=1", "--set", "lr_backbone=0"]) == 0
+    second = load_checkpoint(again)
+    assert second.info["initial_checkpoint"] == str(out)
+    first_tail, second_tail = network.backbone.tail_state(), second.backbone.tail_state()
+    assert all(torch.equal(first_tail[k], second_tail[k]) for k in first_tail)
+    assert not all(torch.equal(a, b) for a, b in zip(network.head.state_dict().values(),
+                                                     second.head.state_dict().values()))
     # a bad option is one line and exit code 2
     assert main(["train", "--sequences", str(root / "train"), "--val", str(root / "val"), "--out", str(out),
                  "--set", "no_such_option=1"]) == 2

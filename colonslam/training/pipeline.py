@@ -19,7 +19,7 @@ import torch
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
-from colonslam.features.checkpoint import PlaceNetwork, save_checkpoint
+from colonslam.features.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.sequence import read_sequence
 from colonslam.sim.groundtruth import read_simulation_seed
@@ -57,15 +57,18 @@ def check_splits(train_paths: list[Path], val_paths: list[Path]) -> None:
 
 
 def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainConfig,
-                  cache_dir: str | Path | None = None, log: Log = lambda e: None, progress=None) -> PlaceNetwork:
+                  cache_dir: str | Path | None = None, log: Log = lambda e: None, progress=None,
+                  init: str | Path | None = None) -> PlaceNetwork:
     """The whole of ``colonslam train`` but saving: returns the calibrated network.
 
     ``progress`` is an optional rich Progress (``colonslam.progress.progress_bar``); ``log``
-    receives one dict per event ("data", "epoch", "calibration").
+    receives one dict per event ("data", "epoch", "calibration"). ``init``: start from that
+    checkpoint's backbone (its fine-tuned tail) with a fresh head; its seeds join the provenance.
     """
     check_splits(train_paths, val_paths)
     torch.manual_seed(config.seed)
-    backbone = build_backbone(config.backbone)
+    start = load_checkpoint(init) if init is not None else None
+    backbone = start.backbone if start is not None else build_backbone(config.backbone)
     cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
     step = on_queries = None
     if progress is not None:
@@ -86,10 +89,11 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
         query_task = progress.add_task("training (queries)", total=config.queries_per_epoch * config.max_epochs)
         on_queries = lambda n: progress.advance(query_task, n)  # noqa: E731
     result = Trainer(backbone, train, val, config, log, on_queries or (lambda n: None)).run()
+    pretrained = build_backbone(backbone.config)  # the untouched ImageNet backbone: the untrained baseline
 
-    scores = evaluate_modes(result.head, result.backbone, result.pretrained, val, config, config.seed)
+    scores = evaluate_modes(result.head, result.backbone, pretrained, val, config, config.seed)
     calibration = {mode: calibrate(s, config.calibration_beta) for mode, s in scores.items()}
-    in_loop = calibrate_modes(result.head, result.backbone, result.pretrained, val, val_paths, config)
+    in_loop = calibrate_modes(result.head, result.backbone, pretrained, val, val_paths, config)
     for mode, c in in_loop.items():
         calibration[mode] |= {"emulated_threshold": calibration[mode]["threshold"], "threshold": c.threshold,
                               "in_loop": c.as_dict()}
@@ -111,6 +115,11 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
         "validation": validation,
         "data": {"train_keyframes": int(len(train.features)), "val_keyframes": int(len(val.features))},
     }
+    if start is not None:  # the backbone carries what trained it: those colons are not held out either
+        info["initial_checkpoint"] = str(init)
+        info["initial_info"] = {k: start.info.get(k) for k in ("train_seeds", "val_seeds", "train_sequences")}
+        for key in ("train_seeds", "val_seeds"):
+            info[key] = sorted(set(info[key]) | set(start.info.get(key, [])))
     return PlaceNetwork(result.backbone, result.head, {m: c["threshold"] for m, c in calibration.items()}, info)
 
 
@@ -136,6 +145,6 @@ def train_checkpoint(out: str | Path, train_paths: list[Path], val_paths: list[P
 
             network = train_self_supervised(train_paths, val_paths, config, init, filled, log, progress)
         else:
-            network = train_network(train_paths, val_paths, config, filled, log, progress)
+            network = train_network(train_paths, val_paths, config, filled, log, progress, init)
     save_checkpoint(out, network, half=config.half)
     return network
