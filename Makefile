@@ -8,9 +8,9 @@ STAMP     := $(VENV)/.colonslam-installed
 DEMO_DIR  ?= demo_data
 DEMO_SEED ?= 7
 PORT      ?= 8080
-# The full method with the fast matcher and at most 6 LightGlue pairs per submap: ALIKED+LightGlue
-# at the paper's 2048 keypoints costs ~1 s per pair on 2 CPU cores (DEMO_FAST= for the paper's).
-DEMO_FAST ?= --set matcher=xfeat+lighterglue --set lg_max_pairs=6
+# Extra run options: none, so the run picks the machine's profile (on a CPU: XFeat + LighterGlue,
+# at most 6 LightGlue pairs per submap); DEMO_SLAM='--set profile=paper' for the paper's settings.
+DEMO_SLAM ?=
 DEMO_VIDEO_DIR  ?= demo_video
 DEMO_VIDEO_SEED ?= 7
 
@@ -42,7 +42,7 @@ demo: install
 	@test -f $(DEMO_DIR)/sequence/labels.txt || $(VENV)/bin/colonslam simulate --profile demo \
 	  --seed $(DEMO_SEED) --out $(DEMO_DIR)/sequence --overwrite
 	@test $(DEMO_DIR)/map/map.json -nt $(DEMO_DIR)/sequence/labels.txt || \
-	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --overwrite --mode full $(DEMO_FAST)
+	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --overwrite --mode full $(DEMO_SLAM)
 	$(VENV)/bin/colonslam explore $(DEMO_DIR)/map --labels $(DEMO_DIR)/sequence/labels.txt --port $(PORT)
 
 bench: install
@@ -57,7 +57,7 @@ demo-video: install
 	  $(VENV)/bin/colonslam video $(DEMO_VIDEO_DIR)/video/video.mp4 --camera $(DEMO_VIDEO_DIR)/video/camera.json \
 	  --out $(DEMO_VIDEO_DIR)/sequence --overwrite
 	@test $(DEMO_VIDEO_DIR)/map/map.json -nt $(DEMO_VIDEO_DIR)/sequence/sequence.json || \
-	  $(VENV)/bin/colonslam run $(DEMO_VIDEO_DIR)/sequence --out $(DEMO_VIDEO_DIR)/map --mode full $(DEMO_FAST) --overwrite
+	  $(VENV)/bin/colonslam run $(DEMO_VIDEO_DIR)/sequence --out $(DEMO_VIDEO_DIR)/map --mode full $(DEMO_SLAM) --overwrite
 	$(VENV)/bin/colonslam explore $(DEMO_VIDEO_DIR)/map --port $(PORT)
 
 clean-demo:

@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from colonslam.features.device import describe_device, resolve_device
 from colonslam.features.local import ExtractorConfig
-from colonslam.features.matching import MATCHERS, LightGlueMatcher, MatcherConfig
+from colonslam.features.matching import MATCHERS, LightGlueMatcher, MatcherConfig, build_lightglue
 from colonslam.io import read_sequence
 from colonslam.io.model import Keyframe
 
@@ -98,6 +99,26 @@ def cost_row(name: str, keypoints: int, source: str, images: list[Keyframe],
             f"| {ratio:.3f} ({second.extractions} extracted) |")
 
 
+def attention_row(name: str, source: str, pairs: list[tuple[Keyframe, Keyframe]], resize: int | None) -> str:
+    """LightGlue with kornia's cross-attention against the fused one, alternating, on the same pairs."""
+    matcher = LightGlueMatcher(name, MatcherConfig(extractor=ExtractorConfig(resize=resize)))
+    plain = build_lightglue(matcher.spec, matcher.config, fused_attention=False).to(matcher.device)
+    fused = matcher.model
+    feats = [matcher.features([a, b]) for a, b in pairs]
+    times: dict[str, list[float]] = {"kornia": [], "fused": []}
+    counts: dict[str, list[int]] = {"kornia": [], "fused": []}
+    matcher.match_features(*feats[0])  # warm-up
+    for fa, fb in feats:
+        for label, model in (("kornia", plain), ("fused", fused)):
+            matcher.model = model
+            times[label].append(timed(lambda: counts[label].append(len(matcher.match_features(fa, fb)))))
+    matcher.model = fused
+    ratio = statistics.median(k / f for k, f in zip(times["kornia"], times["fused"]))
+    same = sum(a == b for a, b in zip(counts["kornia"], counts["fused"]))
+    return (f"| {name} | {source} | {len(feats[0][0])} | {min(times['kornia']):.0f} / {min(times['fused']):.0f} "
+            f"| {ratio:.2f} | {same} / {len(feats)} |")
+
+
 def mask_rows(name: str, source: str, same: list[tuple[Keyframe, Keyframe]],
               different: list[tuple[Keyframe, Keyframe]], resize: int | None, threshold: int) -> list[str]:
     rows = []
@@ -122,7 +143,7 @@ def main() -> int:
     parser.add_argument("--no-mask-table", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    device = "cuda" if torch.cuda.is_available() else "cpu"
+    device = describe_device(resolve_device("auto"))
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch threads "
           f"{torch.get_num_threads()}, device {device}, torch {torch.__version__}; resize long side {args.resize}")
 
@@ -154,6 +175,13 @@ def main() -> int:
             for keypoints in args.keypoints:
                 for source, (images, pairs, _) in sources.items():
                     print(cost_row(name, keypoints, source, images, pairs, args.resize), flush=True)
+
+        print("\n| matcher (defaults) | frames | keypoints | LightGlue ms/pair min: kornia / fused cross-attention "
+              "| speed-up (median of pairs) | identical counts |")
+        print("|---|---|---|---|---|---|")
+        for name in args.matchers:
+            for source, (_, pairs, _) in sources.items():
+                print(attention_row(name, source, pairs, args.resize), flush=True)
 
         if not args.no_mask_table:
             threshold = MatcherConfig().threshold

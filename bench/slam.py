@@ -1,19 +1,22 @@
-"""Benchmark of the ColonSLAM loop on the simulator's ``paper`` profile (seeds 100-104).
+"""Benchmark of the ColonSLAM loop: per-submap latency, caches, scaling, and the public code's cost.
 
-Prints, on this machine:
-1. per-keyframe extraction cost (global descriptor, local features);
-2. per sequence: the full method cold (fresh models, every extraction paid: the online figure,
-   against the target of a 120-submap sequence in under 2 minutes on 2 cores), then each mode
-   with warm caches: total, per-submap latency median / p95, mean window size;
-3. the caches-off baseline on a prefix: every map keyframe re-described for every submap and
-   every LightGlue pair re-extracted, as a naive loop would; ratio to the cached loop;
-4. scaling: the loop over 50 / 100 / 200 / 400 submaps (the paper sequences concatenated), with
-   and without the prior.
+Prints, in one run on this machine (device, load and settings in the header):
+1. per sequence, ``colonslam run`` with the defaults **cold**: fresh models and an empty feature
+   cache, so every descriptor and local feature is extracted inside the submap that first needs
+   it; per-submap latency median / p95 against the real-time target (the video time one submap
+   covers, about 5 s);
+2. the same models again **warm** (every per-image result cached) for each mode: total,
+   per-submap median / p95, mean window size;
+3. the **public code's cost profile** on a prefix of the first sequence: global descriptors of
+   every window keyframe recomputed for every submap, local features re-extracted for every
+   LightGlue pair, every candidate pair matched (no pre-filter, no early stop), nothing cached;
+   its decisions are compared with the default loop's, and the ratio of their times is printed;
+4. **scaling**: the loop (warm) over 50 / 100 / 200 / 400 submaps of the sequences concatenated,
+   with and without the prior (with it, time per submap must stay flat: linear growth).
 
-    .venv/bin/python bench/slam.py                      # simulates runs/bench-paper if missing
-    .venv/bin/python bench/slam.py --sequences DIR ...  # any labelled sequences
-    .venv/bin/python bench/slam.py --quick              # one sequence, small prefix, no scaling
-    .venv/bin/python bench/slam.py --quick --max-submaps 40   # ... and only its first 40 submaps
+    python bench/slam.py --sequences SEQ [SEQ ...]          # any sequences (labelled ones are scored)
+    python bench/slam.py --sequences SEQ --quick            # cold + warm full only, short baseline
+    python bench/slam.py ... --set profile=paper            # any SLAM option, as for colonslam run
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import subprocess
+import os
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -31,43 +35,55 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from colonslam.evaluation.metrics import evaluate_nodes  # noqa: E402
-from colonslam.evaluation.tables import machine_description  # noqa: E402
-from colonslam.features.cache import ArrayCache  # noqa: E402
-from colonslam.io.model import Sequence, Submap  # noqa: E402
-from colonslam.io.sequence import read_sequence  # noqa: E402
-from colonslam.topo.config import SLAMConfig  # noqa: E402
-from colonslam.topo.models import Models  # noqa: E402
-from colonslam.topo.scoring import sample_indices  # noqa: E402
-from colonslam.topo.slam import ColonSLAM  # noqa: E402
+from colonslam.config import load_config
+from colonslam.evaluation.tables import machine_description
+from colonslam.evaluation.metrics import evaluate_nodes
+from colonslam.io.model import Keyframe, Submap
+from colonslam.io.sequence import read_sequence
+from colonslam.topo.config import SLAMConfig
+from colonslam.topo.models import Models
+from colonslam.topo.rules import trigger_a
+from colonslam.topo.scoring import sample_indices
+from colonslam.topo.slam import ColonSLAM
 
-MODES = [("full", True), ("network", True), ("network", False), ("retrieval", True), ("lightglue", True)]
-
-
-def simulate_paper(folder: Path) -> list[Path]:
-    if not folder.is_dir() or not any(folder.iterdir()):
-        print(f"simulating the paper profile into {folder} (seeds from 100) ...", flush=True)
-        subprocess.run([str(REPO / ".venv/bin/colonslam"), "simulate", "--profile", "paper", "--seed", "100",
-                        "--out", str(folder)], check=True)
-    return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith("."))
+MODES = [("full", True), ("network", True), ("network", False), ("retrieval", True), ("lightglue", True),
+         ("lightglue", False)]
 
 
-def stats(latencies: list[float]) -> str:
+def load() -> str:
+    return "load average " + " / ".join(f"{x:.1f}" for x in os.getloadavg())
+
+
+def summary(latencies: list[float], total: float, windows: list[int]) -> dict:
     a = np.asarray(latencies)
-    return f"median {np.median(a):7.0f} ms  p95 {np.percentile(a, 95):7.0f} ms"
+    return {"total_s": total, "median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
+            "max_ms": float(a.max()), "window": float(np.mean(windows or [0])), "load": os.getloadavg()[0]}
 
 
-def run(sequence_or_submaps, config: SLAMConfig, scorer, matcher, slam_cls=ColonSLAM, **kw):
-    submaps = sequence_or_submaps.submaps if isinstance(sequence_or_submaps, Sequence) else sequence_or_submaps
+def line(label: str, s: dict) -> str:
+    return (f"  {label:<18} {s['total_s']:8.1f} s   median {s['median_ms']:7.0f} ms   p95 {s['p95_ms']:7.0f} ms   "
+            f"window {s['window']:5.1f}   (load {s['load']:.1f})")
+
+
+def timed(submaps: list[Submap], config: SLAMConfig, scorer, matcher, slam_cls=ColonSLAM, **kw):
     slam = slam_cls(config, scorer, matcher, **kw)
     start = time.perf_counter()
     latencies = [slam.process(s).elapsed_ms for s in submaps]
-    windows = [len(d.window) for d in slam.map.decisions[1:]] or [0]
-    return slam.map, latencies, time.perf_counter() - start, float(np.mean(windows))
+    total = time.perf_counter() - start
+    return slam.map, summary(latencies, total, [len(d.window) for d in slam.map.decisions[1:]])
 
 
-class NaiveSLAM(ColonSLAM):
-    """The caches-off baseline: re-describes every window submap's keyframes for every submap."""
+def decisions(tmap) -> list[tuple]:
+    return [(d.node, d.new_node, d.trigger) for d in tmap.decisions]
+
+
+class PublicCost(ColonSLAM):
+    """The same decisions at the public code's cost: nothing cached, every candidate pair matched.
+
+    Every submap re-describes the keyframes of its whole window (no descriptor store), and every
+    LightGlue pair extracts both images' features again; all pairs of all candidate nodes are
+    matched before the first success is taken, so the decision is the one trigger a gives.
+    """
 
     def __init__(self, config, scorer, matcher, submaps: dict[int, Submap]):
         super().__init__(config, scorer, matcher)
@@ -77,54 +93,34 @@ class NaiveSLAM(ColonSLAM):
         if self.scorer is not None:
             for node in window.nodes:
                 for s in self.map.nodes[node]:
-                    self.scorer.describe(self.submaps[s].keyframes)
+                    self.scorer.extractor.describe_images([kf.load_image() for kf in self.submaps[s].keyframes])
         return super().search(submap_id, keyframes, descriptors, window)
 
+    def lightglue(self, keyframes, nodes, sim=None, columns=None):
+        query_idx = sample_indices(len(keyframes), self.config.lg_images)
+        pairs = [(node, q, s, j) for node in nodes for q in query_idx for s in self.map.nodes[node]
+                 for j in self._sampled[s]]
+        counts = [self._fresh_count(keyframes[q], self._keyframes[s][j]) for _, q, s, j in pairs]
+        found = trigger_a([(c, None) for c in counts], lambda c, _: c, self.th_lg)
+        return None if found is None else (pairs[found[0]][0], found[1])
 
-def uncached_models(config: SLAMConfig):
-    """Scorer and matcher with every per-image and per-pair cache disabled."""
-    from colonslam.features.matching import MatcherConfig, load_matcher
-
-    models = Models(config)
-    scorer = models.scorer(config.scorer_mode) if config.scorer_mode else None
-    if scorer is not None:
-        scorer.extractor.cache = ArrayCache("descriptors", max_items=0)
-    matcher = None
-    if config.uses_lightglue:
-        matcher = load_matcher(config.matcher, dataclasses.replace(MatcherConfig(), cache_items=0))
-    return scorer, matcher
+    def _fresh_count(self, a: Keyframe, b: Keyframe) -> int:
+        fa, fb = self.matcher.extractor.extract([a.load_image(), b.load_image()])
+        return len(self.matcher.match_features(fa, fb))
 
 
-def extraction_costs(sequence: Sequence, config: SLAMConfig, n: int = 24) -> dict:
-    models = Models(config)
-    keyframes = [kf for s in sequence.submaps for kf in s.keyframes][:n]
-    scorer = models.scorer("network")
-    start = time.perf_counter()
-    scorer.describe(keyframes)
-    out = {"descriptor_ms": (time.perf_counter() - start) * 1000 / len(keyframes)}
-    matcher = models.matcher()
-    start = time.perf_counter()
-    matcher.features(keyframes[:12])
-    out["local_features_ms"] = (time.perf_counter() - start) * 1000 / 12
-    pairs = [(keyframes[i], keyframes[j]) for i, j in ((0, 1), (0, 6), (2, 9), (3, 11), (5, 10), (1, 7))]
-    start = time.perf_counter()
-    counts = [matcher.count_matches(a, b) for a, b in pairs]
-    out["lightglue_ms_per_pair"] = (time.perf_counter() - start) * 1000 / len(pairs)
-    out["example_counts"] = counts
-    return out
+def cold_models(config: SLAMConfig, folder: str) -> Models:
+    return Models(dataclasses.replace(config, cache_dir=folder))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--sequences", nargs="+", help="labelled sequences (default: the paper profile)")
-    parser.add_argument("--sim-dir", default=str(REPO / "runs" / "bench-paper"))
-    parser.add_argument("--matcher", default=None, help="override the matcher (e.g. xfeat+lighterglue)")
+    parser.add_argument("--sequences", nargs="+", required=True, help="sequence folders (labelled ones are scored)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="SLAM config override")
-    parser.add_argument("--baseline-submaps", type=int, default=30, help="prefix length for the caches-off run")
+    parser.add_argument("--baseline-submaps", type=int, default=20, help="prefix for the public-cost baseline")
     parser.add_argument("--scaling", default="50,100,200,400")
-    parser.add_argument("--quick", action="store_true")
-    parser.add_argument("--max-submaps", type=int, default=None,
-                        help="use only the first N submaps of each sequence (a cheaper run; says so in the JSON)")
+    parser.add_argument("--quick", action="store_true", help="full mode only, no scaling")
+    parser.add_argument("--max-submaps", type=int, default=None, help="only the first N submaps of each sequence")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", default=str(REPO / "runs" / "bench-slam.json"))
     args = parser.parse_args()
@@ -132,93 +128,90 @@ def main() -> int:
     import torch
 
     torch.set_num_threads(args.threads)
-    from colonslam.config import load_config
-
-    base = load_config(SLAMConfig(), sets=args.set, table="slam")
-    if args.matcher:
-        base = dataclasses.replace(base, matcher=args.matcher)
-    paths = [Path(p) for p in args.sequences] if args.sequences else simulate_paper(Path(args.sim_dir))
-    sequences = [read_sequence(p) for p in paths]
-    if args.quick:
-        sequences = sequences[:1]
-    if args.max_submaps:
-        for sequence in sequences:
-            if len(sequence) > args.max_submaps:
-                sequence.submaps = sequence.submaps[: args.max_submaps]
-                sequence.name = f"{sequence.name}[:{args.max_submaps}]"
-    report: dict = {"machine": machine_description(), "config": dataclasses.asdict(base), "sequences": {}}
-    print(f"machine: {report['machine']}; matcher {base.matcher}")
-
-    costs = extraction_costs(sequences[0], base)
-    report["extraction"] = costs
-    print(f"extraction: descriptor {costs['descriptor_ms']:.0f} ms/keyframe, local features "
-          f"{costs['local_features_ms']:.0f} ms/image, LightGlue {costs['lightglue_ms_per_pair']:.0f} ms/pair")
-
-    print("\n== per sequence: full method cold (fresh models), then each mode with warm caches")
+    base = load_config(SLAMConfig(), None, args.set, table="slam")
+    sequences = [read_sequence(p) for p in args.sequences]
     for sequence in sequences:
+        if args.max_submaps and len(sequence) > args.max_submaps:
+            sequence.submaps = sequence.submaps[: args.max_submaps]
+            sequence.name = f"{sequence.name}[:{args.max_submaps}]"
+    probe = Models(base)
+    report: dict = {"machine": machine_description(), "load_at_start": os.getloadavg(),
+                    "settings": probe.describe(dataclasses.replace(base, mode="full")),
+                    "matcher_settings": probe.settings.to_dict(), "config": dataclasses.asdict(base), "sequences": {}}
+    print(f"machine: {report['machine']}; {load()}\n{report['settings']}", flush=True)
+    modes = [("full", True)] if args.quick else MODES
+    work = tempfile.TemporaryDirectory(prefix="bench-slam-")
+
+    print("\n== per sequence: defaults cold (every extraction inside the submap), then each mode warm")
+    for k, sequence in enumerate(sequences):
         entry = report["sequences"].setdefault(sequence.name, {"submaps": len(sequence),
                                                                "keyframes": sequence.num_keyframes})
-        models = Models(base)
         full = dataclasses.replace(base, mode="full", prior=True)
+        models = cold_models(full, os.path.join(work.name, f"cache{k}"))
         scorer, matcher = models.for_config(full)
-        tmap, lat, total, window = run(sequence, full, scorer, matcher)
+        tmap, cold = timed(sequence.submaps, full, scorer, matcher)
+        entry["full+prior cold"] = cold
+        entry["full_decisions"] = decisions(tmap)
         ev = evaluate_nodes(tmap.nodes, sequence.labels) if sequence.labels else None
-        entry["full_cold"] = {"total_s": total, "median_ms": float(np.median(lat)),
-                              "p95_ms": float(np.percentile(lat, 95)), "window": window}
-        print(f"{sequence.name:>14} {len(sequence):4d} submaps  full COLD   {total:7.1f} s  {stats(lat)}  "
-              f"window {window:4.1f}" + (f"  P {ev.precision:.2f} R {ev.recall:.2f}" if ev else ""), flush=True)
-        for mode, prior in MODES:
+        score = f"   P {ev.precision:.2f} R {ev.recall:.2f}" if ev else ""
+        print(f"{sequence.name}: {len(sequence)} submaps, {sequence.num_keyframes} keyframes{score}")
+        print(line("full+prior COLD", cold), flush=True)
+        for mode, prior in modes:
             config = dataclasses.replace(base, mode=mode, prior=prior)
             scorer, matcher = models.for_config(config)
-            keyframes = [kf for s in sequence.submaps for kf in s.keyframes]
-            if scorer is not None:
-                scorer.describe(keyframes)
-            tmap, lat, total, window = run(sequence, config, scorer, matcher)
-            entry[config.label()] = {"total_s": total, "median_ms": float(np.median(lat)),
-                                     "p95_ms": float(np.percentile(lat, 95)), "window": window}
-            print(f"{'':>14} {'':>12}  {config.label():<16} {total:7.1f} s  {stats(lat)}  window {window:4.1f}",
-                  flush=True)
+            _, warm = timed(sequence.submaps, config, scorer, matcher)
+            entry[f"{config.label()} warm"] = warm
+            print(line(f"{config.label()} warm", warm), flush=True)
 
-    print(f"\n== caches-off baseline (first {args.baseline_submaps} submaps of {sequences[0].name}, full mode)")
-    prefix = sequences[0].submaps[: args.baseline_submaps]
+    first = sequences[0]
+    prefix = first.submaps[: args.baseline_submaps]
+    print(f"\n== the public code's cost profile: first {len(prefix)} submaps of {first.name}, full + prior")
     full = dataclasses.replace(base, mode="full", prior=True)
-    scorer, matcher = Models(base).for_config(full)
-    _, lat_c, cached, _ = run(prefix, full, scorer, matcher)
-    scorer_u, matcher_u = uncached_models(full)
-    _, lat_u, naive, _ = run(prefix, full, scorer_u, matcher_u, slam_cls=NaiveSLAM,
-                             submaps={s.id: s for s in prefix})
-    report["baseline"] = {"submaps": len(prefix), "cached_s": cached, "uncached_s": naive, "ratio": naive / cached}
-    print(f"cached (cold start) {cached:7.1f} s   caches off {naive:7.1f} s   ratio {naive / cached:5.1f}x")
+    scorer, matcher = cold_models(full, os.path.join(work.name, "baseline-ours")).for_config(full)
+    ours_map, ours = timed(prefix, full, scorer, matcher)
+    public_models = Models(dataclasses.replace(full, cache_dir=None, prefilter=False))
+    scorer, matcher = public_models.for_config(full)
+    public_map, public = timed(prefix, full, scorer, matcher, slam_cls=PublicCost,
+                               submaps={s.id: s for s in prefix})
+    same = decisions(ours_map) == decisions(public_map)
+    ratio = public["total_s"] / ours["total_s"]
+    report["public_cost"] = {"submaps": len(prefix), "ours": ours, "public": public, "ratio": ratio,
+                             "decisions_identical": same,
+                             "differing": [i for i, (a, b) in enumerate(zip(decisions(ours_map), decisions(public_map)))
+                                           if a != b]}
+    print(line("defaults (cold)", ours))
+    print(line("public cost", public))
+    print(f"  ratio {ratio:.1f}x   decisions identical: {same}", flush=True)
 
     if not args.quick:
-        print("\n== scaling: the loop over concatenated paper sequences (warm descriptors)")
+        print("\n== scaling: the loop (warm) over the sequences' submaps concatenated")
         pool = [s for seq in sequences for s in seq.submaps]
         models = Models(base)
         report["scaling"] = {}
         for n in [int(x) for x in args.scaling.split(",")]:
             if n > len(pool):
-                print(f"{n:5d} submaps: only {len(pool)} available, skipped")
+                print(f"  {n:4d} submaps: only {len(pool)} available, skipped")
                 continue
             submaps = [Submap(i, s.name, s.keyframes, path=s.path) for i, s in enumerate(pool[:n])]
             row = {}
             for mode, prior in (("network", True), ("network", False), ("full", True)):
                 config = dataclasses.replace(base, mode=mode, prior=prior)
                 scorer, matcher = models.for_config(config)
-                scorer.describe([kf for s in submaps for kf in s.keyframes])
+                scorer.describe([kf for s in submaps for kf in s.keyframes])  # warm: extraction not timed
                 if matcher is not None:
                     matcher.features([s.keyframes[i] for s in submaps
                                       for i in sample_indices(len(s.keyframes), config.lg_images)])
-                _, lat, total, window = run(submaps, config, scorer, matcher)
-                row[config.label()] = {"total_s": total, "median_ms": float(np.median(lat)),
-                                       "p95_ms": float(np.percentile(lat, 95)), "window": window}
+                _, row[config.label()] = timed(submaps, config, scorer, matcher)
             report["scaling"][n] = row
-            print(f"{n:5d} submaps  " + "   ".join(
-                f"{k}: {v['total_s']:6.1f} s ({v['median_ms']:5.0f} ms/submap, window {v['window']:5.1f})"
-                for k, v in row.items()), flush=True)
+            print(f"  {n:4d} submaps  " + "   ".join(
+                f"{k}: {v['total_s']:6.1f} s ({1000 * v['total_s'] / n:5.0f} ms/submap)" for k, v in row.items()),
+                flush=True)
 
+    report["load_at_end"] = os.getloadavg()
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps(report, indent=1) + "\n")
-    print(f"\nfigures written to {args.json}")
+    print(f"\n{load()}; figures written to {args.json}")
+    work.cleanup()
     return 0
 
 

@@ -21,7 +21,8 @@ from colonslam.features import weights as weights_module
 from colonslam.features.api import Matcher
 from colonslam.features.local import ExtractorConfig, LocalExtractor
 from colonslam.features.masks import texture_mask
-from colonslam.features.matching import LightGlueMatcher, MatcherConfig, lightglue_state, load_matcher
+from colonslam.features.matching import MATCHERS, LightGlueMatcher, MatcherConfig, lightglue_state, load_matcher
+from colonslam.features.presets import matcher_config
 from colonslam.io import read_sequence
 from colonslam.io.images import write_image
 from colonslam.io.model import Keyframe
@@ -70,12 +71,15 @@ def scene(tmp_path) -> dict[str, Keyframe]:
 
 def test_matcher_satisfies_the_contract(fast_matcher):
     assert isinstance(fast_matcher, Matcher)
-    assert fast_matcher.name == "xfeat+lighterglue" and fast_matcher.threshold == 100
+    assert fast_matcher.name == "xfeat+lighterglue"
+    assert fast_matcher.threshold == MATCHERS["xfeat+lighterglue"].th_lg  # measured for the matcher
 
 
 def test_paper_defaults():
     config = MatcherConfig()
-    assert (config.threshold, config.depth_confidence, config.width_confidence) == (100, -1.0, -1.0)
+    assert (config.threshold, config.depth_confidence, config.width_confidence) == (None, -1.0, -1.0)
+    assert not config.prefilter.enabled  # every pair is matched unless a profile turns the screen on
+    assert matcher_config("paper").threshold == 100
     assert config.extractor.max_keypoints == 2048 and config.extractor.masking
     assert config.extractor.detection_threshold < 0.05  # below both detectors' own defaults
 

@@ -19,7 +19,7 @@ def slam(path=None, sets=(), **flags):
 def test_paper_defaults():
     config = SLAMConfig()
     assert (config.mode, config.prior, config.m, config.th_sim, config.th_lg, config.top_k) == \
-        ("full", True, 5, None, 100, 3)
+        ("full", True, 5, None, None, 3)  # th_lg None: the matcher's (100 with profile=paper, test_profiles.py)
 
 
 def test_toml_then_set_then_flags(tmp_path):
@@ -37,7 +37,7 @@ def test_toml_then_set_then_flags(tmp_path):
     (["slam.mm=3"], "--set slam.mm=3: unknown option 'mm'"),
     (["m=three"], "'m' must be of type int"),
     (["m=-1"], "--set m=-1: m must be >= 0, got -1"),
-    (["lg_max_pairs=0"], "lg_max_pairs must be >= 1 or unset, got 0"),
+    (["lg_max_pairs=-1"], "lg_max_pairs must be >= 0 or unset, got -1"),
     (["mode=fast"], "--set mode=fast: 'mode' must be one of"),
     (["th_sim=1.5"], "th_sim must be in"),
     (["nonsense"], "KEY=VALUE"),

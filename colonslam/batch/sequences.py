@@ -159,15 +159,16 @@ def process_models(config: SLAMConfig):
     """This process's ``Models`` for the config's model settings (each model loads on first use)."""
     from colonslam.topo.models import Models
 
-    key = (config.checkpoint, config.cache_dir, config.matcher, config.max_keypoints)
+    key = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
+           config.max_image_side, config.prefilter, config.lg_adaptive)
     return _MODELS.setdefault(key, Models(config))
 
 
 def worker_models(config: SLAMConfig):
     """(scorer, matcher, loaded_now) for the config, loading each model once per process."""
     models = process_models(config)
-    need = (config.checkpoint, config.cache_dir, config.matcher, config.max_keypoints, config.scorer_mode,
-            config.uses_lightglue)
+    need = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
+            config.max_image_side, config.prefilter, config.lg_adaptive, config.scorer_mode, config.uses_lightglue)
     loaded_now = need not in _LOADED
     scorer, matcher = models.for_config(config)
     _LOADED.add(need)

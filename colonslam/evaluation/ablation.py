@@ -21,7 +21,7 @@ from colonslam.evaluation.tables import TABLE1, AblationResult, Row, Variant, ma
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig, config_from_map
-from colonslam.topo.map import TopologicalMap, load_map, save_map
+from colonslam.topo.map import Decision, TopologicalMap, load_map, save_map
 from colonslam.topo.scoring import sample_indices
 from colonslam.topo.slam import map_sequence
 
@@ -44,11 +44,13 @@ def warm_up(sequence: Sequence, scorers: list, matcher, lg_images: str) -> float
     return time.perf_counter() - start
 
 
-def run_variant(sequence: Sequence, config: SLAMConfig, scorer, matcher) -> tuple[TopologicalMap, list[float], float]:
-    """One row's map, per-submap latencies (ms) and total runtime (s)."""
-    start = time.perf_counter()
-    tmap = map_sequence(sequence, config, scorer, matcher)
-    return tmap, [d.elapsed_ms for d in tmap.decisions], time.perf_counter() - start
+def run_variant(sequence: Sequence, config: SLAMConfig, scorer, matcher,
+                on_decision: Callable[[Decision], None] | None = None) -> tuple[TopologicalMap, list[float], float]:
+    """One row's map, per-submap latencies (ms) and runtime (s): the sum of the submaps' times, which
+    the saved map keeps too, so a row reused from its map reports the same runtime."""
+    tmap = map_sequence(sequence, config, scorer, matcher, on_decision=on_decision)
+    latencies = [d.elapsed_ms for d in tmap.decisions]
+    return tmap, latencies, sum(latencies) / 1000.0
 
 
 def row_from_map(variant: Variant, sequence: Sequence, tmap: TopologicalMap) -> Row:
@@ -62,9 +64,12 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
                  on_row: Callable[[Row], None] | None = None,
                  on_map: Callable[[Variant, Sequence, TopologicalMap], None] | None = None,
                  reuse: Callable[[Variant, Sequence, SLAMConfig], TopologicalMap | None] | None = None,
-                 warmup_known: dict[str, float] | None = None) -> AblationResult:
+                 warmup_known: dict[str, float] | None = None,
+                 on_progress: Callable[[Variant, Sequence, int], None] | None = None) -> AblationResult:
     """``reuse`` may hand back a row's map from an earlier run with the same configuration (the
-    row is then scored, not re-run); ``warmup_known`` gives those sequences' extraction times."""
+    row is then scored, not re-run); ``warmup_known`` gives those sequences' extraction times.
+    ``on_progress(variant, sequence, submaps)`` is told of every submap decided (a reused row:
+    all of its submaps at once), for a progress display."""
     for sequence in sequences:
         if sequence.labels is None:
             raise SequenceError(sequence.root / "labels.txt", "the ablation needs ground-truth labels")
@@ -85,11 +90,14 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
             if saved[variant] is not None:
                 row = row_from_map(variant, sequence, saved[variant])
                 rows.append(row)
+                if on_progress is not None:
+                    on_progress(variant, sequence, len(sequence))
                 if on_row is not None:
                     on_row(row)
                 continue
             scorer, matcher = models.for_config(config)
-            tmap, latencies, runtime = run_variant(sequence, config, scorer, matcher)
+            tick = (lambda d, v=variant, q=sequence: on_progress(v, q, 1)) if on_progress is not None else None
+            tmap, latencies, runtime = run_variant(sequence, config, scorer, matcher, on_decision=tick)
             row = Row(variant, sequence.name, len(sequence), evaluate_nodes(tmap.nodes, sequence.labels),
                       runtime, latencies, len(tmap.nodes))
             rows.append(row)
@@ -104,7 +112,8 @@ SLAM_FIELDS = [f.name for f in dataclasses.fields(SLAMConfig)]
 # Parameters a row without a place scorer / without LightGlue does not depend on.
 SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisibility_threshold",
                  "vote_threshold", "vote_candidates", "vote_lightglue"}
-MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints"}
+MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints", "profile",
+                  "max_image_side", "prefilter", "lg_adaptive"}
 
 
 def relevant(config: SLAMConfig) -> dict:

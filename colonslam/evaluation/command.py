@@ -59,6 +59,7 @@ def ablation(args) -> int:
     from colonslam.batch.executor import executor_from_args
     from colonslam.evaluation.ablation import ablation_into, run_ablation
     from colonslam.evaluation.tables import TABLE1, machine_description, table_rows
+    from colonslam.progress import progress_bar
     from colonslam.topo.models import Models
 
     if not args.out:
@@ -74,15 +75,29 @@ def ablation(args) -> int:
                       f"R {format_value(s['recall'], 3)}  {row.nodes:>3} nodes  {row.runtime_s:7.1f} s")
 
     executor = executor_from_args(args, ray_by_default=False, log=console.print)
-    runner = run_ablation
+    progress = progress_bar(console=console)
+    task = progress.add_task("Table 1", total=len(TABLE1) * sum(len(s) for s in sequences))
+    names = [s.name for s in sequences]
+
+    def on_progress(variant, sequence, submaps: int) -> None:
+        """The bar names the row and the sequence; its ETA counts submaps over all rows."""
+        row = TABLE1.index(variant) + 1
+        progress.update(task, advance=submaps, description=f"row {row}/{len(TABLE1)} {variant.key}",
+                        status=f"{sequence.name} ({names.index(sequence.name) + 1}/{len(sequences)})")
+
+    def runner(sequences, base, models, **callbacks):
+        return run_ablation(sequences, base, models, on_progress=on_progress, **callbacks)
+
     if executor.name != "sequential":  # each sequence's rows as one task (row runtimes then share the machine)
         from colonslam.batch.loops import ablation_over
 
         def runner(sequences, base, models, **callbacks):
             return ablation_over(executor, sequences, base, TABLE1, **callbacks)
 
-    result = ablation_into(args.out, sequences, base, Models(base), runner, on_row, on_reused=lambda v, s, folder:
-                           console.print(f"{s.name:>12}  {v.key:<16} reused from {folder}"))
+    with progress:
+        result = ablation_into(args.out, sequences, base, Models(base), runner, on_row,
+                               on_reused=lambda v, s, folder: console.print(f"{s.name:>12}  {v.key:<16} reused "
+                                                                            f"from {folder}"))
     header, body = table_rows(result)
     _print_table(f"Ablation (paper's Table 1) · {machine_description()}", header, body)
     out = Path(args.out)

@@ -87,7 +87,11 @@ def machine_description() -> str:
         threads = f", torch {torch.get_num_threads()} threads"
     except ImportError:  # pragma: no cover
         threads = ""
-    return f"{platform.machine()} CPU, {cores} cores{threads}, no GPU"
+    from colonslam.features.device import describe_device, resolve_device
+
+    device = resolve_device("auto")
+    gpu = describe_device(device) if device.type == "cuda" else "no GPU"
+    return f"{platform.machine()} CPU, {cores} cores{threads}, {gpu}"
 
 
 def format_value(value: float | None, digits: int = 2) -> str:

@@ -124,13 +124,14 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
 
 def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cache_dir: str | Path | None = None,
                 threshold: float | None = None, pretrained_backbone: bool = False,
-                endofm_weights: str | None = None, batch_size: int = 8):
+                endofm_weights: str | None = None, batch_size: int = 8, device: torch.device | str | None = "auto"):
     """A ready PlaceScorer. With no ``checkpoint`` the shipped one in assets/ is used.
 
     ``mode="retrieval"`` scores by cosine with the checkpoint's fine-tuned backbone; with
     ``pretrained_backbone`` the untouched ImageNet (or Endo-FM) backbone is used instead: the
     untrained baseline. Each uses its own threshold calibrated on validation sequences and stored
-    in the checkpoint, unless ``threshold`` is given.
+    in the checkpoint, unless ``threshold`` is given. ``device`` runs the backbone and the head
+    (``auto``: CUDA when present).
     """
     if mode not in ("network", "retrieval"):
         raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
@@ -151,7 +152,7 @@ def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cac
     backbone, model_id = network.backbone, network.model_id
     if pretrained_backbone:
         backbone, model_id = build_backbone(backbone.config), "pretrained"
-    extractor = DescriptorExtractor(backbone, model_id, disk_dir=cache_dir, batch_size=batch_size)
+    extractor = DescriptorExtractor(backbone, model_id, disk_dir=cache_dir, batch_size=batch_size, device=device)
     if mode == "network":
         return NetworkScorer(extractor, network.head, threshold)
     return CosineScorer(extractor, threshold)

@@ -20,6 +20,7 @@ import torch
 
 from colonslam.features.backbones import Backbone
 from colonslam.features.cache import ArrayCache, config_key, image_digest
+from colonslam.features.device import resolve_device
 from colonslam.features.masks import MaskConfig, border_mask
 from colonslam.io.model import Keyframe
 
@@ -76,8 +77,9 @@ class DescriptorExtractor:
     """
 
     def __init__(self, backbone: Backbone, model_id: str, disk_dir=None, batch_size: int = 8,
-                 mask_config: MaskConfig = MaskConfig()):
-        self.backbone = backbone.eval()
+                 mask_config: MaskConfig = MaskConfig(), device: torch.device | str | None = "cpu"):
+        self.device = resolve_device(device)
+        self.backbone = backbone.to(self.device).eval()
         self.batch_size = batch_size
         self.mask_config = mask_config
         cfg = backbone.config
@@ -99,8 +101,9 @@ class DescriptorExtractor:
         out = []
         for chunk in batched(list(images), self.batch_size):
             inputs, masks = zip(*(self.prepare(im) for im in chunk))
-            d = self.backbone(torch.from_numpy(np.stack(inputs)), torch.from_numpy(np.stack(masks)))
-            out.append(d.numpy())
+            d = self.backbone(torch.from_numpy(np.stack(inputs)).to(self.device),
+                              torch.from_numpy(np.stack(masks)).to(self.device))
+            out.append(d.float().cpu().numpy())
         return np.concatenate(out).astype(np.float32) if out else np.zeros((0, self.dim), np.float32)
 
     def describe(self, keyframes: Seq[Keyframe], progress: Callable[[int], None] | None = None) -> np.ndarray:

@@ -23,6 +23,7 @@ import torch
 
 from colonslam.errors import WeightsError
 from colonslam.features.cache import config_key
+from colonslam.features.device import resolve_device
 from colonslam.features.masks import MaskConfig, keep_keypoints, texture_mask
 from colonslam.features.weights import WEIGHTS, weight_path
 
@@ -60,10 +61,6 @@ class LocalFeatures:
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> LocalFeatures:
         return cls(arrays["keypoints"], arrays["descriptors"], arrays["scores"], arrays["image_size"])
-
-
-def default_device() -> torch.device:
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu")
 
 
 def resize_long_side(image: np.ndarray, long_side: int | None) -> np.ndarray:
@@ -112,7 +109,7 @@ class LocalExtractor:
             raise ValueError(f"unknown extractor {name!r} (known: {', '.join(EXTRACTOR_WEIGHTS)})")
         self.name = name
         self.config = config or ExtractorConfig()
-        self.device = torch.device(device) if device is not None else default_device()
+        self.device = resolve_device(device)
         self.calls = 0
         self._lock = threading.Lock()
         self.model = self._build().to(self.device).eval()

@@ -20,18 +20,20 @@ from pathlib import Path
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 
 from colonslam.errors import ConfigError
 from colonslam.features.cache import ArrayCache, image_digest
+from colonslam.features.device import half_precision_ok, resolve_device
 from colonslam.features.local import (
     ExtractorConfig,
     ExtractorName,
     LocalExtractor,
     LocalFeatures,
-    default_device,
     load_checked,
     load_state,
 )
+from colonslam.features.prefilter import PrefilterConfig, mutual_counts, screen
 from colonslam.io.model import Keyframe
 
 
@@ -43,22 +45,40 @@ class MatcherSpec:
     descriptor_dim: int
     n_layers: int
     num_heads: int
+    th_lg: int  # the same place when matches > th_lg (the paper's 100 for both; issue 12 item 2 open)
+    # The pre-filter's bound: mutual neighbours above this cosine must number >= ratio * th_lg.
+    # XFeat's was measured at the cpu profile's settings (bench/trigger.py, docs/matching.md): on
+    # simulated and real keyframes no LightGlue-accepted pair had fewer than 51 such neighbours
+    # (0.51 * th_lg); the bound 0.4 keeps a margin below that for pairs not in the sample.
+    # ALIKED's is not measured: no profile turns its pre-filter on.
+    prefilter_similarity: float
+    prefilter_ratio: float
 
 
 MATCHERS: dict[str, MatcherSpec] = {
-    "aliked+lightglue": MatcherSpec("aliked", "aliked-lightglue", 128, 256, 9, 4),
-    "xfeat+lighterglue": MatcherSpec("xfeat", "xfeat-lighterglue", 64, 96, 6, 1),
+    "aliked+lightglue": MatcherSpec("aliked", "aliked-lightglue", 128, 256, 9, 4, th_lg=100,
+                                    prefilter_similarity=0.8, prefilter_ratio=0.5),
+    "xfeat+lighterglue": MatcherSpec("xfeat", "xfeat-lighterglue", 64, 96, 6, 1, th_lg=100,
+                                     prefilter_similarity=0.8, prefilter_ratio=0.4),
 }
 
 
 @dataclass
 class MatcherConfig:
-    threshold: int = 100  # th_LG: the same place when matches > threshold
+    threshold: int | None = None  # th_LG: the same place when matches > threshold (None: the matcher's)
     extractor: ExtractorConfig = field(default_factory=ExtractorConfig)
     depth_confidence: float = -1.0  # LightGlue early stopping; -1 = off (paper)
     width_confidence: float = -1.0  # LightGlue point pruning; -1 = off (paper)
     filter_threshold: float = 0.1  # match confidence LightGlue keeps (its default)
+    half: bool = True  # LightGlue in mixed precision on CUDA (never on a CPU: no fast fp16 kernels there)
+    batch_pairs: int = 1  # pairs per LightGlue call in match_batch (see presets: more on a GPU)
+    # LightGlue pairs the loop tries per submap when the SLAM config does not say (lg_max_pairs);
+    # None: every candidate pair, as in the paper. The cpu profile sets it.
+    max_pairs: int | None = None
     cache_items: int = 4096  # keyframes whose features stay in memory
+    # Mutual-neighbour screen before LightGlue; off by default (the paper matches every pair).
+    # Its bound's None fields take the matcher's measured values (MatcherSpec).
+    prefilter: PrefilterConfig = field(default_factory=lambda: PrefilterConfig(enabled=False))
 
 
 def lightglue_state(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -74,7 +94,34 @@ def lightglue_state(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
     return {pattern.sub(r"transformers.\2.\1.", k): v for k, v in state.items()}
 
 
-def build_lightglue(spec: MatcherSpec, config: MatcherConfig) -> torch.nn.Module:
+def _fused_cross_block():
+    from kornia.feature.lightglue import CrossBlock
+
+    class FusedCrossBlock(CrossBlock):
+        """kornia's cross-attention with both directions through ``scaled_dot_product_attention``.
+
+        On a CPU kornia materialises the (heads, M, N) similarity, a transposed copy and two
+        softmaxes; the fused kernel does the same arithmetic without them, about 2x faster at
+        2048 keypoints (counts identical on the pairs checked, outputs equal to ~1e-6). On CUDA
+        it is what kornia itself runs.
+        """
+
+        def forward(self, x0: torch.Tensor, x1: torch.Tensor, mask: torch.Tensor | None = None):
+            qk0, qk1, v0, v1 = (t.unflatten(-1, (self.heads, -1)).transpose(1, 2)
+                                for t in (self.to_qk(x0), self.to_qk(x1), self.to_v(x0), self.to_v(x1)))
+            m0 = F.scaled_dot_product_attention(qk0, qk1, v1, attn_mask=mask)
+            m1 = F.scaled_dot_product_attention(qk1, qk0, v0,
+                                                attn_mask=None if mask is None else mask.transpose(-1, -2))
+            if mask is not None:
+                m0, m1 = m0.nan_to_num(), m1.nan_to_num()
+            m0, m1 = (self.to_out(t.transpose(1, 2).flatten(start_dim=-2)) for t in (m0, m1))
+            return x0 + self.ffn(torch.cat([x0, m0], -1)), x1 + self.ffn(torch.cat([x1, m1], -1))
+
+    return FusedCrossBlock
+
+
+def build_lightglue(spec: MatcherSpec, config: MatcherConfig, mixed_precision: bool = False,
+                    fused_attention: bool = True) -> torch.nn.Module:
     import kornia.feature as KF
 
     # flash stays True: kornia's Attention sets torch's CUDA flash switch process-wide from it,
@@ -82,7 +129,11 @@ def build_lightglue(spec: MatcherSpec, config: MatcherConfig) -> torch.nn.Module
     model = KF.LightGlue(features=None, input_dim=spec.input_dim, descriptor_dim=spec.descriptor_dim,
                          n_layers=spec.n_layers, num_heads=spec.num_heads, flash=True,
                          depth_confidence=config.depth_confidence, width_confidence=config.width_confidence,
-                         filter_threshold=config.filter_threshold)
+                         filter_threshold=config.filter_threshold, mp=mixed_precision)
+    if fused_attention:
+        fused = _fused_cross_block()
+        for layer in model.transformers:
+            layer.cross_attn = fused(spec.descriptor_dim, spec.num_heads, flash=True)
     load_checked(model, lightglue_state(load_state(spec.weights)), spec.weights, derived=("confidence_thresholds",))
     return model.eval()
 
@@ -99,15 +150,30 @@ class LightGlueMatcher:
             raise ConfigError("matcher", f"unknown matcher {name!r} (known: {', '.join(MATCHERS)})")
         self.name = name
         self.config = config or MatcherConfig()
-        self.threshold = self.config.threshold
-        self.device = torch.device(device) if device is not None else default_device()
         self.spec = MATCHERS[name]
+        self.threshold = self.config.threshold if self.config.threshold is not None else self.spec.th_lg
+        self.device = resolve_device(device)
         self.extractor = LocalExtractor(self.spec.extractor, self.config.extractor, self.device)
-        self.model = build_lightglue(self.spec, self.config).to(self.device)
+        self.half = self.config.half and half_precision_ok(self.device)
+        self.model = build_lightglue(self.spec, self.config, self.half).to(self.device)
         self.cache = ArrayCache(f"local-{self.spec.extractor}", self.config.cache_items, cache_dir)
+        p = self.config.prefilter
+        self.prefilter = PrefilterConfig(
+            p.enabled, self.spec.prefilter_similarity if p.min_similarity is None else p.min_similarity,
+            self.spec.prefilter_ratio if p.ratio is None else p.ratio)
+        self.pairs_screened = 0
         self.pairs_matched = 0
         self._extract_lock = threading.Lock()
         self._count_lock = threading.Lock()
+
+    def settings(self) -> dict:
+        """The settings this matcher runs with (what map.json and benchmarks record)."""
+        e, c = self.config.extractor, self.config
+        return {"matcher": self.name, "max_keypoints": e.max_keypoints, "max_image_side": e.resize or 0,
+                "th_lg": self.threshold, "prefilter": self.prefilter.enabled,
+                "prefilter_similarity": self.prefilter.min_similarity, "prefilter_ratio": self.prefilter.ratio,
+                "adaptive": c.depth_confidence > 0 or c.width_confidence > 0, "device": str(self.device),
+                "fp16": self.half, "batch_pairs": c.batch_pairs, "max_pairs": c.max_pairs}
 
     @property
     def extractions(self) -> int:
@@ -147,6 +213,37 @@ class LightGlueMatcher:
             out = self.model(data)
         return out["matches"][0].cpu().numpy().astype(np.int64)
 
+    def match_batch(self, pairs: Seq[tuple[LocalFeatures, LocalFeatures]]) -> list[np.ndarray]:
+        """Matches of several pairs, as ``match_features`` gives them one by one.
+
+        Pairs whose images hold the same numbers of keypoints (the usual case at a fixed top-k
+        budget) run through LightGlue together, up to ``batch_pairs`` at a time; with the early
+        stoppers off a batch gives each pair exactly its own result. Others run one at a time.
+        """
+        out: list[np.ndarray | None] = [None] * len(pairs)
+        groups: dict[tuple[int, int], list[int]] = {}
+        for n, (a, b) in enumerate(pairs):
+            if len(a) == 0 or len(b) == 0 or self.config.depth_confidence > 0 or self.config.width_confidence > 0:
+                out[n] = self.match_features(a, b)
+            else:
+                groups.setdefault((len(a), len(b)), []).append(n)
+        step = max(1, self.config.batch_pairs)
+        for members in groups.values():
+            for start in range(0, len(members), step):
+                chunk = members[start:start + step]
+                if len(chunk) == 1:
+                    out[chunk[0]] = self.match_features(*pairs[chunk[0]])
+                    continue
+                with self._count_lock:
+                    self.pairs_matched += len(chunk)
+                data = {f"image{k}": {key: torch.cat([self._tensors(pairs[n][k])[key] for n in chunk])
+                                      for key in ("keypoints", "descriptors", "image_size")} for k in (0, 1)}
+                with torch.inference_mode():
+                    found = self.model(data)["matches"]
+                for n, m in zip(chunk, found):
+                    out[n] = m.cpu().numpy().astype(np.int64)
+        return out  # type: ignore[return-value]
+
     def _tensors(self, f: LocalFeatures) -> dict[str, torch.Tensor]:
         return {"keypoints": torch.from_numpy(f.keypoints).to(self.device)[None],
                 "descriptors": torch.from_numpy(f.descriptors).to(self.device)[None],
@@ -161,8 +258,40 @@ class LightGlueMatcher:
         fa, fb = self.features([a, b])
         return len(self.match_features(fa, fb))
 
+    def count_batch(self, pairs: Seq[tuple[Keyframe, Keyframe]]) -> list[int]:
+        """``count_matches`` of several pairs, their LightGlue calls batched (``match_batch``)."""
+        unique = {str(kf.image_path): kf for pair in pairs for kf in pair}
+        feats = dict(zip(unique, self.features(list(unique.values()))))
+        return [len(m) for m in self.match_batch([(feats[str(a.image_path)], feats[str(b.image_path)])
+                                                  for a, b in pairs])]
+
+    def screen_pairs(self, pairs: Seq[tuple[Keyframe, Keyframe]], threshold: int | None = None) -> list[int]:
+        """Indices of the pairs that can still pass th_LG, most promising first (pre-filter).
+
+        With the pre-filter off: every pair, in the given order. Features of every image are
+        extracted (batched) here, and the mutual counts of each query image against all of its
+        candidates come from one batched product.
+        """
+        threshold = self.threshold if threshold is None else threshold
+        if not self.prefilter.enabled or not pairs:
+            return list(range(len(pairs)))
+        keys = [(self.feature_key(a), self.feature_key(b)) for a, b in pairs]
+        unique = dict(zip((k for pair in keys for k in pair), (kf for pair in pairs for kf in pair)))
+        feats = dict(zip(unique, self.features(list(unique.values()))))
+        by_query: dict[str, list[int]] = {}
+        for n, (a, _) in enumerate(keys):
+            by_query.setdefault(a, []).append(n)
+        counts = np.zeros(len(pairs), np.int64)
+        for key, members in by_query.items():
+            others = [feats[keys[n][1]].descriptors for n in members]
+            counts[members] = mutual_counts(feats[key].descriptors, others, self.prefilter.min_similarity,
+                                            self.device)
+        with self._count_lock:
+            self.pairs_screened += len(pairs)
+        return screen(counts, threshold, self.prefilter)
+
 
 def load_matcher(name: str = "aliked+lightglue", config: MatcherConfig | None = None,
-                 cache_dir: str | Path | None = None) -> LightGlueMatcher:
+                 cache_dir: str | Path | None = None, device: torch.device | str | None = "auto") -> LightGlueMatcher:
     """The matcher the SLAM loop uses; ``cache_dir`` persists features per sequence or map."""
-    return LightGlueMatcher(name, config, cache_dir)
+    return LightGlueMatcher(name, config, cache_dir, device)

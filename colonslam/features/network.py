@@ -76,7 +76,8 @@ class NetworkScorer:
 
     def __init__(self, extractor: DescriptorExtractor, head: PlaceMLP, threshold: float):
         self.extractor = extractor
-        self.head = head.eval()
+        self.device = getattr(extractor, "device", torch.device("cpu"))
+        self.head = head.to(self.device).eval()
         self.threshold = float(threshold)
 
     def describe(self, keyframes: Seq[Keyframe]) -> np.ndarray:
@@ -86,7 +87,8 @@ class NetworkScorer:
         query, reference = np.atleast_2d(query), np.atleast_2d(reference)
         if len(query) == 0 or len(reference) == 0:
             return np.zeros((len(query), len(reference)), np.float32)
-        return self.head.same_probability(_as_tensor(query), _as_tensor(reference)).numpy()
+        return self.head.same_probability(_as_tensor(query).to(self.device),
+                                          _as_tensor(reference).to(self.device)).cpu().numpy()
 
 
 def cosine_similarity(query: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -102,6 +104,7 @@ class CosineScorer:
 
     def __init__(self, extractor: DescriptorExtractor, threshold: float):
         self.extractor = extractor
+        self.device = getattr(extractor, "device", torch.device("cpu"))
         self.threshold = float(threshold)
 
     def describe(self, keyframes: Seq[Keyframe]) -> np.ndarray:

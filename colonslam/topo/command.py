@@ -30,7 +30,9 @@ def run_command(args) -> int:
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
     check_cache_dir(config)
-    scorer, matcher = Models(config).for_config(config)
+    models = Models(config)
+    print(models.describe(config), file=sys.stderr)
+    scorer, matcher = models.for_config(config)
     start = time.perf_counter()
     with progress_bar() as progress:
         task = progress.add_task(f"{config.label()} {sequence.name}", total=len(sequence))

@@ -7,6 +7,7 @@ or ``--set slam.m=3`` can change it (through ``colonslam.config.load_config``).
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 from typing import Literal
 
@@ -17,6 +18,7 @@ MODES = ("full", "network", "retrieval", "lightglue", "voting")
 # The names colonslam.features.matching.MATCHERS defines (kept here so that checking a config loads no
 # torch; a test keeps the two equal). Checked in every mode, so a typo is never recorded in a map.
 MATCHERS = ("aliked+lightglue", "xfeat+lighterglue")
+PROFILES = ("auto", "cpu", "gpu", "paper")  # colonslam.features.presets
 Mode = Literal["full", "network", "retrieval", "lightglue", "voting"]
 
 
@@ -26,7 +28,7 @@ class SLAMConfig:
     prior: bool = True  # search only nodes within m hops of the previous position
     m: int = 5  # window radius in hops
     th_sim: float | None = None  # None: the scorer's calibrated threshold (0.95 in the paper)
-    th_lg: int = 100  # LightGlue: same place when matches > th_lg
+    th_lg: int | None = None  # LightGlue: same place when matches > th_lg (None: the matcher's; paper: 100)
     top_k: int = 3  # a keyframe's score against a submap = mean of its top-k similarities
     # LightGlue trigger: which images of the incoming submap and of each map submap are tried.
     lg_images: Literal["first_middle_last", "all"] = "first_middle_last"
@@ -34,7 +36,8 @@ class SLAMConfig:
     # submap in full/voting modes; None verifies the whole window as the paper does.
     lg_max_nodes: int | None = None
     # At most this many LightGlue image pairs per submap (every LightGlue mode; full/voting try the
-    # most similar pairs first, lightglue alone its window order). None: no cap, as in the paper.
+    # most similar pairs first, lightglue alone its window order). None: the profile's budget
+    # (cpu: 6; gpu and paper: none); 0: no cap, as in the paper.
     lg_max_pairs: int | None = None
     # voting (the public code's default rule): a node's votes = mean over query keyframes of the
     # fraction of the node's keyframes whose similarity exceeds th_sim.
@@ -46,9 +49,16 @@ class SLAMConfig:
     covisibility_threshold: float | None = None  # None: th_sim
     # Map reuse: the state is lost after more than this many failures in a row.
     lost_after: int = 4
-    # Scorer / matcher selection (the features package loads them).
-    matcher: str = "aliked+lightglue"
-    max_keypoints: int | None = None  # per image for LightGlue; None: the matcher's default (2048, paper)
+    # Scorer / matcher selection (the features package loads them). The profile picks the matcher,
+    # keypoints, image size and pre-filter for the machine: auto (gpu with CUDA, else cpu), cpu,
+    # gpu, or paper (the published settings). Each of the options below, when set, wins over it.
+    profile: str = "auto"
+    matcher: str | None = None  # aliked+lightglue | xfeat+lighterglue
+    max_keypoints: int | None = None  # per image for LightGlue
+    max_image_side: int | None = None  # long side of the images local features see (0: native size)
+    prefilter: bool | None = None  # mutual-neighbour screen before LightGlue
+    lg_adaptive: bool = False  # LightGlue's early stopping and point pruning (off in the paper)
+    device: str = "auto"  # auto (CUDA when present) | cpu | cuda | cuda:N
     checkpoint: str | None = None  # network weights; None: the shipped ones
     cache_dir: str | None = None  # persist descriptors / features across runs
 
@@ -76,10 +86,14 @@ class SLAMConfig:
 
 def validate(config: SLAMConfig) -> None:
     """ConfigError (naming the option) for a value the loop cannot run with."""
-    one_of(config, mode=MODES, matcher=MATCHERS)
-    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=1, vote_candidates=1, max_keypoints=1,
-             lost_after=0)
+    one_of(config, mode=MODES, profile=PROFILES)
+    if config.matcher is not None:  # None: the profile's
+        one_of(config, matcher=MATCHERS)
+    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, vote_candidates=1, max_keypoints=1,
+             max_image_side=0, lost_after=0)
     within(config, th_sim=(0.0, 1.0))
+    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):
+        raise ConfigError(None, f"device must be auto, cpu, cuda or cuda:N, got {config.device!r}")
 
 
 def config_from_map(recorded: dict) -> SLAMConfig:

@@ -2,22 +2,26 @@
 
 The features package owns the models; this module only picks which ones a mode needs, so that
 an ablation over seven variants loads the network, the retrieval baseline and LightGlue once
-and shares their per-keyframe caches across all rows.
+and shares their per-keyframe caches across all rows. The device and the matcher's settings are
+resolved here once (the profile for the machine, with explicit options over it), so a run can
+say which it used.
 """
 
 from __future__ import annotations
-
-import dataclasses
 
 from colonslam.topo.config import SLAMConfig
 
 
 class Models:
     def __init__(self, config: SLAMConfig):
+        from colonslam.features.device import resolve_device
+        from colonslam.features.presets import matcher_settings
+
         self.checkpoint = config.checkpoint
         self.cache_dir = config.cache_dir
-        self.matcher_name = config.matcher
-        self.max_keypoints = config.max_keypoints
+        self.device = resolve_device(config.device)
+        self.settings = matcher_settings(config.profile, self.device, config.matcher, config.max_keypoints,
+                                         config.max_image_side, config.prefilter, config.lg_adaptive)
         self._scorers: dict[str, object] = {}
         self._matcher = None
 
@@ -25,18 +29,16 @@ class Models:
         if mode not in self._scorers:
             from colonslam.features.checkpoint import load_scorer
 
-            self._scorers[mode] = load_scorer(mode=mode, checkpoint=self.checkpoint, cache_dir=self.cache_dir)
+            self._scorers[mode] = load_scorer(mode=mode, checkpoint=self.checkpoint, cache_dir=self.cache_dir,
+                                              device=self.device)
         return self._scorers[mode]
 
     def matcher(self):
         if self._matcher is None:
-            from colonslam.features.matching import MatcherConfig, load_matcher
+            from colonslam.features.matching import load_matcher
 
-            config = MatcherConfig()
-            if self.max_keypoints is not None:
-                config = dataclasses.replace(config, extractor=dataclasses.replace(
-                    config.extractor, max_keypoints=self.max_keypoints))
-            self._matcher = load_matcher(self.matcher_name, config, cache_dir=self.cache_dir)
+            self._matcher = load_matcher(self.settings.matcher, self.settings.config, cache_dir=self.cache_dir,
+                                         device=self.device)
         return self._matcher
 
     def for_config(self, config: SLAMConfig):
@@ -44,3 +46,10 @@ class Models:
         scorer = self.scorer(config.scorer_mode) if config.scorer_mode else None
         matcher = self.matcher() if config.uses_lightglue else None
         return scorer, matcher
+
+    def describe(self, config: SLAMConfig) -> str:
+        """One line for the console: the device, and the matcher settings when the mode uses LightGlue."""
+        from colonslam.features.device import describe_device
+
+        line = f"device {describe_device(self.device)}"
+        return f"{line}; {self.settings.describe()}" if config.uses_lightglue else line

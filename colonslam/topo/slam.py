@@ -72,7 +72,11 @@ class ColonSLAM:
         self.matcher = matcher if self.config.uses_lightglue else None
         self.th_sim = self.config.th_sim if self.config.th_sim is not None else (
             float(scorer.threshold) if scorer is not None else None)
-        self.th_lg = self.config.th_lg
+        self.th_lg = self.config.th_lg if self.config.th_lg is not None else int(getattr(matcher, "threshold", 100))
+        # the pair budget: the config's (0: none), else the matcher profile's (cpu: a few), else none
+        budget = self.config.lg_max_pairs if self.config.lg_max_pairs is not None else getattr(
+            getattr(matcher, "config", None), "max_pairs", None)
+        self.lg_max_pairs = budget or None
         self.map = tmap if tmap is not None else TopologicalMap(config=self.recorded_config())
         self.store = DescriptorStore()
         self.memo = memo
@@ -86,6 +90,12 @@ class ColonSLAM:
         recorded["th_sim_used"] = self.th_sim
         recorded["scorer"] = getattr(self.scorer, "name", None)
         recorded["matcher_used"] = getattr(self.matcher, "name", None)
+        recorded["th_lg_used"] = self.th_lg if self.matcher is not None else None
+        recorded["lg_max_pairs_used"] = self.lg_max_pairs if self.matcher is not None else None
+        recorded["device_used"] = str(_device_of(self.scorer, self.matcher))
+        settings = getattr(self.matcher, "settings", None)
+        if callable(settings):
+            recorded["matcher_settings"] = settings()
         return recorded
 
     # --- the online API
@@ -186,7 +196,9 @@ class ColonSLAM:
 
         Each node contributes its image pairs (the sampled images of the submap against those of
         the node's submaps), most similar first when the window's similarities are given; at most
-        ``lg_max_pairs`` pairs are tried for one submap over all its candidate nodes.
+        ``lg_max_pairs`` pairs are tried for one submap over all its candidate nodes (the config's,
+        else the matcher profile's budget). The pre-filter, when the matcher has one on, drops the
+        pairs that cannot pass th_LG and ranks the rest within each node before the budget applies.
         """
         query_idx = sample_indices(len(keyframes), self.config.lg_images)
         pairs: list[tuple[int, int, int, int]] = []  # (node, query keyframe, map submap, its keyframe)
@@ -195,11 +207,40 @@ class ColonSLAM:
             if sim is not None and columns is not None:
                 mine.sort(key=lambda p: -float(sim[p[1], columns[p[2]] + p[3]]))
             pairs += mine
-        pairs = pairs[: self.config.lg_max_pairs]
-        images = ((keyframes[q], self._keyframes[s][j]) for _, q, s, j in pairs)
-        count = self.match_memo.counter(self.matcher) if self.match_memo is not None else self.matcher.count_matches
-        found = trigger_a(images, count, self.th_lg)
+        images = [(keyframes[q], self._keyframes[s][j]) for _, q, s, j in pairs]
+        screen = getattr(self.matcher, "screen_pairs", None)
+        if screen is not None and images:  # the pre-filter: only pairs that can still pass, best first per node
+            rank = {node: k for k, node in enumerate(nodes)}
+            kept = sorted(screen(images, self.th_lg), key=lambda n: rank[pairs[n][0]])
+            pairs, images = [pairs[n] for n in kept], [images[n] for n in kept]
+        pairs, images = pairs[: self.lg_max_pairs], images[: self.lg_max_pairs]
+        found = trigger_a(images, self._pair_counter(images), self.th_lg)
         return None if found is None else (pairs[found[0]][0], found[1])
+
+    def _pair_counter(self, images: list[tuple[Keyframe, Keyframe]]) -> Callable[[Keyframe, Keyframe], int]:
+        """The match count trigger a asks for, pair by pair in order.
+
+        Through the memo when there is one; otherwise, when the matcher batches (``batch_pairs`` > 1,
+        a GPU), the pairs ahead in the list are matched together as the trigger reaches them.
+        """
+        if self.match_memo is not None:
+            return self.match_memo.counter(self.matcher)
+        step = getattr(getattr(self.matcher, "config", None), "batch_pairs", 1)
+        if step <= 1 or not hasattr(self.matcher, "count_batch"):
+            return self.matcher.count_matches
+        keys = [(str(a.image_path), str(b.image_path)) for a, b in images]
+        position = {key: k for k, key in reversed(list(enumerate(keys)))}
+        ahead: dict[tuple[str, str], int] = {}
+
+        def count(a: Keyframe, b: Keyframe) -> int:
+            key = (str(a.image_path), str(b.image_path))
+            if key not in ahead:
+                start = position.get(key)
+                chunk = images[start:start + step] if start is not None else [(a, b)]
+                ahead.update(zip(keys[start:start + step] if start is not None else [key],
+                                 self.matcher.count_batch(chunk)))
+            return ahead[key]
+        return count
 
 
 def map_sequence(sequence: Sequence, config: SLAMConfig, scorer=LOAD, matcher=LOAD, *,
@@ -209,3 +250,12 @@ def map_sequence(sequence: Sequence, config: SLAMConfig, scorer=LOAD, matcher=LO
     tmap = ColonSLAM(config, scorer, matcher, memo=memo, match_memo=match_memo).run(sequence.submaps, on_decision)
     tmap.sequence_root = sequence.root
     return tmap
+
+
+def _device_of(*models) -> str:
+    """The device the loaded models run on ("cpu" for models that do not say, such as test fakes)."""
+    for model in models:
+        device = getattr(model, "device", None)
+        if device is not None:
+            return str(device)
+    return "cpu"

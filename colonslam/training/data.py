@@ -115,8 +115,9 @@ def trunk_features(backbone: Backbone, keyframes: Seq[Keyframe], cache: ArrayCac
     for chunk in batched(todo, batch_size):
         prepared = [preprocess(keyframes[i].load_image(), backbone.config.input_size, backbone.mean,
                                backbone.std) for i in chunk]
-        x = torch.from_numpy(np.stack([p[0] for p in prepared]))
-        feats = backbone.trunk(x)
+        x = torch.from_numpy(np.stack([p[0] for p in prepared])).to(next(backbone.parameters()).device)
+        with torch.no_grad():
+            feats = backbone.trunk(x).float().cpu()
         for j, i in enumerate(chunk):
             entry = {"f": feats[j].half().numpy()}
             if feats.ndim == 4:

@@ -1,0 +1,111 @@
+"""Matcher settings per machine: the paper's, and what fits a laptop CPU or a GPU.
+
+``paper`` is the published setting (ALIKED + LightGlue, 2048 keypoints, long side 1024 px,
+th_LG = 100, every candidate pair matched, no early stopping). ``cpu`` is what keeps a run near
+real time on two CPU cores: XFeat + LighterGlue with 1024 keypoints at a 640-px long side, the
+mutual-neighbour pre-filter, and at most 6 LightGlue pairs per submap (the most promising ones).
+``gpu`` keeps the paper's features and matches every pair, batched (the pre-filter's bound is
+measured for XFeat only, so it stays off for ALIKED). ``auto`` picks ``gpu`` when CUDA is
+present, else ``cpu``. Any setting given explicitly wins over the profile's. The pre-filter bound
+was measured at the cpu profile's settings (``MatcherSpec`` in matching.py; docs/matching.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+
+from colonslam.errors import ConfigError
+from colonslam.features.local import ExtractorConfig
+from colonslam.features.prefilter import PrefilterConfig
+
+
+@dataclass(frozen=True)
+class Preset:
+    matcher: str
+    max_keypoints: int
+    resize: int | None  # long side in pixels; None: native size
+    prefilter: bool
+    th_lg: int | None  # None: the matcher's threshold
+    batch_pairs: int = 1  # LightGlue pairs per call
+    max_pairs: int | None = None  # LightGlue pairs tried per submap (None: every candidate pair)
+
+
+PRESETS: dict[str, Preset] = {
+    "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=100),
+    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6),
+    "gpu": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=None, batch_pairs=8),
+}
+PROFILES = ("auto", *PRESETS)
+
+
+@dataclass(frozen=True)
+class MatcherSettings:
+    """What a run's LightGlue trigger actually uses, and why (printed and kept in map.json)."""
+
+    profile: str  # the preset the settings start from
+    reason: str  # e.g. "auto: no CUDA device"
+    matcher: str
+    config: object  # MatcherConfig
+    device: torch.device
+
+    @property
+    def th_lg(self) -> int:
+        from colonslam.features.matching import MATCHERS
+
+        return self.config.threshold if self.config.threshold is not None else MATCHERS[self.matcher].th_lg
+
+    def describe(self) -> str:
+        e = self.config.extractor
+        size = f"{e.resize} px" if e.resize else "native size"
+        adaptive = ", adaptive LightGlue" if self.config.depth_confidence > 0 else ""
+        cap = f"at most {self.config.max_pairs}" if self.config.max_pairs else "all"
+        return (f"profile {self.profile} ({self.reason}): {self.matcher}, {e.max_keypoints} keypoints, {size}, "
+                f"th_LG {self.th_lg}, pre-filter {'on' if self.config.prefilter.enabled else 'off'}, "
+                f"{cap} LightGlue pairs per submap{adaptive}")
+
+    def to_dict(self) -> dict:
+        e = self.config.extractor
+        return {"profile": self.profile, "matcher": self.matcher, "max_keypoints": e.max_keypoints,
+                "max_image_side": e.resize or 0, "th_lg": self.th_lg, "prefilter": self.config.prefilter.enabled,
+                "adaptive": self.config.depth_confidence > 0, "max_pairs": self.config.max_pairs,
+                "device": str(self.device)}
+
+
+def resolve_profile(profile: str, device: torch.device) -> tuple[str, str]:
+    """(preset name, why): ``auto`` follows the device."""
+    if profile == "auto":
+        return ("gpu", "auto: CUDA device") if device.type == "cuda" else ("cpu", "auto: no CUDA device")
+    if profile not in PRESETS:
+        raise ConfigError("profile", f"unknown profile {profile!r} (use one of {', '.join(PROFILES)})")
+    return profile, "chosen"
+
+
+def matcher_settings(profile: str, device: torch.device, matcher: str | None = None,
+                     max_keypoints: int | None = None, max_image_side: int | None = None,
+                     prefilter: bool | None = None, adaptive: bool = False, th_lg: int | None = None
+                     ) -> MatcherSettings:
+    """The profile's settings with every explicitly given one put over them."""
+    from colonslam.features.matching import MATCHERS, MatcherConfig
+
+    name, reason = resolve_profile(profile, device)
+    p = PRESETS[name]
+    chosen = matcher or p.matcher
+    if chosen not in MATCHERS:
+        raise ConfigError("matcher", f"unknown matcher {chosen!r} (known: {', '.join(MATCHERS)})")
+    side = p.resize if max_image_side is None else (max_image_side or None)
+    config = MatcherConfig(
+        threshold=th_lg if th_lg is not None else (p.th_lg if chosen == p.matcher else None),
+        extractor=ExtractorConfig(max_keypoints=max_keypoints or p.max_keypoints, resize=side),
+        prefilter=PrefilterConfig(enabled=p.prefilter if prefilter is None else prefilter),
+        batch_pairs=p.batch_pairs, max_pairs=p.max_pairs)
+    if adaptive:
+        config = dataclasses.replace(config, depth_confidence=0.95, width_confidence=0.99)
+    return MatcherSettings(name, reason, chosen, config, device)
+
+
+def matcher_config(preset: str, adaptive: bool = False):
+    """The MatcherConfig of a preset (``adaptive``: LightGlue's early stoppers on)."""
+    return matcher_settings(preset, torch.device("cpu"), adaptive=adaptive).config
