@@ -184,7 +184,7 @@ def main() -> int:
                 print(attention_row(name, source, pairs, args.resize), flush=True)
 
         if not args.no_mask_table:
-            threshold = MatcherConfig().threshold
+            threshold = MATCHERS[args.matchers[0]].th_lg  # both matchers: 100, the paper's
             print(f"\n| matcher (defaults) | frames | masking | consecutive keyframes: matches | different places: "
                   f"matches | different places > th_LG={threshold} |")
             print("|---|---|---|---|---|---|")

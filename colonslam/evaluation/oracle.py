@@ -231,7 +231,7 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
             if variant.mode == "lightglue" and noise:
                 continue  # the matcher is exact: noise on the scorer does not reach this row
             scorer = GroundTruthScorer(knowledge, variant.level, noise, seed)
-            matcher = GroundTruthMatcher(knowledge, variant.level, base.th_lg)
+            matcher = GroundTruthMatcher(knowledge, variant.level, 100 if base.th_lg is None else base.th_lg)
             config = dataclasses.replace(base, mode=variant.mode, prior=variant.prior)
             best, best_th, nodes = None, None, 0
             for th in threshold_grid(scorer.threshold) if config.uses_network else [None]:
