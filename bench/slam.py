@@ -1,6 +1,8 @@
 """Benchmark of the ColonSLAM loop: per-submap latency, caches, scaling, and the public code's cost.
 
-Prints, in one run on this machine (device, load and settings in the header):
+Prints, in one run on this machine (device, load and settings in the header; every latency both
+as wall clock and as this process's CPU time, which with one torch thread is close to what an
+idle core would take, so figures from a loaded machine stay comparable):
 1. per sequence, ``colonslam run`` with the defaults **cold**: fresh models and an empty feature
    cache, so every descriptor and local feature is extracted inside the submap that first needs
    it; per-submap latency median / p95 against the real-time target (the video time one submap
@@ -16,6 +18,7 @@ Prints, in one run on this machine (device, load and settings in the header):
 
     python bench/slam.py --sequences SEQ [SEQ ...]          # any sequences (labelled ones are scored)
     python bench/slam.py --sequences SEQ --quick            # cold + warm full only, short baseline
+    python bench/slam.py --sequences SEQ --parts baseline   # only the public-code cost ratio
     python bench/slam.py ... --set profile=paper            # any SLAM option, as for colonslam run
 """
 
@@ -54,23 +57,31 @@ def load() -> str:
     return "load average " + " / ".join(f"{x:.1f}" for x in os.getloadavg())
 
 
-def summary(latencies: list[float], total: float, windows: list[int]) -> dict:
-    a = np.asarray(latencies)
+def summary(latencies: list[float], total: float, windows: list[int], cpu_ms: list[float]) -> dict:
+    """Wall-clock latencies, and the CPU time of this process per submap: with one torch thread
+    that is close to what the submap would take on an idle core, whatever else the machine runs."""
+    a, c = np.asarray(latencies), np.asarray(cpu_ms)
     return {"total_s": total, "median_ms": float(np.median(a)), "p95_ms": float(np.percentile(a, 95)),
-            "max_ms": float(a.max()), "window": float(np.mean(windows or [0])), "load": os.getloadavg()[0]}
+            "max_ms": float(a.max()), "cpu_median_ms": float(np.median(c)), "cpu_p95_ms": float(np.percentile(c, 95)),
+            "cpu_total_s": float(c.sum() / 1000), "window": float(np.mean(windows or [0])), "load": os.getloadavg()[0]}
 
 
 def line(label: str, s: dict) -> str:
     return (f"  {label:<18} {s['total_s']:8.1f} s   median {s['median_ms']:7.0f} ms   p95 {s['p95_ms']:7.0f} ms   "
+            f"CPU time median {s['cpu_median_ms']:6.0f} ms p95 {s['cpu_p95_ms']:6.0f} ms   "
             f"window {s['window']:5.1f}   (load {s['load']:.1f})")
 
 
-def timed(submaps: list[Submap], config: SLAMConfig, scorer, matcher, slam_cls=ColonSLAM, **kw):
+def timed(run_submaps: list[Submap], config: SLAMConfig, scorer, matcher, slam_cls=ColonSLAM, **kw):
     slam = slam_cls(config, scorer, matcher, **kw)
     start = time.perf_counter()
-    latencies = [slam.process(s).elapsed_ms for s in submaps]
+    latencies, cpu_ms = [], []
+    for s in run_submaps:
+        cpu = time.process_time()
+        latencies.append(slam.process(s).elapsed_ms)
+        cpu_ms.append(1000 * (time.process_time() - cpu))
     total = time.perf_counter() - start
-    return slam.map, summary(latencies, total, [len(d.window) for d in slam.map.decisions[1:]])
+    return slam.map, summary(latencies, total, [len(d.window) for d in slam.map.decisions[1:]], cpu_ms)
 
 
 def decisions(tmap) -> list[tuple]:
@@ -120,6 +131,8 @@ def main() -> int:
     parser.add_argument("--baseline-submaps", type=int, default=20, help="prefix for the public-cost baseline")
     parser.add_argument("--scaling", default="50,100,200,400")
     parser.add_argument("--quick", action="store_true", help="full mode only, no scaling")
+    parser.add_argument("--parts", default="sequences,baseline,scaling",
+                        help="which parts to run (comma-separated: sequences, baseline, scaling)")
     parser.add_argument("--max-submaps", type=int, default=None, help="only the first N submaps of each sequence")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--json", default=str(REPO / "runs" / "bench-slam.json"))
@@ -142,8 +155,10 @@ def main() -> int:
     modes = [("full", True)] if args.quick else MODES
     work = tempfile.TemporaryDirectory(prefix="bench-slam-")
 
-    print("\n== per sequence: defaults cold (every extraction inside the submap), then each mode warm")
-    for k, sequence in enumerate(sequences):
+    parts = set(args.parts.split(","))
+    if "sequences" in parts:
+        print("\n== per sequence: defaults cold (every extraction inside the submap), then each mode warm")
+    for k, sequence in enumerate(sequences if "sequences" in parts else []):
         entry = report["sequences"].setdefault(sequence.name, {"submaps": len(sequence),
                                                                "keyframes": sequence.num_keyframes})
         full = dataclasses.replace(base, mode="full", prior=True)
@@ -164,26 +179,27 @@ def main() -> int:
             print(line(f"{config.label()} warm", warm), flush=True)
 
     first = sequences[0]
-    prefix = first.submaps[: args.baseline_submaps]
-    print(f"\n== the public code's cost profile: first {len(prefix)} submaps of {first.name}, full + prior")
-    full = dataclasses.replace(base, mode="full", prior=True)
-    scorer, matcher = cold_models(full, os.path.join(work.name, "baseline-ours")).for_config(full)
-    ours_map, ours = timed(prefix, full, scorer, matcher)
-    public_models = Models(dataclasses.replace(full, cache_dir=None, prefilter=False))
-    scorer, matcher = public_models.for_config(full)
-    public_map, public = timed(prefix, full, scorer, matcher, slam_cls=PublicCost,
-                               submaps={s.id: s for s in prefix})
-    same = decisions(ours_map) == decisions(public_map)
-    ratio = public["total_s"] / ours["total_s"]
-    report["public_cost"] = {"submaps": len(prefix), "ours": ours, "public": public, "ratio": ratio,
-                             "decisions_identical": same,
-                             "differing": [i for i, (a, b) in enumerate(zip(decisions(ours_map), decisions(public_map)))
-                                           if a != b]}
-    print(line("defaults (cold)", ours))
-    print(line("public cost", public))
-    print(f"  ratio {ratio:.1f}x   decisions identical: {same}", flush=True)
+    prefix = first.submaps[: args.baseline_submaps] if "baseline" in parts else []
+    if prefix:
+        print(f"\n== the public code's cost profile: first {len(prefix)} submaps of {first.name}, full + prior")
+        full = dataclasses.replace(base, mode="full", prior=True)
+        scorer, matcher = cold_models(full, os.path.join(work.name, "baseline-ours")).for_config(full)
+        ours_map, ours = timed(prefix, full, scorer, matcher)
+        public_models = Models(dataclasses.replace(full, cache_dir=None, prefilter=False))
+        scorer, matcher = public_models.for_config(full)
+        public_map, public = timed(prefix, full, scorer, matcher, slam_cls=PublicCost,
+                                   submaps={s.id: s for s in prefix})
+        same = decisions(ours_map) == decisions(public_map)
+        ratio = public["total_s"] / ours["total_s"]
+        report["public_cost"] = {"submaps": len(prefix), "ours": ours, "public": public, "ratio": ratio,
+                                 "decisions_identical": same,
+                                 "differing": [i for i, (a, b) in enumerate(zip(decisions(ours_map), decisions(public_map)))
+                                               if a != b]}
+        print(line("defaults (cold)", ours))
+        print(line("public cost", public))
+        print(f"  ratio {ratio:.1f}x   decisions identical: {same}", flush=True)
 
-    if not args.quick:
+    if not args.quick and "scaling" in parts:
         print("\n== scaling: the loop (warm) over the sequences' submaps concatenated")
         pool = [s for seq in sequences for s in seq.submaps]
         models = Models(base)
