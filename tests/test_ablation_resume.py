@@ -13,7 +13,7 @@ from colonslam.io.labels import parse_labels
 from colonslam.io.model import Sequence
 from colonslam.io.sequence import write_sequence
 from colonslam.topo import models as models_module
-from colonslam.topo.fakes import make_submap
+from topo_fakes import make_submap
 from tests.test_evaluation_tables import LABELS, FakeModels
 
 
