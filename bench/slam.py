@@ -39,8 +39,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config
-from colonslam.evaluation.tables import machine_description
 from colonslam.evaluation.metrics import evaluate_nodes
+from colonslam.evaluation.tables import machine_description
 from colonslam.io.model import Keyframe, Submap
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import SLAMConfig

@@ -6,6 +6,7 @@ from __future__ import annotations
 import shutil
 
 import numpy as np
+from topo_fakes import make_submap
 
 from colonslam.cli import main
 from colonslam.io.images import write_image
@@ -13,7 +14,6 @@ from colonslam.io.labels import parse_labels
 from colonslam.io.model import Sequence
 from colonslam.io.sequence import write_sequence
 from colonslam.topo import models as models_module
-from topo_fakes import make_submap
 from tests.test_evaluation_tables import LABELS, FakeModels
 
 

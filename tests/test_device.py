@@ -44,8 +44,8 @@ def test_cpu_uses_full_precision_and_the_cpu_preset():
 
 
 def test_models_run_where_they_are_told(one_torch_thread):
-    from colonslam.features.matching import LightGlueMatcher, MatcherConfig
     from colonslam.features.checkpoint import load_scorer
+    from colonslam.features.matching import LightGlueMatcher, MatcherConfig
 
     matcher = LightGlueMatcher("xfeat+lighterglue", MatcherConfig(), device="cpu")
     assert matcher.device.type == "cpu" and not matcher.half
