@@ -1,7 +1,7 @@
 """Which device the models run on: the GPU when there is one, or what the user asked for.
 
-One resolver for every model (global descriptors, the MLP head, local features, LightGlue,
-training), so a run is on one device and says which. Asking for CUDA where there is none is a
+One resolver for every model of the loop (global descriptors, the MLP head, local features,
+LightGlue), so a run is on one device and says which. Asking for CUDA where there is none is a
 configuration error, not a silent fall-back to a run 50x slower.
 """
 
