@@ -24,6 +24,8 @@ from colonslam.training.loop import PairSet, TrainConfig, describe
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
+HELD_OUT_SEED = 3000
+
 def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
     assert DEFAULT_CHECKPOINT.is_file() and DEFAULT_CHECKPOINT.stat().st_size < 8e6
     network = load_scorer()
@@ -34,15 +36,17 @@ def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
     assert network.threshold == stored.thresholds["network"] and retrieval.threshold == stored.thresholds["retrieval"]
     assert 0.0 < network.threshold < 1.0 and 0.0 < retrieval.threshold < 1.0
     assert stored.info["train_seeds"] and all(1000 <= s < 2000 for s in stored.info["train_seeds"])
-    assert stored.info["val_seeds"] and all(2000 <= s < 2100 for s in stored.info["val_seeds"])
+    assert stored.info["val_seeds"] and all(2000 <= s < 3000 for s in stored.info["val_seeds"])
+    # the held-out colons these tests simulate were never seen in training or calibration
+    assert HELD_OUT_SEED not in stored.info["train_seeds"] + stored.info["val_seeds"]
 
 
 @pytest.fixture(scope="module")
 def heldout_colon(tmp_path_factory):
     from colonslam.sim.sequences import simulate_profile
 
-    out = tmp_path_factory.mktemp("heldout") / "demo_3000"
-    simulate_profile(out, "demo", seed=3000)
+    out = tmp_path_factory.mktemp("heldout") / f"demo_{HELD_OUT_SEED}"
+    simulate_profile(out, "demo", seed=HELD_OUT_SEED)
     return out
 
 

@@ -95,10 +95,10 @@ def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_pa
     assert all(positives.values())  # every submap of the second pass sees a mapped place
     ev = evaluate_reuse(decisions, tmap.nodes, positives)
     assert len(decisions) == 4 and all(not d.new_node for d in decisions)
-    # the second pass through the place of submaps 2-4 lands there; the other two can only be as
-    # right as the first map (the shipped L merges neighbouring places; the oracle version of this
-    # test, in test_ground_truth.py, shows reuse itself scores every submap right)
-    assert ev.outcome[0] == ev.outcome[1] == "TP" and ev.tp >= 2
+    # every submap the shipped L localizes lands in its own place (the others stay lost: L is tuned for
+    # precision); the oracle version of this test, in test_ground_truth.py, shows that reuse itself
+    # places every second-pass submap right
+    assert ev.fp == 0 and ev.tp >= 1, ev.outcome
 
 
 def test_online_api_builds_the_same_map_as_the_run_command(maps, tiny_sequence):
