@@ -38,6 +38,7 @@ from colonslam_explorer.scene import (
     NodeDetail,
     NodeLook,
     SubmapView,
+    node_looks,
 )
 from colonslam_explorer.thumbs import ThumbnailCache, contact_sheet, sample_keyframes
 
@@ -307,15 +308,8 @@ class Explorer:
         return state.visible_nodes(self.view, self.outcome, self.only_false)
 
     def _looks(self) -> dict[int, NodeLook]:
-        outcome, shown = self.outcome, set(self._shown())
-        looks = {}
         self._spheres = max(self._spheres, len(self.positions))
-        for node in range(self._spheres):
-            exists = node < len(self.view.nodes)
-            members = self.view.nodes[node] if exists else []
-            looks[node] = NodeLook(visible=exists and node in shown, radius=round(state.node_radius(len(members)), 4),
-                                   color=state.STATUS_COLORS[state.node_status(members, outcome)], text=str(node))
-        return looks
+        return node_looks(self.view.nodes, self.outcome, set(self._shown()), self._spheres)
 
     def _edges(self) -> list[tuple[int, int]]:
         return state.visible_edges(self.view, self._shown())
@@ -345,14 +339,8 @@ class Explorer:
 
     def _sync_picker(self) -> None:
         """Dropdown options follow replay and filter; its value follows the selection."""
-        shown = self._shown()
-        if self.selected is not None and self.selected not in shown:
-            shown = sorted(set(shown) | {self.selected})
-        options = {state.option_label(n, self.view.nodes[n], state.node_status(self.view.nodes[n], self.outcome)): n
-                   for n in shown}
+        options, labels, value = state.picker_options(self.view.nodes, self.outcome, self._shown(), self.selected)
         self._options = options
-        labels = [state.NO_SELECTION, *options]
-        value = next((label for label, n in options.items() if n == self.selected), state.NO_SELECTION)
         picker = self.panel.node
         if tuple(labels) != tuple(picker.options):
             picker.options = labels

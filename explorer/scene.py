@@ -16,7 +16,7 @@ import viser.transforms as vtf
 
 from colonslam.io.model import Camera, Submap
 from colonslam_explorer.layout import SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
-from colonslam_explorer.state import STATUS_COLORS, palette_color
+from colonslam_explorer.state import STATUS_COLORS, node_radius, node_status, palette_color
 from colonslam_explorer.thumbs import ThumbnailCache, sample_keyframes
 
 EDGE_COLOR = (120, 120, 130)
@@ -43,6 +43,17 @@ def _rgb(color: tuple[int, int, int]) -> np.ndarray:
 
 def _segments(positions: np.ndarray, pairs: list[tuple[int, int]]) -> np.ndarray:
     return np.stack([positions[[a for a, _ in pairs]], positions[[b for _, b in pairs]]], axis=1)
+
+
+def node_looks(nodes: list[list[int]], outcome: dict[int, str] | None, shown: set[int], spheres: int
+               ) -> dict[int, NodeLook]:
+    """How each of ``spheres`` spheres looks; those beyond the map's nodes stay hidden for reuse."""
+    looks = {}
+    for node in range(spheres):
+        members = nodes[node] if node < len(nodes) else []
+        looks[node] = NodeLook(visible=node < len(nodes) and node in shown, radius=round(node_radius(len(members)), 4),
+                               color=STATUS_COLORS[node_status(members, outcome)], text=str(node))
+    return looks
 
 
 class GraphScene:

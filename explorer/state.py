@@ -179,6 +179,16 @@ def option_label(node: int, members: list[int], status: str) -> str:
 NO_SELECTION = "(none)"
 
 
+def picker_options(nodes: list[list[int]], outcome: dict[int, str] | None, shown: list[int],
+                   selected: int | None) -> tuple[dict[str, int], list[str], str]:
+    """The node dropdown: label -> node for the shown nodes (plus the selection), all labels, the value."""
+    if selected is not None and selected not in shown:
+        shown = sorted(set(shown) | {selected})
+    options = {option_label(n, nodes[n], node_status(nodes[n], outcome)): n for n in shown}
+    value = next((label for label, n in options.items() if n == selected), NO_SELECTION)
+    return options, [NO_SELECTION, *options], value
+
+
 def node_from_option(option: str, options: dict[str, int]) -> int | None:
     """Browser strings are only ever looked up, never parsed into paths or ids."""
     return options.get(option)

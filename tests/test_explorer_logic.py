@@ -242,3 +242,21 @@ def test_synthetic_map_has_every_kind_of_outcome():
                                     for q in sorted(set(places))))
     summary = state.evaluate(tmap, labels).summary()
     assert min(summary["TP"], summary["FP"], summary["TN"], summary["FN"]) > 0
+
+
+def test_the_node_picker_keeps_the_selection_even_when_the_filter_hides_it():
+    from colonslam_explorer.state import NO_SELECTION, picker_options
+
+    nodes, outcome = [[0, 3], [1], [2, 4]], {3: "FP", 4: "TP"}
+    options, labels, value = picker_options(nodes, outcome, [0], selected=2)
+    assert sorted(options.values()) == [0, 2] and labels[0] == NO_SELECTION
+    assert options[value] == 2 and "false loc." in next(k for k, n in options.items() if n == 0)
+    assert picker_options(nodes, outcome, [0, 1], selected=None)[2] == NO_SELECTION
+
+
+def test_spheres_beyond_the_map_stay_hidden():
+    from colonslam_explorer.scene import node_looks
+
+    looks = node_looks([[0, 1], [2]], None, shown={0}, spheres=4)
+    assert [looks[n].visible for n in range(4)] == [True, False, False, False]
+    assert looks[0].radius > looks[1].radius and looks[3].text == "3"
