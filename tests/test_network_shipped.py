@@ -67,9 +67,8 @@ def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
     assert np.abs(d - tuned[:3]).max() < 1e-4 and np.all((d @ tuned[:3].T).diagonal() > 0.9999)
 
 
-@pytest.mark.xfail(strict=True, reason="the shipped L (5 training colons) merges neighbouring places in the loop: "
-                   "on held-out demo colons L + prior scores below cosine + prior (assets/README.md); a checkpoint "
-                   "that passes must drop this mark")
+@pytest.mark.xfail(strict=True, reason="on this held-out colon the shipped L + prior scores below cosine + prior "
+                   "(F0.5 0.67 vs 0.79, assets/README.md); a checkpoint that passes must drop this mark")
 def test_shipped_network_beats_cosine_in_the_loop(heldout_colon):
     """The loop (L + prior vs cosine retrieval + prior, each at its calibrated th_sim) on the fresh
     held-out colon: the F0.5 of the maps, not a pair statistic."""
