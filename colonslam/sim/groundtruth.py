@@ -215,18 +215,22 @@ def labels_from_places(places: list[list[int]]) -> CovisibilityLabels:
 class Places:
     """The place partition of one sequence, with what it was derived from."""
 
+    cells: KeyframeCells  # the wall each keyframe observed
     overlap: np.ndarray  # (S, S) submap overlap
     places: list[list[int]]
     revisits: list[tuple[int, int, str]]
     statistics: LabelStatistics
 
 
-def derive_places(cells: KeyframeCells, submap_of_keyframe: np.ndarray, spans: list[tuple[float, float]],
-                  camera_s: list[tuple[float, float]], config: GroundTruthConfig) -> Places:
-    """Everything labels.txt and covisibility.json say, from the wall each keyframe observed."""
+def derive_places(observed: list[tuple[np.ndarray, np.ndarray]], submap_of_keyframe: np.ndarray,
+                  spans: list[tuple[float, float]], camera_s: list[tuple[float, float]],
+                  config: GroundTruthConfig) -> Places:
+    """Everything labels.txt and covisibility.json say, from the wall each keyframe observed
+    (``observed_cells`` per keyframe, in keyframe order)."""
+    cells = KeyframeCells.from_lists(observed)
     overlap = submap_overlap(cells, submap_of_keyframe, len(spans))
     places = places_from_overlap(overlap, config.place_threshold)
-    return Places(overlap, places, revisit_kinds(places, spans, config),
+    return Places(cells, overlap, places, revisit_kinds(places, spans, config),
                   label_statistics(places, overlap, spans, config, camera_s))
 
 
@@ -236,10 +240,10 @@ def _json(path: Path, data) -> None:
     atomic_write_text(path, json.dumps(data, separators=(",", ":")) + "\n")
 
 
-def write_places(folder: Path, cells: KeyframeCells, places: Places, config: GroundTruthConfig) -> None:
+def write_places(folder: Path, places: Places, config: GroundTruthConfig) -> None:
     """``covisibility.json``, ``statistics.json`` and ``keyframe_cells.npz`` (each written atomically)."""
     folder.mkdir(parents=True, exist_ok=True)
-    cells.save(folder / KEYFRAME_CELLS)
+    places.cells.save(folder / KEYFRAME_CELLS)
     _json(folder / "covisibility.json", {
         "measure": "Jaccard index |A n B| / |A u B| of the wall cells two submaps observed",
         "place_threshold": config.place_threshold, "keyframe_threshold": config.keyframe_threshold,

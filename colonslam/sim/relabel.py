@@ -24,7 +24,6 @@ from colonslam.sim.config import GroundTruthConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.groundtruth import (
     GROUND_TRUTH_DIR,
-    KeyframeCells,
     LabelStatistics,
     derive_places,
     labels_from_places,
@@ -111,11 +110,10 @@ def relabel_sequence(root: str | Path, ground_truth: GroundTruthConfig | None = 
         spans.append((float(trajectory.t[plan.frames[0]]), float(trajectory.t[plan.frames[-1]])))
         camera_s.append((float(s_cam.min()), float(s_cam.max())))
         log(f"submap {sid + 1}/{len(plans)}")
-    keyframe_cells = KeyframeCells.from_lists(cells)
     owner = np.array([sid for sid, plan in enumerate(plans) for _ in plan.frames])
-    places = derive_places(keyframe_cells, owner, spans, camera_s, gt)
+    places = derive_places(cells, owner, spans, camera_s, gt)
     try:
-        write_places(root / GROUND_TRUTH_DIR, keyframe_cells, places, gt)
+        write_places(root / GROUND_TRUTH_DIR, places, gt)
         record_path = root / GROUND_TRUTH_DIR / "simulation.json"
         record = json.loads(record_path.read_text(encoding="utf-8"))
         record["config"]["ground_truth"] = to_dict(gt)

@@ -29,7 +29,6 @@ from colonslam.sim.config import RenderConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.groundtruth import (
     GROUND_TRUTH_DIR,
-    KeyframeCells,
     LabelStatistics,
     derive_places,
     labels_from_places,
@@ -233,8 +232,7 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
         if studio.pool:
             studio.pool.shutdown()
 
-    keyframe_cells = KeyframeCells.from_lists(cells)
-    places = derive_places(keyframe_cells, np.array([k["submap"] for k in gt_keyframes]), spans, camera_s,
+    places = derive_places(cells, np.array([k["submap"] for k in gt_keyframes]), spans, camera_s,
                            config.ground_truth)
     sequence = Sequence(name=sequence_name or root.name, root=root, submaps=submaps, camera=Camera(**camera.to_dict()),
                         fps=trajectory.fps, labels=labels_from_places(places.places),
@@ -242,7 +240,7 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
     write_sequence_metadata(sequence, root)
     _write_ground_truth(root / GROUND_TRUTH_DIR, config, seed, world, trajectory, losses, dropped, gt_keyframes,
                         gt_submaps)
-    write_places(root / GROUND_TRUTH_DIR, keyframe_cells, places, config.ground_truth)
+    write_places(root / GROUND_TRUTH_DIR, places, config.ground_truth)
     seconds = time.perf_counter() - start
     timings["total"] = seconds
     return SimulationResult(root=root, num_submaps=len(submaps), num_keyframes=len(gt_keyframes),
