@@ -124,14 +124,21 @@ class LabelStore:
 
     @contextlib.contextmanager
     def _locked(self) -> Iterator[None]:
+        """Exclusive access across processes; a lock file this call created is removed again when the
+        work fails (refused labels must not leave a stray ``.lock`` beside someone's file)."""
         if fcntl is None:
             yield
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        created = not self.lock_path.exists()
         with open(self.lock_path, "a") as handle:
             fcntl.flock(handle, fcntl.LOCK_EX)
             try:
                 yield
+            except BaseException:
+                if created:
+                    self.lock_path.unlink(missing_ok=True)
+                raise
             finally:
                 fcntl.flock(handle, fcntl.LOCK_UN)
 

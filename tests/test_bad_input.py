@@ -99,6 +99,16 @@ def test_real_process_exits_2_without_traceback(tmp_path):
     assert len(result.stderr.strip().splitlines()) == 1
 
 
+def test_closed_pipe_ends_quietly(tiny_sequence):
+    """`colonslam info SEQ | head -1`: the reader goes away, the command ends without a traceback."""
+    process = subprocess.Popen([sys.executable, "-m", "colonslam.cli", "info", str(tiny_sequence)],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process.stdout.close()  # nobody reads: the first write breaks the pipe
+    stderr = process.stderr.read().decode()
+    assert process.wait(timeout=120) == 141
+    assert "Traceback" not in stderr and "BrokenPipe" not in stderr
+
+
 def test_labels_tolerate_spaces_and_blank_lines(tmp_path):
     root = _good_sequence(tmp_path / "seq")
     (root / "labels.txt").write_text("\n 1 - 0 \n\n")

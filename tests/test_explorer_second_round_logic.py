@@ -41,6 +41,22 @@ def test_annotations_assign_same_new_unsure():
         a.assign(1, "maybe")
 
 
+def test_refused_labels_leave_no_lock_file(tmp_path):
+    """`explore --annotate --labels MAP/map.json`: refused, and nothing is left beside that file."""
+    path = tmp_path / "map.json"
+    path.write_text('{"format": "colonslam-map"}\n')
+    with pytest.raises(SequenceError):
+        LabelStore(path, 10).load()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["map.json"]
+    labels = tmp_path / "labels.txt"
+    store = LabelStore(labels, 10)
+    store.save(Annotations().assign(2, SAME, 1), None)
+    labels.write_text("1-2-77\n")
+    with pytest.raises(SequenceError):
+        store.load()
+    assert store.lock_path.exists()  # not ours to remove: an earlier, successful call made it
+
+
 def test_label_store_round_trip_lock_and_foreign_writes(tmp_path):
     path = tmp_path / "labels.txt"
     store = LabelStore(path, 10)
