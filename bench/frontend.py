@@ -12,9 +12,10 @@ this runs ``colonslam video`` with the video's camera and prints:
 3. geometry: posed submaps, median ATE after Sim(3) alignment relative to the submap's extent
    (target <= 5 %), median point-to-wall distance after the same alignment (target <= 2 mm);
 4. with ``--slam``: precision / recall of ``colonslam run`` (full method, XFeat + LighterGlue, 6 pairs
-   per submap as in ``make demo``) on the front end's submaps against the simulator's labels mapped
-   by time, beside the same run on the simulated SLAM's own sequence of the same exploration
-   (the baseline a perfect front end would match).
+   per submap as in ``make demo``) on the front end's submaps, against labels derived from the wall
+   their keyframes saw (as the simulator labels its own submaps), beside the same run on the
+   simulated SLAM's own sequence of the same exploration; each with its ceiling, the same loop and
+   metric with a perfect localizer (the ground truth as L and as LightGlue).
 
     .venv/bin/python bench/frontend.py --video runs/sim_video [...] [--slam] [--set tracking.max_keypoints=256]
     .venv/bin/python bench/frontend.py --simulate demo:901:12 --fps 25 --slam    # renders into --work first
@@ -43,7 +44,6 @@ from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.evaluation import (
     WallDistance,
     boundary_score,
-    labels_by_time,
     predicted_gaps,
     submap_accuracy,
     summarize,
@@ -72,18 +72,33 @@ def load() -> str:
     return f"load {one:.1f} (1 min) / {five:.1f} (5 min) on {os.cpu_count()} cores"
 
 
-def slam_scores(sequence, labels) -> dict:
-    from colonslam.evaluation.metrics import evaluate_nodes
+def slam_config():
     from colonslam.topo.config import SLAMConfig
+
+    return load_config(SLAMConfig(), None, ["matcher=\"xfeat+lighterglue\"", "lg_max_pairs=6"], table="slam")
+
+
+def slam_nodes(sequence) -> list[list[int]]:
+    """The nodes ``colonslam run`` (full method, as in make demo) builds on ``sequence``."""
     from colonslam.topo.models import Models
     from colonslam.topo.slam import ColonSLAM
 
-    config = load_config(SLAMConfig(), None, ["matcher=\"xfeat+lighterglue\"", "lg_max_pairs=6"], table="slam")
+    config = slam_config()
     scorer, matcher = Models(config).for_config(config)
     slam = ColonSLAM(config, scorer, matcher)
     for submap in sequence.submaps:
         slam.process(submap)
-    return evaluate_nodes(slam.map.nodes, labels).summary()
+    return slam.map.nodes
+
+
+def ceiling_scores(sequence, labels, knowledge=None) -> dict:
+    """The same loop and metric with a perfect localizer (the ground truth as L and as LightGlue)."""
+    from colonslam.evaluation.oracle import CeilingVariant, ceiling
+
+    full = CeilingVariant("full", "full", True)
+    row = ceiling(dataclasses.replace(sequence, labels=labels), slam_config(), variants=[full],
+                  knowledge=knowledge).rows[0]
+    return {**row.evaluation.summary(), "th_sim": row.th_sim, "nodes": row.nodes}
 
 
 def bench_video(video: Path, config: FrontendConfig, work: Path, slam: bool, reuse: bool = False) -> dict:
@@ -129,13 +144,16 @@ def bench_video(video: Path, config: FrontendConfig, work: Path, slam: bool, reu
            "skipped": {k: v for k, v in report["frames"]["skipped"].items() if v},
            "short_runs": len(report["short_runs"])}
     if slam:
+        from colonslam.evaluation.metrics import evaluate_nodes
+        from colonslam.frontend.groundtruth import frontend_truth
+
+        own = frontend_truth(truth, sequence)  # labels from the wall the front end's keyframes saw
         simulated = read_sequence(video / "sequence")
-        gt = json.loads((video / "sequence" / "ground_truth" / "submaps.json").read_text())
-        fps = truth["trajectory_fps"]
-        labels, _ = labels_by_time(spans, [(g["first_frame"] / fps, g["last_frame"] / fps) for g in gt],
-                                   simulated.labels)
-        row["slam_frontend"] = slam_scores(sequence, labels)
-        row["slam_simulated"] = slam_scores(simulated, simulated.labels)
+        row["frontend_places"] = own.places.statistics.to_dict()
+        row["slam_frontend"] = evaluate_nodes(slam_nodes(sequence), own.labels).summary()
+        row["ceiling_frontend"] = ceiling_scores(sequence, own.labels, own.knowledge)
+        row["slam_simulated"] = evaluate_nodes(slam_nodes(simulated), simulated.labels).summary()
+        row["ceiling_simulated"] = ceiling_scores(simulated, simulated.labels)
     return row
 
 
@@ -164,10 +182,15 @@ def print_row(row: dict) -> None:
     print(f"geometry  {row['posed']}/{row['submaps']} submaps posed; ATE/extent {fmt(row['ate_relative'], 100, '%')}; "
           f"point-to-wall {fmt(row['point_error_mm'], 1, ' mm')}")
     if "slam_frontend" in row:
-        for key, name in (("slam_frontend", "front end's submaps"), ("slam_simulated", "simulated SLAM's submaps")):
-            s = row[key]
-            print(f"map       on the {name}: P {s['precision']:.3f}  R {s['recall']:.3f}  F0.5 {s['f05']:.3f} "
-                  f"(TP {s['TP']}, FP {s['FP']}, TN {s['TN']}, FN {s['FN']})")
+        p = row["frontend_places"]
+        print(f"places    of the front end's submaps (from the wall their keyframes saw): {p['places']} places "
+              f"seen by {p['submaps_in_places']} submaps, {p['local_revisits']} local and {p['long_term_revisits']} "
+              f"long-term revisits")
+        for key, name in (("frontend", "front end's submaps"), ("simulated", "simulated SLAM's submaps")):
+            for kind, what in (("slam", "colonslam run"), ("ceiling", "perfect localizer")):
+                s = row[f"{kind}_{key}"]
+                print(f"map       {what:17s} on the {name}: P {s['precision']:.3f}  R {s['recall']:.3f}  "
+                      f"F0.5 {s['f05']:.3f} (TP {s['TP']}, FP {s['FP']}, TN {s['TN']}, FN {s['FN']})")
 
 
 def main() -> int:

@@ -5,24 +5,25 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from itertools import pairwise
 
 import numpy as np
 import pytest
 
 from colonslam.cli import main
 from colonslam.errors import SequenceError
+from colonslam.evaluation.oracle import CeilingVariant, ceiling
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.evaluation import (
     boundary_score,
-    labels_by_time,
     predicted_gaps,
     submap_accuracy,
     umeyama,
 )
+from colonslam.frontend.groundtruth import frontend_truth
 from colonslam.frontend.pipeline import build_matcher, run_frontend
 from colonslam.frontend.workdir import work_dir_for
 from colonslam.io import read_sequence
-from colonslam.io.model import CovisibilityLabels
 from colonslam.sim.video import VideoConfig, read_video_truth, simulate_video
 
 FPS = 5.0
@@ -160,13 +161,21 @@ def test_umeyama_recovers_a_similarity():
     assert scale == pytest.approx(2.5) and np.allclose(r, rotation) and np.allclose(t, [1, 2, 3])
 
 
-def test_labels_are_carried_to_the_front_end_submaps_by_time():
-    simulated = [(0, 5), (8, 12), (15, 20), (22, 26)]
-    labels = CovisibilityLabels([[0, 2]])
-    spans = [(0.5, 2.0), (2.5, 4.8), (8.2, 11.0), (15.5, 19.0), (21.0, 21.5), (22.5, 25.0)]
-    mapped, owner = labels_by_time(spans, simulated, labels)
-    assert owner == [0, 0, 1, 2, None, 3]
-    assert mapped.places == [[0, 1, 3]]  # submaps 0 and 1 lie in simulated 0, 3 in simulated 2 (same place)
+def test_front_end_submaps_are_labelled_from_the_wall_their_keyframes_saw(frontend, video):
+    """Labels of the front end's own submaps, derived as the simulator derives its own: every keyframe saw
+    wall, tracked neighbours saw common wall, and a perfect localizer rebuilds exactly these places."""
+    sequence = read_sequence(frontend[0])
+    own = frontend_truth(read_video_truth(video), sequence)
+    knowledge = own.knowledge
+    assert len(knowledge.index) == sum(len(s.keyframes) for s in sequence.submaps) == len(own.places.cells)
+    for submap in sequence.submaps:
+        rows = [knowledge.keyframe_index(kf) for kf in submap.keyframes]
+        assert all(len(own.places.cells.of(i)) > 0 for i in rows)
+        assert all(knowledge.keyframe_overlap[a, b] >= knowledge.keyframe_threshold for a, b in pairwise(rows))
+    assert np.allclose(np.diag(own.places.overlap), 1.0) and own.places.overlap.shape == (len(sequence),) * 2
+    full = CeilingVariant("full", "full", True)
+    row = ceiling(dataclasses.replace(sequence, labels=own.labels), variants=[full], knowledge=knowledge).rows[0]
+    assert (row.evaluation.fp, row.evaluation.fn) == (0, 0)
 
 
 def test_batch_cuts_a_video_then_maps_it_and_skips_it_the_second_time(video, tmp_path, capsys):

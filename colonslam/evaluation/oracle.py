@@ -213,16 +213,17 @@ def _better(a: Evaluation, b: Evaluation | None) -> bool:
 
 def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[float] = (0.0,),
             variants: Seq[CeilingVariant] = CEILING_VARIANTS, seed: int = 0,
-            on_row: Callable[[CeilingRow], None] | None = None) -> CeilingResult:
+            on_row: Callable[[CeilingRow], None] | None = None, knowledge: Knowledge | None = None) -> CeilingResult:
     """Every variant of the loop with the ground truth as L and as LightGlue, at each noise level.
 
     Rows with a scorer report the threshold that scores best (the exact one first: with exact
     submap knowledge that is the place threshold itself), so a row is the best that such a
-    localizer can do, not the result of a threshold nobody tuned.
+    localizer can do, not the result of a threshold nobody tuned. ``knowledge``: the ground truth
+    of a sequence that does not carry its own (default: read from the sequence's ground_truth/).
     """
     if sequence.labels is None:
         raise SequenceError(Path(sequence.root) / "labels.txt", "the ceiling needs ground-truth labels")
-    knowledge = Knowledge.from_ground_truth(read_ground_truth(sequence.root))
+    knowledge = knowledge or Knowledge.from_ground_truth(read_ground_truth(sequence.root))
     base = base or SLAMConfig()
     positive, negative = place_pairs(knowledge, sequence.labels)
     result = CeilingResult()

@@ -12,9 +12,9 @@ Four measures, each a plain function:
   between two of its true camera centres).
 - **Points**: the same Sim(3) takes the submap's points to the world; error = distance to the
   simulated wall (the deformed mesh at the submap's mid-time), median per submap, in mm.
-- **Places**: the simulator's covisibility labels, mapped to the front end's submaps by time (each
-  takes the place of the simulated submap it overlaps most), so ``colonslam run`` on the front
-  end's output can be scored with the paper's protocol.
+- **Places**: see ``colonslam.frontend.groundtruth``: the front end's submaps are labelled from
+  the wall their keyframes saw, as the simulator labels its own, so ``colonslam run`` on the front
+  end's output is scored with the paper's protocol (and a perfect localizer scores 1).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ from itertools import pairwise
 
 import numpy as np
 
-from colonslam.io.model import CovisibilityLabels, Sequence
+from colonslam.io.model import Sequence
 
 
 @dataclass
@@ -119,20 +119,10 @@ class WallDistance:
     """Distance from world points to the simulated wall of a video's colon, near given frames."""
 
     def __init__(self, truth: dict):
-        from colonslam.config import apply_overrides
-        from colonslam.sim.config import SimulationConfig
-        from colonslam.sim.mesh import Deformation
-        from colonslam.sim.simulate import procedural_world
-        from colonslam.sim.video import stream
+        from colonslam.sim.video import video_world
 
         self.truth = truth
-        seed = int(truth["seed"])
-        # the wall depends on the world and appearance only: ground-truth settings of another version do not matter
-        geometry = {k: v for k, v in truth["config"].items() if k != "ground_truth"}
-        self.config = apply_overrides(SimulationConfig(), geometry, source="video.json")
-        self.world = procedural_world(self.config, seed)
-        self.deformation = Deformation.random(stream(seed, "deformation"), self.config.appearance.deformation_mm,
-                                              self.config.appearance.insufflation)
+        self.config, self.world, self.deformation = video_world(truth)
         self.s = np.asarray(truth["frames"]["centerline_s"], float)
         self.t = np.asarray(truth["frames"]["t"], float)
 
@@ -147,29 +137,6 @@ class WallDistance:
         scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(chunk.vertices)),
                             o3d.core.Tensor(np.ascontiguousarray(chunk.faces)))
         return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
-
-
-def labels_by_time(spans: list[tuple[float, float]], simulated: list[tuple[float, float]],
-                   labels: CovisibilityLabels | None) -> tuple[CovisibilityLabels, list[int | None]]:
-    """The simulator's places carried to the front end's submaps: each takes the place of the simulated
-    submap it overlaps most in time (none when it overlaps none). Two front-end submaps inside one
-    simulated submap image the same place."""
-    owner: list[int | None] = []
-    for a, b in spans:
-        overlaps = [min(b, d) - max(a, c) for c, d in simulated]
-        best = int(np.argmax(overlaps)) if overlaps else -1
-        owner.append(best if best >= 0 and overlaps[best] > 0 else None)
-    place_of = {}
-    if labels is not None:
-        for p, members in enumerate(labels.places):
-            for m in members:
-                place_of[m] = ("place", p)
-    groups: dict = {}
-    for i, sim in enumerate(owner):
-        if sim is not None:
-            groups.setdefault(place_of.get(sim, ("submap", sim)), []).append(i)
-    places = sorted((sorted(g) for g in groups.values() if len(g) > 1), key=lambda g: g[0])
-    return CovisibilityLabels(places), owner
 
 
 def summarize(values: list[float]) -> dict:

@@ -325,6 +325,22 @@ def read_video_truth(root: str | Path) -> dict:
     return truth
 
 
+def video_world(truth: dict):
+    """The colon of a simulated video, rebuilt from its ground truth: (settings, world, deformation).
+
+    The wall depends on the world and appearance settings only, so ground-truth settings of another
+    version do not matter."""
+    from colonslam.config import apply_overrides
+    from colonslam.sim.simulate import procedural_world
+
+    seed = int(truth["seed"])
+    geometry = {k: v for k, v in truth["config"].items() if k != "ground_truth"}
+    config = apply_overrides(SimulationConfig(), geometry, source=VIDEO_TRUTH)
+    deformation = Deformation.random(stream(seed, "deformation"), config.appearance.deformation_mm,
+                                     config.appearance.insufflation)
+    return config, procedural_world(config, seed), deformation
+
+
 def video_path(root: str | Path, truth: dict | None = None) -> Path:
     """The video file or frame folder inside a simulated-video folder."""
     root = Path(root)
