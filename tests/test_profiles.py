@@ -91,3 +91,24 @@ def test_a_plain_run_on_a_cpu_says_what_it_uses(monkeypatch):
     line = Models(config).describe(config)
     assert line.startswith("device cpu (") and "profile cpu (auto: no CUDA device)" in line
     assert "xfeat+lighterglue, 1024 keypoints, 640 px" in line and "pre-filter on" in line
+
+
+def test_cpu_profile_asks_two_pairs_per_node_and_the_paper_one():
+    from types import SimpleNamespace
+
+    from colonslam.topo.slam import ColonSLAM
+
+    cpu, paper, gpu = (matcher_settings(p, CPU) for p in ("cpu", "paper", "gpu"))
+    assert (cpu.config.min_pairs, paper.config.min_pairs, gpu.config.min_pairs) == (2, 1, 1)
+    assert "a node needs 2 pairs over th_LG" in cpu.describe() and "needs" not in paper.describe()
+    assert cpu.to_dict()["min_pairs"] == 2
+    assert matcher_settings("cpu", CPU, min_pairs=1).config.min_pairs == 1
+
+    def needed(lg_min_pairs, settings):
+        matcher = SimpleNamespace(name=settings.matcher, threshold=settings.th_lg, config=settings.config,
+                                  device=CPU)
+        return ColonSLAM(SLAMConfig(mode="lightglue", lg_min_pairs=lg_min_pairs), None, matcher).lg_min_pairs
+
+    assert needed(None, cpu) == 2 and needed(None, paper) == 1 and needed(1, cpu) == 1
+    with pytest.raises(ConfigError, match="lg_min_pairs"):
+        SLAMConfig(lg_min_pairs=0)

@@ -307,3 +307,54 @@ def test_rules_by_name():
     assert found == (1, 101) and tried == ["a", "b"]
     assert not trigger_b(0.95, 0.95) and trigger_b(0.951, 0.95) and not trigger_b(None, 0.5)
     assert trigger_b(np.array([0.9, 0.99]), 0.95).tolist() == [False, True]
+
+
+# --- trigger a with several pairs per node (lg_min_pairs; the cpu profile's rule, not the paper's)
+def test_confirmed_trigger_a_needs_pairs_in_one_node_and_spends_extra_pairs_only_there():
+    from colonslam.topo.rules import trigger_a, trigger_a_confirmed
+
+    counts = {"a1": 150, "a2": 20, "a3": 30, "b1": 120, "b2": 101, "c1": 500}
+    pairs = [(k, None) for k in ("a1", "a2", "b1", "a3", "b2", "c1")]
+    nodes = [0, 0, 1, 0, 1, 2]
+    asked: list[str] = []
+
+    def count(a, _):
+        asked.append(a)
+        return counts[a]
+
+    assert trigger_a_confirmed(pairs, nodes, count, 100, 1) == trigger_a(pairs, count, 100) == (0, 150)
+    asked.clear()
+    # node 0 has one pair over 100 (a1) and is dropped after its own pairs; node 1 has two: it wins
+    assert trigger_a_confirmed(pairs, nodes, count, 100, 2) == (2, 120)
+    assert asked == ["a1", "a2", "a3", "b1", "b2"]  # node 0's pairs, then node 1's; c1 never asked
+    asked.clear()
+    # budget 3: a1 passes and node 0 may look up to 3 pairs further (a2, a3: not enough); b1
+    # passes inside the budget and node 1 confirms with b2 beyond it
+    assert trigger_a_confirmed(pairs, nodes, count, 100, 2, budget=3) == (2, 120)
+    asked.clear()
+    # budget 1: the one budgeted pair passes, node 0 gets one more pair of its own, and that is all
+    assert trigger_a_confirmed(pairs, nodes, count, 100, 2, budget=1) is None
+    assert asked == ["a1", "a2"]
+    assert trigger_a_confirmed(pairs, nodes, count, 100, 3) is None  # no node has three
+
+
+def test_a_submap_sharing_one_strip_of_wall_is_not_localized_a_revisit_is():
+    """Submap 2 shares only its first image with the last one of submap 1 (the strip of wall two
+    consecutive submaps see around a tracking loss): one pair over th_LG. Submap 3 revisits
+    submap 0: every pair of their first/middle/last images matches. The paper's rule (one pair)
+    puts submap 2 in node 1; two pairs per node keep it out and still localize submap 3."""
+    def count(q, r):
+        if (q, r) == ((2, 0), (1, 4)):
+            return 250
+        return 180 if {q[0], r[0]} == {0, 3} else 10
+    for min_pairs, expected in ((1, [True, True]), (2, [False, True])):
+        matcher = TableMatcher(count)
+        slam = run(SLAMConfig(mode="lightglue", lg_min_pairs=min_pairs), None, matcher, n=4)
+        two, three = slam.map.decisions[2], slam.map.decisions[3]
+        assert [two.node == 1, three.node == 0] == expected, min_pairs
+        assert three.trigger == "lightglue" and three.lg_matches == 180
+        if min_pairs == 2:
+            assert two.new_node and two.trigger == "none"
+            assert slam.map.config["lg_min_pairs_used"] == 2
+            # submap 2: all 9 pairs of node 1 (one passes, its 8 others cannot confirm), then node 0's
+            assert len([p for p in matcher.pairs if p[0][0] == 2]) == 18

@@ -113,7 +113,7 @@ SLAM_FIELDS = [f.name for f in dataclasses.fields(SLAMConfig)]
 SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisibility_threshold",
                  "vote_threshold", "vote_candidates", "vote_lightglue"}
 MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints", "profile",
-                  "max_image_side", "prefilter", "lg_adaptive"}
+                  "max_image_side", "prefilter", "lg_adaptive", "lg_min_pairs"}
 
 
 def relevant(config: SLAMConfig) -> dict:

@@ -75,6 +75,9 @@ class MatcherConfig:
     # LightGlue pairs the loop tries per submap when the SLAM config does not say (lg_max_pairs);
     # None: every candidate pair, as in the paper. The cpu profile sets it.
     max_pairs: int | None = None
+    # Image pairs over th_LG one node needs when the SLAM config does not say (lg_min_pairs); the
+    # paper: 1. The cpu profile sets 2 (measured: bench/place_rule.py, docs/matching.md).
+    min_pairs: int = 1
     cache_items: int = 4096  # keyframes whose features stay in memory
     # Mutual-neighbour screen before LightGlue; off by default (the paper matches every pair).
     # Its bound's None fields take the matcher's measured values (MatcherSpec).
@@ -173,7 +176,7 @@ class LightGlueMatcher:
                 "th_lg": self.threshold, "prefilter": self.prefilter.enabled,
                 "prefilter_similarity": self.prefilter.min_similarity, "prefilter_ratio": self.prefilter.ratio,
                 "adaptive": c.depth_confidence > 0 or c.width_confidence > 0, "device": str(self.device),
-                "fp16": self.half, "batch_pairs": c.batch_pairs, "max_pairs": c.max_pairs}
+                "fp16": self.half, "batch_pairs": c.batch_pairs, "max_pairs": c.max_pairs, "min_pairs": c.min_pairs}
 
     @property
     def extractions(self) -> int:

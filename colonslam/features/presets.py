@@ -3,7 +3,9 @@
 ``paper`` is the published setting (ALIKED + LightGlue, 2048 keypoints, long side 1024 px,
 th_LG = 100, every candidate pair matched, no early stopping). ``cpu`` is what keeps a run near
 real time on two CPU cores: XFeat + LighterGlue with 1024 keypoints at a 640-px long side, the
-mutual-neighbour pre-filter, and at most 6 LightGlue pairs per submap (the most promising ones).
+mutual-neighbour pre-filter, at most 6 LightGlue pairs per submap (the most promising ones), and
+two pairs over th_LG for a node, not one (one often means only a shared strip of wall; measured by
+bench/place_rule.py, docs/matching.md).
 ``gpu`` keeps the paper's features and matches every pair, batched (the pre-filter's bound is
 measured for XFeat only, so it stays off for ALIKED). ``auto`` picks ``gpu`` when CUDA is
 present, else ``cpu``. Any setting given explicitly wins over the profile's. The pre-filter bound
@@ -31,11 +33,12 @@ class Preset:
     th_lg: int | None  # None: the matcher's threshold
     batch_pairs: int = 1  # LightGlue pairs per call
     max_pairs: int | None = None  # LightGlue pairs tried per submap (None: every candidate pair)
+    min_pairs: int = 1  # image pairs over th_LG one node needs (the paper: 1)
 
 
 PRESETS: dict[str, Preset] = {
     "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=100),
-    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6),
+    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6, min_pairs=2),
     "gpu": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=None, batch_pairs=8),
 }
 PROFILES = ("auto", *PRESETS)
@@ -62,15 +65,17 @@ class MatcherSettings:
         size = f"{e.resize} px" if e.resize else "native size"
         adaptive = ", adaptive LightGlue" if self.config.depth_confidence > 0 else ""
         cap = f"at most {self.config.max_pairs}" if self.config.max_pairs else "all"
+        need = f", a node needs {self.config.min_pairs} pairs over th_LG" if self.config.min_pairs > 1 else ""
         return (f"profile {self.profile} ({self.reason}): {self.matcher}, {e.max_keypoints} keypoints, {size}, "
                 f"th_LG {self.th_lg}, pre-filter {'on' if self.config.prefilter.enabled else 'off'}, "
-                f"{cap} LightGlue pairs per submap{adaptive}")
+                f"{cap} LightGlue pairs per submap{need}{adaptive}")
 
     def to_dict(self) -> dict:
         e = self.config.extractor
         return {"profile": self.profile, "matcher": self.matcher, "max_keypoints": e.max_keypoints,
                 "max_image_side": e.resize or 0, "th_lg": self.th_lg, "prefilter": self.config.prefilter.enabled,
                 "adaptive": self.config.depth_confidence > 0, "max_pairs": self.config.max_pairs,
+                "min_pairs": self.config.min_pairs,
                 "device": str(self.device)}
 
 
@@ -85,9 +90,9 @@ def resolve_profile(profile: str, device: torch.device) -> tuple[str, str]:
 
 def matcher_settings(profile: str, device: torch.device, matcher: str | None = None,
                      max_keypoints: int | None = None, max_image_side: int | None = None,
-                     prefilter: bool | None = None, adaptive: bool = False, th_lg: int | None = None
-                     ) -> MatcherSettings:
-    """The profile's settings with every explicitly given one put over them."""
+                     prefilter: bool | None = None, adaptive: bool = False, th_lg: int | None = None,
+                     max_pairs: int | None = None, min_pairs: int | None = None) -> MatcherSettings:
+    """The profile's settings with every explicitly given one put over them (``max_pairs`` 0: no cap)."""
     from colonslam.features.matching import MATCHERS, MatcherConfig
 
     name, reason = resolve_profile(profile, device)
@@ -100,7 +105,8 @@ def matcher_settings(profile: str, device: torch.device, matcher: str | None = N
         threshold=th_lg if th_lg is not None else (p.th_lg if chosen == p.matcher else None),
         extractor=ExtractorConfig(max_keypoints=max_keypoints or p.max_keypoints, resize=side),
         prefilter=PrefilterConfig(enabled=p.prefilter if prefilter is None else prefilter),
-        batch_pairs=p.batch_pairs, max_pairs=p.max_pairs)
+        batch_pairs=p.batch_pairs, max_pairs=p.max_pairs if max_pairs is None else (max_pairs or None),
+        min_pairs=p.min_pairs if min_pairs is None else min_pairs)
     if adaptive:
         config = dataclasses.replace(config, depth_confidence=0.95, width_confidence=0.99)
     return MatcherSettings(name, reason, chosen, config, device)

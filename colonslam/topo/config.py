@@ -39,6 +39,10 @@ class SLAMConfig:
     # most similar pairs first, lightglue alone its window order). None: the profile's budget
     # (cpu: 6; gpu and paper: none); 0: no cap, as in the paper.
     lg_max_pairs: int | None = None
+    # Image pairs over th_lg one node needs for trigger a to fire (the paper: 1). One pair often
+    # means only that the two submaps shared a strip of wall (consecutive submaps do); the cpu
+    # profile asks for 2 (measured: docs/matching.md). None: the profile's.
+    lg_min_pairs: int | None = None
     # voting (the public code's default rule): a node's votes = mean over query keyframes of the
     # fraction of the node's keyframes whose similarity exceeds th_sim.
     vote_threshold: float = 0.5
@@ -89,7 +93,7 @@ def validate(config: SLAMConfig) -> None:
     one_of(config, mode=MODES, profile=PROFILES)
     if config.matcher is not None:  # None: the profile's
         one_of(config, matcher=MATCHERS)
-    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, vote_candidates=1, max_keypoints=1,
+    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_min_pairs=1, vote_candidates=1, max_keypoints=1,
              max_image_side=0, lost_after=0)
     within(config, th_sim=(0.0, 1.0))
     if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):

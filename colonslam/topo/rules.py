@@ -3,6 +3,8 @@
 - ``search_window``: the topological prior, the nodes within m hops of the current position;
 - ``score_l``: the network's vote over the window, score_L and the most-voted node;
 - ``trigger_a``: LightGlue finds more than th_LG matches for a candidate image pair;
+- ``trigger_a_confirmed``: trigger a that wants more than one such pair in the same node (not in
+  the paper: one pair over th_LG often means only "shared a strip of wall", docs/matching.md);
 - ``trigger_b``: score_L is above th_sim.
 
 Node creation is ``TopologicalMap.apply`` (topo/map.py); the loop that composes these rules is
@@ -62,6 +64,43 @@ def trigger_a(pairs: Iterable[tuple[Image, Image]], count: Callable[[Image, Imag
         matches = int(count(query, reference))
         if matches > th_lg:
             return index, matches
+    return None
+
+
+def trigger_a_confirmed(pairs: Sequence[tuple[Image, Image]], nodes: Sequence[int],
+                        count: Callable[[Image, Image], int], th_lg: int, min_pairs: int = 1,
+                        budget: int | None = None) -> tuple[int, int] | None:
+    """Trigger a, where a node needs ``min_pairs`` image pairs over ``th_lg``, not one.
+
+    ``pairs`` are every candidate pair in the order they are tried and ``nodes[i]`` the node of
+    pair i. The first ``budget`` pairs (None: all) are tried as by ``trigger_a``. When one passes,
+    its node alone is then checked further: its other pairs in order, those inside the budget
+    first, then up to ``budget`` more beyond it, until ``min_pairs`` have passed (the node wins:
+    the first passing pair's index and count) or the node cannot reach it (it is dropped and the
+    search goes on with the next node). So the extra LightGlue calls are spent only on a node
+    that already has one pair over th_LG. ``min_pairs = 1`` is ``trigger_a`` itself.
+    """
+    limit = len(pairs) if budget is None else min(budget, len(pairs))
+    extra = len(pairs) if budget is None else budget
+    dropped: set[int] = set()
+    for index in range(limit):
+        node = nodes[index]
+        if node in dropped:
+            continue
+        matches = int(count(*pairs[index]))
+        if matches <= th_lg:
+            continue
+        passed, spent = 1, 0
+        for other in range(index + 1, len(pairs)):
+            if passed >= min_pairs or (other >= limit and spent >= extra):
+                break
+            if nodes[other] != node:
+                continue
+            spent += other >= limit
+            passed += int(count(*pairs[other])) > th_lg
+        if passed >= min_pairs:
+            return index, matches
+        dropped.add(node)
     return None
 
 

@@ -23,7 +23,7 @@ from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.model import Keyframe, Sequence, Submap
 from colonslam.topo.config import SLAMConfig, validate
 from colonslam.topo.map import Decision, TopologicalMap
-from colonslam.topo.rules import Window, score_l, search_window, trigger_a, trigger_b
+from colonslam.topo.rules import Window, score_l, search_window, trigger_a, trigger_a_confirmed, trigger_b
 from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, voting_scores
 from colonslam.topo.store import DescriptorStore, MatchMemo, SimilarityMemo, window_similarity
 
@@ -77,6 +77,9 @@ class ColonSLAM:
         budget = self.config.lg_max_pairs if self.config.lg_max_pairs is not None else getattr(
             getattr(matcher, "config", None), "max_pairs", None)
         self.lg_max_pairs = budget or None
+        # image pairs over th_LG one node needs: the config's, else the matcher profile's (paper: 1)
+        self.lg_min_pairs = self.config.lg_min_pairs if self.config.lg_min_pairs is not None else int(getattr(
+            getattr(matcher, "config", None), "min_pairs", 1))
         self.map = tmap if tmap is not None else TopologicalMap(config=self.recorded_config())
         self.store = DescriptorStore()
         self.memo = memo
@@ -92,6 +95,7 @@ class ColonSLAM:
         recorded["matcher_used"] = getattr(self.matcher, "name", None)
         recorded["th_lg_used"] = self.th_lg if self.matcher is not None else None
         recorded["lg_max_pairs_used"] = self.lg_max_pairs if self.matcher is not None else None
+        recorded["lg_min_pairs_used"] = self.lg_min_pairs if self.matcher is not None else None
         recorded["device_used"] = str(_device_of(self.scorer, self.matcher))
         settings = getattr(self.matcher, "settings", None)
         if callable(settings):
@@ -199,6 +203,8 @@ class ColonSLAM:
         ``lg_max_pairs`` pairs are tried for one submap over all its candidate nodes (the config's,
         else the matcher profile's budget). The pre-filter, when the matcher has one on, drops the
         pairs that cannot pass th_LG and ranks the rest within each node before the budget applies.
+        With ``lg_min_pairs`` > 1 a node needs that many pairs over th_LG (``trigger_a_confirmed``):
+        a node with one passing pair gets up to ``lg_max_pairs`` more of its own pairs to show it.
         """
         query_idx = sample_indices(len(keyframes), self.config.lg_images)
         pairs: list[tuple[int, int, int, int]] = []  # (node, query keyframe, map submap, its keyframe)
@@ -213,6 +219,10 @@ class ColonSLAM:
             rank = {node: k for k, node in enumerate(nodes)}
             kept = sorted(screen(images, self.th_lg), key=lambda n: rank[pairs[n][0]])
             pairs, images = [pairs[n] for n in kept], [images[n] for n in kept]
+        if self.lg_min_pairs > 1:  # a node needs several pairs over th_LG; extra pairs only for a node that has one
+            found = trigger_a_confirmed(images, [p[0] for p in pairs], self._pair_counter(images), self.th_lg,
+                                        self.lg_min_pairs, self.lg_max_pairs)
+            return None if found is None else (pairs[found[0]][0], found[1])
         pairs, images = pairs[: self.lg_max_pairs], images[: self.lg_max_pairs]
         found = trigger_a(images, self._pair_counter(images), self.th_lg)
         return None if found is None else (pairs[found[0]][0], found[1])
