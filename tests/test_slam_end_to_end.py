@@ -28,8 +28,11 @@ FAST = ["--set", "matcher=xfeat+lighterglue", "--set", "lg_max_pairs=6"]
 def maps(tiny_sequence, tmp_path_factory):
     out = tmp_path_factory.mktemp("maps")
     for mode in ("full", "retrieval", "lightglue"):
+        # LightGlue alone with the paper's one pair per node: on the tiny colon's 256x208 frames no
+        # node reaches the cpu profile's two pairs over th_LG, so that row would localize nothing
+        paper_rule = ["--set", "lg_min_pairs=1"] if mode == "lightglue" else []
         assert main(["--threads", "2", "run", str(tiny_sequence), "--out", str(out / mode), "--mode", mode,
-                     *FAST]) == 0
+                     *FAST, *paper_rule]) == 0
     return out
 
 
@@ -39,7 +42,8 @@ def f05(e) -> float:
 
 def test_full_and_lightglue_beat_retrieval(maps, tiny_sequence):
     """Measured on tiny seed 0: retrieval localizes nothing (P undefined, R 0), LightGlue + prior
-    F0.5 0.36, full F0.5 0.56 (P 0.5, R 1.0: the shipped L over-merges, but finds every revisit)."""
+    with one pair per node F0.5 0.36 (with two: nothing localized), full F0.5 0.56 (P 0.5, R 1.0:
+    the shipped L over-merges, but finds every revisit)."""
     labels = read_labels(tiny_sequence / "labels.txt")
     full, lightglue, retrieval = (evaluate_nodes(load_map(maps / m).nodes, labels)
                                   for m in ("full", "lightglue", "retrieval"))
