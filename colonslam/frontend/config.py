@@ -33,7 +33,7 @@ class TriageConfig:
     dark_level: int = 30  # grey level below which a pixel is dark
     min_brightness: float = 28.0  # mean grey level inside the field of view
     max_saturated: float = 0.35  # fraction of clipped pixels (over exposure)
-    min_sharpness: float = 0.45  # detail relative to the video's sharp frames, below it: motion blur
+    min_sharpness: float = 0.55  # detail relative to the video's sharp frames, below it: motion blur
     contact_sharpness: float = 0.2  # a nearly flat frame ...
     contact_redness: float = 1.5  # ... dominated by red (mean red / mean green): the tip touches the wall
     max_specular: float = 0.06  # fraction of bright colourless pixels: water, bubbles on the lens
@@ -66,7 +66,7 @@ class TrackingConfig:
     keyframe_min_interval_s: float = 0.2
     min_keyframes: int = 4  # shorter tracked runs never initialise a submap (reported, not written)
     min_submap_s: float = 0.7  # a multi-map SLAM initialises a map from about this much tracked video
-    max_keyframes: int = 24  # a very long stretch is split so each submap stays local (~10-20 keyframes)
+    max_keyframes: int = 32  # a very long stretch is split so each submap stays local (~10-20 keyframes)
 
     def __post_init__(self) -> None:
         from colonslam.features.matching import MATCHERS
@@ -85,8 +85,8 @@ class ReconstructionConfig:
     init_min_inliers: int = 40
     init_min_tri_angle_deg: float = 3.0  # endoscope baselines are short: small triangulation angles
     init_max_forward_motion: float = 1.0  # COLMAP avoids forward-moving initial pairs; an endoscope always moves so
-    min_tri_angle_deg: float = 1.0
-    max_reprojection_px: float = 3.0
+    min_tri_angle_deg: float = 2.0  # points of smaller angles (and larger residuals) are the least accurate
+    max_reprojection_px: float = 2.0
     min_track_length: int = 3  # points seen by at least this many keyframes (2-view points are the noisiest)
     refine_focal: bool = False  # refine the focal length in bundle adjustment (a guessed camera)
     min_registered: float = 0.6  # a submap is posed only when this share of its keyframes registers
