@@ -178,6 +178,27 @@ def test_front_end_submaps_are_labelled_from_the_wall_their_keyframes_saw(fronte
     assert (row.evaluation.fp, row.evaluation.fn) == (0, 0)
 
 
+def test_front_end_labelling_gives_the_simulators_own_labels_on_its_own_submaps(tiny_sequence):
+    """The simulator's own submaps, labelled the front end's way (from per-frame poses), get exactly
+    the simulator's labels and keyframe cells: the two labellings are one definition."""
+    from colonslam.config import to_dict
+    from colonslam.sim.groundtruth import read_ground_truth
+    from colonslam.sim.relabel import recorded_simulation
+    from colonslam.sim.simulate import plan_exploration, procedural_world
+
+    config, seed, _ = recorded_simulation(tiny_sequence)
+    trajectory = plan_exploration(config, procedural_world(config, seed), seed)[0]
+    truth = {"seed": seed, "config": to_dict(config),
+             "frames": {"T_world_cam": trajectory.poses.reshape(-1, 16).tolist(), "centerline_s": trajectory.s.tolist(),
+                        "t": trajectory.t.tolist()}}
+    sequence = read_sequence(tiny_sequence)  # keyframe frames are trajectory frames: one "video" frame each
+    own = frontend_truth(truth, sequence)
+    assert sequence.labels.places and own.labels.places == sequence.labels.places
+    cells = read_ground_truth(tiny_sequence).keyframe_cells()
+    assert len(cells) == len(own.places.cells)
+    assert all(np.array_equal(np.sort(own.places.cells.of(i)), np.sort(cells.of(i))) for i in range(len(cells)))
+
+
 def test_batch_cuts_a_video_then_maps_it_and_skips_it_the_second_time(video, tmp_path, capsys):
     """``colonslam batch`` on a frame folder: the front end, then the map, in one task; a rerun skips the
     task, and a rerun with another mode maps again from the kept front-end sequence."""
