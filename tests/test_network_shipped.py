@@ -68,7 +68,7 @@ def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
 
 
 @pytest.mark.xfail(strict=True, reason="on this held-out colon the shipped L + prior scores below cosine + prior "
-                   "(F0.5 0.67 vs 0.79, assets/README.md); a checkpoint that passes must drop this mark")
+                   "(F0.5 0.50 vs 0.79, assets/README.md); a checkpoint that passes must drop this mark")
 def test_shipped_network_beats_cosine_in_the_loop(heldout_colon):
     """The loop (L + prior vs cosine retrieval + prior, each at its calibrated th_sim) on the fresh
     held-out colon: the F0.5 of the maps, not a pair statistic."""
