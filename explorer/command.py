@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import getpass
+import signal
 import socket
 import sys
 import threading
@@ -101,7 +102,15 @@ def _login_name() -> str:
         return "unknown"
 
 
+def _stoppable_by_interrupt() -> None:
+    """A script that starts the explorer as a background job (`colonslam explore MAP &`) hands it
+    SIGINT ignored, so Ctrl+C / `kill -INT` would never stop it; restore Python's default."""
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
 def explore_command(args) -> int:
+    _stoppable_by_interrupt()
     session = prepare(args)
     check_bindable(args.host, args.port)
     token = choose_token(getattr(args, "token", None))

@@ -62,9 +62,10 @@ def test_safety_notice():
     assert warning and "[::]:8080 (every IPv6 interface" in text and ":::" not in text
 
 
-def _serve(args: list[str], timeout: float = 60.0, env: dict | None = None) -> tuple[subprocess.Popen, str, int, str]:
+def _serve(args: list[str], timeout: float = 60.0, env: dict | None = None,
+           preexec_fn=None) -> tuple[subprocess.Popen, str, int, str]:
     proc = subprocess.Popen([*COLONSLAM, "explore", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=preexec_fn,
                             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})})
     out, deadline = [], time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -117,6 +118,17 @@ def test_explore_serves_with_a_token_and_says_where_and_to_whom(tiny_map):
             assert b"root:" not in _raw_get(port, path)  # the page serves its own files only
     finally:
         _stop(proc)
+    assert proc.returncode == 130
+
+
+def test_explore_started_as_a_background_job_still_stops_on_interrupt(tiny_map):
+    """A script's `colonslam explore MAP &` starts it with SIGINT ignored; Ctrl+C must still stop it."""
+    proc, _, _, _ = _serve([str(tiny_map), "--port", "0"],
+                           preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    try:
+        _stop(proc)
+    finally:
+        proc.kill()
     assert proc.returncode == 130
 
 
