@@ -23,7 +23,7 @@ from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.model import Keyframe, Sequence, Submap
 from colonslam.topo.config import SLAMConfig, validate
 from colonslam.topo.map import Decision, TopologicalMap
-from colonslam.topo.rules import Window, score_l, search_window, trigger_a, trigger_a_confirmed, trigger_b
+from colonslam.topo.rules import Window, score_l, search_window, trigger_a_confirmed, trigger_b
 from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, voting_scores
 from colonslam.topo.store import DescriptorStore, MatchMemo, SimilarityMemo, window_similarity
 
@@ -219,12 +219,11 @@ class ColonSLAM:
             rank = {node: k for k, node in enumerate(nodes)}
             kept = sorted(screen(images, self.th_lg), key=lambda n: rank[pairs[n][0]])
             pairs, images = [pairs[n] for n in kept], [images[n] for n in kept]
-        if self.lg_min_pairs > 1:  # a node needs several pairs over th_LG; extra pairs only for a node that has one
-            found = trigger_a_confirmed(images, [p[0] for p in pairs], self._pair_counter(images), self.th_lg,
-                                        self.lg_min_pairs, self.lg_max_pairs)
-            return None if found is None else (pairs[found[0]][0], found[1])
-        pairs, images = pairs[: self.lg_max_pairs], images[: self.lg_max_pairs]
-        found = trigger_a(images, self._pair_counter(images), self.th_lg)
+        # one pair over th_LG (min_pairs 1, the paper's rule) reaches only the budget's pairs; more pairs
+        # per node may reach beyond it, for a node that already has one
+        reach = images if self.lg_min_pairs > 1 else images[: self.lg_max_pairs]
+        found = trigger_a_confirmed(images, [p[0] for p in pairs], self._pair_counter(reach), self.th_lg,
+                                    self.lg_min_pairs, self.lg_max_pairs)
         return None if found is None else (pairs[found[0]][0], found[1])
 
     def _pair_counter(self, images: list[tuple[Keyframe, Keyframe]]) -> Callable[[Keyframe, Keyframe], int]:
