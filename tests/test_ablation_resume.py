@@ -60,3 +60,54 @@ def test_resumed_ablation_reuses_rows_and_gives_the_same_table(tmp_path, monkeyp
     def scores(text):
         return [line.split(",")[:13] for line in text.splitlines()]  # every column but the runtimes
     assert scores((out / "ablation.csv").read_text()) == scores(table)
+
+
+def test_a_row_is_run_again_when_what_its_options_resolve_to_changed(tmp_path, monkeypatch, capsys):
+    """Same options, other models: a new checkpoint (scorer weights, calibrated th_sim) or a matcher
+    profile whose defaults moved (th_LG, pair rule) must not be scored from the old maps."""
+    sequence = sequence_on_disk(tmp_path)
+    fakes = FakeModels(sequence.labels)
+    monkeypatch.setattr(models_module, "Models", lambda config: fakes)
+    out = tmp_path / "ablation"
+    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+    assert main(argv) == 0
+
+    def reused():
+        err = capsys.readouterr().err
+        return {line.split()[1] for line in err.splitlines() if "reused from" in line}
+
+    reused()
+    fakes.network.threshold = 0.9  # a re-calibrated checkpoint: the options still say th_sim = None
+    assert main(argv) == 0
+    assert reused() == {"retrieval", "retrieval+prior", "lightglue", "lightglue+prior"}
+
+    fakes.network.identity = "other weights"  # same threshold as now recorded, different weights
+    assert main(argv) == 0
+    assert reused() == {"retrieval", "retrieval+prior", "lightglue", "lightglue+prior"}
+
+    fakes.lightglue.config = type("MatcherConfig", (), {"max_pairs": None, "min_pairs": 2})()  # the profile's rule
+    assert main(argv) == 0
+    assert reused() == {"retrieval", "retrieval+prior", "network", "network+prior"}
+
+    assert main(argv) == 0  # nothing changed since: every row from its map
+    assert len(reused()) == 7
+
+
+def test_maps_that_do_not_record_their_models_are_run_again(tmp_path, monkeypatch, capsys):
+    """An older version's maps have no scorer identity: their rows cannot be proven current."""
+    import json
+
+    sequence = sequence_on_disk(tmp_path)
+    fakes = FakeModels(sequence.labels)
+    monkeypatch.setattr(models_module, "Models", lambda config: fakes)
+    out = tmp_path / "ablation"
+    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+    fakes.network.identity = fakes.retrieval.identity = "weights"
+    assert main(argv) == 0
+    for path in (out / "maps" / "seqA").glob("*/map.json"):
+        data = json.loads(path.read_text())
+        del data["config"]["scorer_id"]
+        path.write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert capsys.readouterr().err.count("reused from") == 2  # the two LightGlue-only rows

@@ -73,3 +73,42 @@ def test_cli_reports_a_bad_option_in_one_line(tmp_path, capsys):
     code = main(["run", str(tmp_path), "--out", str(tmp_path / "map"), "--set", "m=-1"])
     err = capsys.readouterr().err.strip()
     assert code == 2 and err == "colonslam run: error: --set m=-1: m must be >= 0, got -1"
+
+
+def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
+    """A CPU-built map localized into on a GPU machine (or after a profile's defaults moved) must be
+    verified with the matcher, th_LG and pair rule it was built with, not the new profile's."""
+    import json
+    from types import SimpleNamespace
+
+    import torch
+    from topo_fakes import TableMatcher, TableScorer
+
+    from colonslam.features.presets import matcher_settings
+    from colonslam.topo.config import config_for_reuse
+    from colonslam.topo.slam import ColonSLAM
+
+    matcher = TableMatcher(lambda a, b: 0, threshold=60)
+    matcher.config = SimpleNamespace(max_pairs=6, min_pairs=2)
+    matcher.settings = lambda: {"matcher": "xfeat+lighterglue", "max_keypoints": 1024, "max_image_side": 640,
+                                "prefilter": True, "th_lg": 60}
+    scorer = TableScorer(lambda a, b: 0.0)
+
+    def recorded(config):
+        return json.loads(json.dumps(ColonSLAM(config, scorer, matcher).recorded_config()))
+
+    pinned = config_for_reuse(recorded(SLAMConfig(mode="full")))
+    assert (pinned.matcher, pinned.max_keypoints, pinned.max_image_side, pinned.prefilter, pinned.th_lg,
+            pinned.lg_max_pairs, pinned.lg_min_pairs) == ("xfeat+lighterglue", 1024, 640, True, 60, 6, 2)
+    on_gpu = matcher_settings("gpu", torch.device("cpu"), pinned.matcher, pinned.max_keypoints, pinned.max_image_side,
+                              pinned.prefilter, max_pairs=pinned.lg_max_pairs, min_pairs=pinned.lg_min_pairs)
+    assert (on_gpu.matcher, on_gpu.config.extractor.max_keypoints, on_gpu.config.min_pairs) == (
+        "xfeat+lighterglue", 1024, 2)  # the pins win over the profile a later machine picks
+
+    assert config_for_reuse(recorded(SLAMConfig(mode="full", lg_min_pairs=1, th_lg=80))).lg_min_pairs == 1
+    assert config_for_reuse(recorded(SLAMConfig(mode="full", lg_min_pairs=1, th_lg=80))).th_lg == 80
+    unlimited = SimpleNamespace(max_pairs=None, min_pairs=1)
+    matcher.config = unlimited
+    assert config_for_reuse(recorded(SLAMConfig(mode="full"))).lg_max_pairs == 0  # no cap stays no cap
+    network_only = recorded(SLAMConfig(mode="network"))
+    assert config_for_reuse(network_only) == config_from_map(network_only)

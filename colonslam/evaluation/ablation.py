@@ -4,7 +4,8 @@ Per-keyframe work (global descriptors, local features) is done once per sequence
 is timed and reported on its own line, so each row's runtime is the loop's own cost with warm
 caches, comparable across rows. No pair result is shared between rows. ``ablation_into`` runs
 the table into a folder: each row's map is saved there, and a rerun into the same folder scores
-a row from its saved map when nothing the row depends on changed (``relevant``).
+a row from its saved map when nothing the row depends on changed (``relevant``: its options;
+``resolved``: the checkpoint's weights and threshold, the matcher's settings a profile resolves to).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig, config_from_map
 from colonslam.topo.map import Decision, TopologicalMap, load_map, save_map
 from colonslam.topo.scoring import sample_indices
-from colonslam.topo.slam import map_sequence
+from colonslam.topo.slam import ColonSLAM, map_sequence
 
 
 def variant_config(base: SLAMConfig, variant: Variant) -> SLAMConfig:
@@ -116,6 +117,12 @@ MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher
                   "max_image_side", "prefilter", "lg_adaptive", "lg_min_pairs"}
 
 
+# What a run resolves beyond its options (map.json keeps it): the models' identities and the
+# thresholds and budgets actually used. A changed checkpoint or profile default shows only here.
+SCORER_USED = ("scorer", "scorer_id", "th_sim_used")
+MATCHER_USED = ("matcher_used", "th_lg_used", "lg_max_pairs_used", "lg_min_pairs_used", "matcher_settings")
+
+
 def relevant(config: SLAMConfig) -> dict:
     """The parameters a row's result depends on (caches and map-reuse settings never matter)."""
     ignore = {"cache_dir", "lost_after"}
@@ -124,9 +131,20 @@ def relevant(config: SLAMConfig) -> dict:
     return {k: v for k, v in dataclasses.asdict(config).items() if k not in ignore}
 
 
-def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig) -> TopologicalMap | None:
+def resolved(config: SLAMConfig, models) -> dict:
+    """What a row of ``config`` would record with ``models`` beyond its options (``*_USED``)."""
+    scorer, matcher = models.for_config(config)
+    recorded = ColonSLAM(config, scorer, matcher).recorded_config()
+    keys = (SCORER_USED if config.scorer_mode else ()) + (MATCHER_USED if config.uses_lightglue else ())
+    return {k: recorded.get(k) for k in keys}
+
+
+def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig, expected: dict | None = None
+              ) -> TopologicalMap | None:
     """The map saved in ``folder`` when it was built from ``sequence`` with the same relevant
-    parameters as ``config`` (then the row is scored, not re-run), else None."""
+    parameters as ``config`` and, given ``expected`` (``resolved``), the same models, thresholds
+    and budgets (then the row is scored, not re-run), else None. A map that does not record
+    them (an older version's) is run again."""
     if not (folder / "map.json").exists():
         return None
     try:
@@ -135,8 +153,14 @@ def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig) -> Topologic
         return None
     same = (tmap.sequence_root == Path(sequence.root).resolve() and tmap.num_submaps == len(sequence)
             and set(SLAM_FIELDS) <= set(tmap.config)
-            and relevant(config_from_map(tmap.config)) == relevant(config))
+            and relevant(config_from_map(tmap.config)) == relevant(config)
+            and all(_same_json(tmap.config.get(k), v) for k, v in (expected or {}).items()))
     return tmap if same else None
+
+
+def _same_json(recorded, value) -> bool:
+    """Equal once both went through JSON (tuples are lists there)."""
+    return json.loads(json.dumps(recorded, default=str)) == json.loads(json.dumps(value, default=str))
 
 
 def read_warmup(path: Path) -> dict:
@@ -182,7 +206,7 @@ def ablation_into(out: str | Path, sequences: list[Sequence], base: SLAMConfig, 
 
     def reuse(variant: Variant, sequence: Sequence, config: SLAMConfig) -> TopologicalMap | None:
         folder = out / "maps" / sequence.name / variant.key
-        tmap = saved_row(folder, sequence, config)
+        tmap = saved_row(folder, sequence, config, resolved(config, models)) if (folder / "map.json").exists() else None
         if tmap is not None and on_reused is not None:
             on_reused(variant, sequence, folder)
         return tmap

@@ -20,7 +20,7 @@ from colonslam import __version__
 from colonslam.errors import ConfigError, WeightsError
 from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone
 from colonslam.features.descriptors import DescriptorExtractor
-from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP, head_dims
+from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP, head_dims, update_digest
 from colonslam.io.atomic import atomic_path
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
@@ -89,10 +89,7 @@ def weights_digest(payload: dict) -> str:
 
     h = hashlib.blake2b(digest_size=8)
     h.update(json.dumps(payload["backbone"], sort_keys=True, default=str).encode())
-    for name in sorted(payload["tail"]):
-        tensor = payload["tail"][name]
-        h.update(name.encode() + str(tensor.dtype).encode() + tensor.contiguous().view(-1).view(torch.uint8).numpy()
-                 .tobytes())
+    update_digest(h, payload["tail"])
     return h.hexdigest()
 
 

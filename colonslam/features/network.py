@@ -9,6 +9,8 @@ descriptor, never once per pair.
 
 from __future__ import annotations
 
+import hashlib
+from collections.abc import Mapping
 from collections.abc import Sequence as Seq
 
 import numpy as np
@@ -65,6 +67,14 @@ def head_dims(head: PlaceMLP) -> tuple[int, ...]:
     return (head.layers[0].in_features, *(layer.out_features for layer in head.layers))
 
 
+def update_digest(h, state: Mapping[str, torch.Tensor]) -> None:
+    """Feed a state dict (names, dtypes, bytes) to ``h``: the weights' identity, whatever file they came from."""
+    for name in sorted(state):
+        tensor = state[name]
+        h.update(name.encode() + str(tensor.dtype).encode() + tensor.contiguous().view(-1).view(torch.uint8).numpy()
+                 .tobytes())
+
+
 def _as_tensor(x: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(x, dtype=np.float32))
 
@@ -79,6 +89,9 @@ class NetworkScorer:
         self.device = getattr(extractor, "device", torch.device("cpu"))
         self.head = head.to(self.device).eval()
         self.threshold = float(threshold)
+        h = hashlib.blake2b(digest_size=8)
+        update_digest(h, self.head.state_dict())
+        self.identity = f"{getattr(extractor, 'key', None)}+head:{h.hexdigest()}"  # descriptors and head: what the scores depend on
 
     def describe(self, keyframes: Seq[Keyframe]) -> np.ndarray:
         return self.extractor.describe(keyframes)
@@ -106,6 +119,7 @@ class CosineScorer:
         self.extractor = extractor
         self.device = getattr(extractor, "device", torch.device("cpu"))
         self.threshold = float(threshold)
+        self.identity = getattr(extractor, "key", None)
 
     def describe(self, keyframes: Seq[Keyframe]) -> np.ndarray:
         return self.extractor.describe(keyframes)

@@ -11,7 +11,7 @@ from colonslam.errors import MapError
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
-from colonslam.topo.config import SLAMConfig, config_from_map, slam_config
+from colonslam.topo.config import SLAMConfig, config_for_reuse, slam_config
 from colonslam.topo.map import Decision, is_map_folder, load_map, save_map
 from colonslam.topo.models import Models
 from colonslam.topo.reuse import localize, save_localization
@@ -67,7 +67,7 @@ def localize_command(args) -> int:
         raise MapError(args.map, "the map does not name its sequence; map reuse needs the map's keyframes")
     mapped = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
-    config = slam_config(args.config, args.set, base=config_from_map(tmap.config))
+    config = slam_config(args.config, args.set, base=config_for_reuse(tmap.config))
     check_cache_dir(config)
     start_node = getattr(args, "start_node", None)
     scorer, matcher = Models(config).for_config(config)

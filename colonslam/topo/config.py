@@ -113,6 +113,26 @@ def config_from_map(recorded: dict) -> SLAMConfig:
         return SLAMConfig()
 
 
+def config_for_reuse(recorded: dict) -> SLAMConfig:
+    """A map's options with what its matcher profile resolved to made explicit (matcher, keypoints,
+    image size, pre-filter, th_LG, pair budget and rule), so that localizing into it later, on another
+    machine or after a profile's defaults moved, verifies pairs as the map was built; ``--set`` still
+    overrides. A map built without LightGlue, or by a version that did not record them, pins nothing."""
+    config = config_from_map(recorded)
+    settings = recorded.get("matcher_settings")
+    if recorded.get("matcher_used") is None or not isinstance(settings, dict):
+        return config
+    resolved = {"matcher": settings.get("matcher"), "max_keypoints": settings.get("max_keypoints"),
+                "max_image_side": settings.get("max_image_side"), "prefilter": settings.get("prefilter"),
+                "th_lg": recorded.get("th_lg_used"), "lg_min_pairs": recorded.get("lg_min_pairs_used"),
+                "lg_max_pairs": recorded.get("lg_max_pairs_used") or 0}
+    pins = {k: v for k, v in resolved.items() if getattr(config, k) is None and v is not None}
+    try:
+        return apply_overrides(config, pins, source="map.json")
+    except ConfigError:
+        return config
+
+
 def slam_config(path: str | None = None, sets: list[str] | tuple[str, ...] = (), mode: str | None = None,
                 no_prior: bool = False, base: SLAMConfig | None = None) -> SLAMConfig:
     """The options of ``colonslam run``: defaults (or ``base``) < TOML < ``--set`` < ``--mode`` / ``--no-prior``."""

@@ -92,6 +92,7 @@ class ColonSLAM:
         recorded = to_dict(self.config)
         recorded["th_sim_used"] = self.th_sim
         recorded["scorer"] = getattr(self.scorer, "name", None)
+        recorded["scorer_id"] = getattr(self.scorer, "identity", None)
         recorded["matcher_used"] = getattr(self.matcher, "name", None)
         recorded["th_lg_used"] = self.th_lg if self.matcher is not None else None
         recorded["lg_max_pairs_used"] = self.lg_max_pairs if self.matcher is not None else None
