@@ -108,6 +108,9 @@ def _add_evaluate(sub) -> None:
     p.add_argument("maps", nargs="*", help="map folder(s) to score against their sequence's labels")
     p.add_argument("--labels", help="labels.txt to use instead of the sequence's own")
     p.add_argument("--ablation", nargs="+", metavar="SEQUENCE", help="run every method variant on these")
+    p.add_argument("--rows", metavar="KEYS",
+                   help="with --ablation: only these rows, comma-separated (e.g. retrieval,network+prior,full+prior; "
+                        "default: all seven); a later run with more rows into the same --out reuses these")
     p.add_argument("--sweep", nargs="+", metavar="SEQUENCE", help="precision/recall over th_sim on these")
     p.add_argument("--sweep-modes", default="network,retrieval", help="modes to sweep (default: network,retrieval)")
     _add_executor_flags(p, "the ablation's sequences", ray_by_default=False)

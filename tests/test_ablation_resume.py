@@ -111,3 +111,29 @@ def test_maps_that_do_not_record_their_models_are_run_again(tmp_path, monkeypatc
     capsys.readouterr()
     assert main(argv) == 0
     assert capsys.readouterr().err.count("reused from") == 2  # the two LightGlue-only rows
+
+
+def test_a_subset_of_rows_now_and_the_rest_later(tmp_path, monkeypatch, capsys):
+    """--rows computes only the named rows; a later run of all seven reuses them and the table is
+    the one a single run of all seven gives."""
+    sequence = sequence_on_disk(tmp_path)
+    fakes = FakeModels(sequence.labels)
+    monkeypatch.setattr(models_module, "Models", lambda config: fakes)
+    whole = tmp_path / "whole"
+    assert main(["evaluate", "--ablation", str(sequence.root), "--out", str(whole)]) == 0
+    out = tmp_path / "ablation"
+    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+    assert main(argv + ["--rows", "network+prior, retrieval"]) == 0
+    first = (out / "ablation.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in first[1:3]] == ["retrieval", "network+prior"]
+    assert sorted(p.name for p in (out / "maps" / "seqA").iterdir()) == ["network+prior", "retrieval"]
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert capsys.readouterr().err.count("reused from") == 2
+
+    def scores(path):
+        return [line.split(",")[:13] for line in path.read_text().splitlines()]
+    assert scores(out / "ablation.csv") == scores(whole / "ablation.csv")
+
+    assert main(argv + ["--rows", "network,nope"]) == 2
+    assert "--rows" in capsys.readouterr().err

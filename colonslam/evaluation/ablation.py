@@ -185,11 +185,13 @@ def unique_names(sequences: list[Sequence]) -> None:
 
 def ablation_into(out: str | Path, sequences: list[Sequence], base: SLAMConfig, models,
                   runner: Callable[..., AblationResult] = run_ablation, on_row: Callable[[Row], None] | None = None,
-                  on_reused: Callable[[Variant, Sequence, Path], None] | None = None) -> AblationResult:
+                  on_reused: Callable[[Variant, Sequence, Path], None] | None = None,
+                  variants: tuple[Variant, ...] = TABLE1) -> AblationResult:
     """``colonslam evaluate --ablation``: the table into ``out`` (``ablation.csv``, ``ablation.md``,
     ``maps/<sequence>/<row>/``, ``fig3_<sequence>.png``, ``warmup.json``).
 
-    ``runner`` has ``run_ablation``'s signature (the batch executor's parallel version fits).
+    ``runner`` has ``run_ablation``'s signature (the batch executor's parallel version fits) and
+    gets ``variants``: the rows to compute (the saved maps of other rows stay in ``maps/``).
     """
     out = Path(out)
     unique_names(sequences)
@@ -211,7 +213,8 @@ def ablation_into(out: str | Path, sequences: list[Sequence], base: SLAMConfig, 
             on_reused(variant, sequence, folder)
         return tmap
 
-    result = runner(sequences, base, models, on_row=on_row, on_map=on_map, reuse=reuse, warmup_known=known)
+    result = runner(sequences, base, models, on_row=on_row, on_map=on_map, reuse=reuse, warmup_known=known,
+                    variants=variants)
     atomic_write_text(warmup_file, json.dumps(known | result.warmup_s, indent=1) + "\n")
     atomic_write_text(out / "ablation.csv", to_csv(result))
     atomic_write_text(out / "ablation.md", to_markdown(result, machine_description()))

@@ -58,13 +58,14 @@ def ablation(args) -> int:
 
     from colonslam.batch.executor import executor_from_args
     from colonslam.evaluation.ablation import ablation_into, run_ablation
-    from colonslam.evaluation.tables import TABLE1, machine_description, table_rows
+    from colonslam.evaluation.tables import machine_description, select_variants, table_rows
     from colonslam.progress import progress_bar
     from colonslam.topo.models import Models
 
     if not args.out:
         raise ConfigError("--out", "the ablation needs --out DIR for its CSV and Markdown tables")
     check_output_folder(args.out)
+    variants = select_variants(args.rows)
     base = load_config(SLAMConfig(), args.config, args.set, table="slam")
     sequences = [read_sequence(path) for path in args.ablation]
     console = Console(stderr=True)
@@ -76,13 +77,13 @@ def ablation(args) -> int:
 
     executor = executor_from_args(args, ray_by_default=False, log=console.print)
     progress = progress_bar(console=console)
-    task = progress.add_task("Table 1", total=len(TABLE1) * sum(len(s) for s in sequences))
+    task = progress.add_task("Table 1", total=len(variants) * sum(len(s) for s in sequences))
     names = [s.name for s in sequences]
 
     def on_progress(variant, sequence, submaps: int) -> None:
         """The bar names the row and the sequence; its ETA counts submaps over all rows."""
-        row = TABLE1.index(variant) + 1
-        progress.update(task, advance=submaps, description=f"row {row}/{len(TABLE1)} {variant.key}",
+        row = variants.index(variant) + 1
+        progress.update(task, advance=submaps, description=f"row {row}/{len(variants)} {variant.key}",
                         status=f"{sequence.name} ({names.index(sequence.name) + 1}/{len(sequences)})")
 
     def runner(sequences, base, models, **callbacks):
@@ -91,11 +92,11 @@ def ablation(args) -> int:
     if executor.name != "sequential":  # each sequence's rows as one task (row runtimes then share the machine)
         from colonslam.batch.loops import ablation_over
 
-        def runner(sequences, base, models, **callbacks):
-            return ablation_over(executor, sequences, base, TABLE1, **callbacks)
+        def runner(sequences, base, models, variants, **callbacks):
+            return ablation_over(executor, sequences, base, variants, **callbacks)
 
     with progress:
-        result = ablation_into(args.out, sequences, base, Models(base), runner, on_row,
+        result = ablation_into(args.out, sequences, base, Models(base), runner, on_row, variants=variants,
                                on_reused=lambda v, s, folder: console.print(f"{s.name:>12}  {v.key:<16} reused "
                                                                             f"from {folder}"))
     header, body = table_rows(result)

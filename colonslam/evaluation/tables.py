@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from colonslam.errors import ConfigError
 from colonslam.evaluation.metrics import Evaluation
 
 
@@ -103,6 +104,17 @@ def format_runtime(seconds: float) -> str:
         return "–"
     return f"{seconds:.1f} s" if seconds < 120 else f"{seconds / 60:.1f} min"
 
+
+def select_variants(keys: str | None) -> tuple[Variant, ...]:
+    """The Table 1 rows named by ``--rows`` (comma-separated keys), in the table's order."""
+    if not keys:
+        return TABLE1
+    by_key = {v.key: v for v in TABLE1}
+    wanted = [k.strip() for k in keys.split(",") if k.strip()]
+    unknown = [k for k in wanted if k not in by_key]
+    if unknown or not wanted:
+        raise ConfigError("--rows", f"unknown row(s) {', '.join(unknown) or repr(keys)} (rows: {', '.join(by_key)})")
+    return tuple(v for v in TABLE1 if v.key in wanted)
 
 def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the printed table: P/R per sequence, mean P/R/F0.5, mean runtime."""
