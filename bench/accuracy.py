@@ -11,7 +11,12 @@ F0.5 over the sequences, beside the paper's figures on real Endomapper data:
   ``--set`` (on a CPU: ``--set matcher=xfeat+lighterglue --set lg_max_pairs=6``).
 
     .venv/bin/python bench/accuracy.py data/heldout/seed_* --cache-dir cache \\
-        --set matcher=xfeat+lighterglue --set lg_max_pairs=6 [--checkpoint L.pt] [--markdown out.md]
+        --set matcher=xfeat+lighterglue --set lg_max_pairs=6 [--checkpoint L.pt] [--markdown out.md] \\
+        [--out runs/accuracy]
+
+Each row is printed as soon as it is computed. With ``--out`` every row's map is kept there and a
+rerun scores the rows already computed from their maps (the ablation's reuse rule: same sequence,
+options, models and resolved settings), so a bench stopped half-way goes on where it stopped.
 
 Use colons never used for training or calibration (the checkpoint records its seeds; the bench
 refuses a sequence whose simulation seed is among them).
@@ -32,7 +37,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config  # noqa: E402
-from colonslam.evaluation.ablation import run_ablation  # noqa: E402
+from colonslam.evaluation.ablation import ablation_into, run_ablation, unique_names  # noqa: E402
+from colonslam.evaluation.metrics import f_beta, precision, recall  # noqa: E402
 from colonslam.evaluation.tables import (  # noqa: E402
     PAPER,
     Variant,
@@ -52,6 +58,13 @@ ROWS = (
     Variant("LightGlue", "lightglue", False),
     Variant("  + prior + LightGlue (full)", "full", True),
 )
+
+
+def pooled(evaluations) -> str:
+    """P / R / F0.5 of all the sequences' decisions together (what one long sequence would score)."""
+    tp, fp, fn = (sum(getattr(e, k) for e in evaluations) for k in ("tp", "fp", "fn"))
+    p, r = precision(tp, fp), recall(tp, fn)
+    return " / ".join("–" if math.isnan(x) else f"{x:.2f}" for x in (p, r, f_beta(p, r)))
 
 
 def spread(values: list[float]) -> str:
@@ -78,12 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-lightglue", action="store_true", help="only the scorer rows (no matcher at all)")
     parser.add_argument("--no-ceiling", action="store_true", help="skip the ground-truth ceiling row")
     parser.add_argument("--markdown", help="also write the table here")
+    parser.add_argument("--out", help="keep every row's map here; a rerun reuses the rows already computed")
     args = parser.parse_args(argv)
     base = load_config(SLAMConfig(), None, args.set, table="slam")
     base = dataclasses.replace(base, checkpoint=args.checkpoint or base.checkpoint, cache_dir=args.cache_dir)
     sequences = [read_sequence(p) for p in args.sequences]
-    for i, s in enumerate(sequences):
-        s.name = f"{s.name}#{i}"
+    unique_names(sequences)  # two colons called seed_11 from different folders get a column each
     info = read_checkpoint(base.checkpoint or DEFAULT_CHECKPOINT).get("info", {})
     used = set(info.get("train_seeds", [])) | set(info.get("val_seeds", []))
     for path in args.sequences:
@@ -96,18 +109,29 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     table: list[tuple[str, str, list]] = [] if args.no_ceiling else [
         (label, "", ev) for label, ev in ceiling_rows(sequences, base)]
-    result = run_ablation(sequences, base, models, rows)
+
+    def on_row(row) -> None:
+        e = row.evaluation
+        print(f"  {row.sequence:>14}  {row.variant.key:<16} P {e.precision:.2f} R {e.recall:.2f} F0.5 {e.f05:.2f}"
+              f"  {row.runtime_s:7.1f} s", flush=True)
+
+    if args.out:
+        result = ablation_into(args.out, sequences, base, models, on_row=on_row, variants=rows,
+                               on_reused=lambda v, s, folder: print(f"  {s.name:>14}  {v.key:<16} reused from {folder}"))
+    else:
+        result = run_ablation(sequences, base, models, rows, on_row=on_row)
     for variant in rows:
         table.append((variant.label, variant.key, [r.evaluation for r in result.rows if r.variant == variant]))
     lines = [f"{len(sequences)} held-out sequences ({', '.join(s.root.name for s in sequences)}); matcher "
              f"{base.matcher}, lg_max_pairs {base.lg_max_pairs}; {machine_description()}; "
              f"{time.perf_counter() - t0:.0f} s", "",
-             "| Method | P (mean ± sd, min–max) | R | F0.5 | paper P / R (real, GPU) |", "|---|---|---|---|---|"]
+             "| Method | pooled P / R / F0.5 | P (mean ± sd, min–max) | R | F0.5 | paper P / R (real, GPU) |",
+             "|---|---|---|---|---|---|"]
     for label, key, evaluations in table:
         mode, prior = (key.split("+")[0], "+prior" in key) if key else (None, None)
         paper = PAPER.get((mode, prior))
         paper_text = f"{paper[0]:.2f} / {paper[1]:.2f}" if paper and paper[0] is not None else ""
-        lines.append(f"| {label.replace('  + ', '+ ')} | {spread([e.precision for e in evaluations])} | "
+        lines.append(f"| {label.replace('  + ', '+ ')} | {pooled(evaluations)} | {spread([e.precision for e in evaluations])} | "
                      f"{spread([e.recall for e in evaluations])} | {spread([e.f05 for e in evaluations])} | "
                      f"{paper_text} |")
     text = "\n".join(lines) + "\n"
