@@ -116,6 +116,7 @@ def select_variants(keys: str | None) -> tuple[Variant, ...]:
         raise ConfigError("--rows", f"unknown row(s) {', '.join(unknown) or repr(keys)} (rows: {', '.join(by_key)})")
     return tuple(v for v in TABLE1 if v.key in wanted)
 
+
 def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the printed table: P/R per sequence, mean P/R/F0.5, mean runtime."""
     header = ["Method"]
