@@ -85,8 +85,10 @@ class ReconstructionConfig:
     init_min_inliers: int = 40
     init_min_tri_angle_deg: float = 3.0  # endoscope baselines are short: small triangulation angles
     init_max_forward_motion: float = 1.0  # COLMAP avoids forward-moving initial pairs; an endoscope always moves so
-    min_tri_angle_deg: float = 2.0  # points of smaller angles (and larger residuals) are the least accurate
-    max_reprojection_px: float = 2.0
+    # Points of smaller angles and larger residuals are the least accurate, but 2 deg / 2 px left two of
+    # seven submaps of a real clip (guessed camera) unposed; 1 deg / 3 px poses all seven (docs/frontend.md).
+    min_tri_angle_deg: float = 1.0
+    max_reprojection_px: float = 3.0
     min_track_length: int = 3  # points seen by at least this many keyframes (2-view points are the noisiest)
     refine_focal: bool = False  # refine the focal length in bundle adjustment (a guessed camera)
     min_registered: float = 0.6  # a submap is posed only when this share of its keyframes registers
