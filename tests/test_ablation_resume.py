@@ -137,3 +137,14 @@ def test_a_subset_of_rows_now_and_the_rest_later(tmp_path, monkeypatch, capsys):
 
     assert main(argv + ["--rows", "network,nope"]) == 2
     assert "--rows" in capsys.readouterr().err
+
+
+def test_a_prior_row_without_its_method_row_above_names_its_method():
+    from colonslam.evaluation.tables import TABLE1, shown_label
+
+    by_key = {v.key: v for v in TABLE1}
+    assert shown_label(by_key["network+prior"], by_key["retrieval"]) == "L (network) + prior"
+    assert shown_label(by_key["network+prior"], by_key["network"]) == "  + prior"
+    assert shown_label(by_key["full+prior"], by_key["network+prior"]) == "  + prior + LightGlue (full)"
+    assert shown_label(by_key["full+prior"], by_key["lightglue+prior"]) == "L (network) + prior + LightGlue (full)"
+    assert shown_label(by_key["retrieval+prior"], None) == "Retrieval (cosine) + prior"

@@ -117,6 +117,19 @@ def select_variants(keys: str | None) -> tuple[Variant, ...]:
     return tuple(v for v in TABLE1 if v.key in wanted)
 
 
+# The row an indented "+ prior" label continues (the full method extends L's rows).
+PARENT_MODE = {"retrieval": "retrieval", "lightglue": "lightglue", "network": "network", "full": "network"}
+
+
+def shown_label(variant: Variant, above: Variant | None) -> str:
+    """The label as printed under ``above``: an indented "+ prior" row whose own method's row is not
+    above it (``--rows`` left that out) names the method, or it would read as the row above's."""
+    if not variant.label.startswith("  +") or (above is not None and above.mode == PARENT_MODE[variant.mode]):
+        return variant.label
+    parent = next(v for v in TABLE1 if v.mode == PARENT_MODE[variant.mode] and not v.prior)
+    return f"{parent.label} {variant.label.strip()}"
+
+
 def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
     """Header and rows of the printed table: P/R per sequence, mean P/R/F0.5, mean runtime."""
     header = ["Method"]
@@ -124,8 +137,8 @@ def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
         header += [f"{name} P", f"{name} R"]
     header += ["Mean P", "Mean R", "Mean F0.5", "Runtime / seq"]
     body = []
-    for variant in result.variants:
-        line = [variant.label]
+    for i, variant in enumerate(result.variants):
+        line = [shown_label(variant, result.variants[i - 1] if i else None)]
         for name in result.sequences:
             row = result.cell(variant, name)
             line += [format_value(row.evaluation.precision), format_value(row.evaluation.recall)] if row else ["", ""]
