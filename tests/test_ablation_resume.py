@@ -31,12 +31,17 @@ def sequence_on_disk(tmp_path):
     return write_sequence(sequence, tmp_path / "seqA")
 
 
-def test_resumed_ablation_reuses_rows_and_gives_the_same_table(tmp_path, monkeypatch, capsys):
+def ablation_run(tmp_path, monkeypatch):
+    """The constructed sequence on disk, the fakes standing in for the models, and the command line."""
     sequence = sequence_on_disk(tmp_path)
     fakes = FakeModels(sequence.labels)
     monkeypatch.setattr(models_module, "Models", lambda config: fakes)
     out = tmp_path / "ablation"
-    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+    return sequence, fakes, out, ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+
+
+def test_resumed_ablation_reuses_rows_and_gives_the_same_table(tmp_path, monkeypatch, capsys):
+    sequence, fakes, out, argv = ablation_run(tmp_path, monkeypatch)
     assert main(argv) == 0
     table = (out / "ablation.csv").read_text()
     matched = len(fakes.lightglue.pairs)
@@ -65,11 +70,7 @@ def test_resumed_ablation_reuses_rows_and_gives_the_same_table(tmp_path, monkeyp
 def test_a_row_is_run_again_when_what_its_options_resolve_to_changed(tmp_path, monkeypatch, capsys):
     """Same options, other models: a new checkpoint (scorer weights, calibrated th_sim) or a matcher
     profile whose defaults moved (th_LG, pair rule) must not be scored from the old maps."""
-    sequence = sequence_on_disk(tmp_path)
-    fakes = FakeModels(sequence.labels)
-    monkeypatch.setattr(models_module, "Models", lambda config: fakes)
-    out = tmp_path / "ablation"
-    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+    sequence, fakes, out, argv = ablation_run(tmp_path, monkeypatch)
     assert main(argv) == 0
 
     def reused():
@@ -97,11 +98,7 @@ def test_maps_that_do_not_record_their_models_are_run_again(tmp_path, monkeypatc
     """An older version's maps have no scorer identity: their rows cannot be proven current."""
     import json
 
-    sequence = sequence_on_disk(tmp_path)
-    fakes = FakeModels(sequence.labels)
-    monkeypatch.setattr(models_module, "Models", lambda config: fakes)
-    out = tmp_path / "ablation"
-    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
+    sequence, fakes, out, argv = ablation_run(tmp_path, monkeypatch)
     fakes.network.identity = fakes.retrieval.identity = "weights"
     assert main(argv) == 0
     for path in (out / "maps" / "seqA").glob("*/map.json"):
@@ -116,13 +113,9 @@ def test_maps_that_do_not_record_their_models_are_run_again(tmp_path, monkeypatc
 def test_a_subset_of_rows_now_and_the_rest_later(tmp_path, monkeypatch, capsys):
     """--rows computes only the named rows; a later run of all seven reuses them and the table is
     the one a single run of all seven gives."""
-    sequence = sequence_on_disk(tmp_path)
-    fakes = FakeModels(sequence.labels)
-    monkeypatch.setattr(models_module, "Models", lambda config: fakes)
+    sequence, fakes, out, argv = ablation_run(tmp_path, monkeypatch)
     whole = tmp_path / "whole"
     assert main(["evaluate", "--ablation", str(sequence.root), "--out", str(whole)]) == 0
-    out = tmp_path / "ablation"
-    argv = ["evaluate", "--ablation", str(sequence.root), "--out", str(out)]
     assert main(argv + ["--rows", "network+prior, retrieval"]) == 0
     first = (out / "ablation.csv").read_text().splitlines()
     assert [line.split(",")[0] for line in first[1:3]] == ["retrieval", "network+prior"]

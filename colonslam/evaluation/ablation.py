@@ -139,11 +139,10 @@ def resolved(config: SLAMConfig, models) -> dict:
     return {k: recorded.get(k) for k in keys}
 
 
-def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig, expected: dict | None = None
-              ) -> TopologicalMap | None:
+def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig, models=None) -> TopologicalMap | None:
     """The map saved in ``folder`` when it was built from ``sequence`` with the same relevant
-    parameters as ``config`` and, given ``expected`` (``resolved``), the same models, thresholds
-    and budgets (then the row is scored, not re-run), else None. A map that does not record
+    parameters as ``config`` and, given ``models``, the same models, thresholds and budgets
+    (``resolved``; only worked out once the options match), else None. A map that does not record
     them (an older version's) is run again."""
     if not (folder / "map.json").exists():
         return None
@@ -154,7 +153,8 @@ def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig, expected: di
     same = (tmap.sequence_root == Path(sequence.root).resolve() and tmap.num_submaps == len(sequence)
             and set(SLAM_FIELDS) <= set(tmap.config)
             and relevant(config_from_map(tmap.config)) == relevant(config)
-            and all(_same_json(tmap.config.get(k), v) for k, v in (expected or {}).items()))
+            and (models is None
+                 or all(_same_json(tmap.config.get(k), v) for k, v in resolved(config, models).items())))
     return tmap if same else None
 
 
@@ -208,7 +208,7 @@ def ablation_into(out: str | Path, sequences: list[Sequence], base: SLAMConfig, 
 
     def reuse(variant: Variant, sequence: Sequence, config: SLAMConfig) -> TopologicalMap | None:
         folder = out / "maps" / sequence.name / variant.key
-        tmap = saved_row(folder, sequence, config, resolved(config, models)) if (folder / "map.json").exists() else None
+        tmap = saved_row(folder, sequence, config, models)
         if tmap is not None and on_reused is not None:
             on_reused(variant, sequence, folder)
         return tmap
