@@ -81,6 +81,17 @@ def test_cpu_profile_caps_lightglue_pairs_and_the_config_wins():
     assert budget(None, cpu) == 6 and budget(None, paper) is None  # the profile's
     assert budget(3, cpu) == 3 and budget(0, cpu) is None  # the config's; 0 = every pair
 
+    def screened(lg_max_screened, settings, mode="full"):
+        matcher = SimpleNamespace(name=settings.matcher, threshold=settings.th_lg, config=settings.config,
+                                  device=CPU)
+        scorer = SimpleNamespace(threshold=0.9)
+        return ColonSLAM(SLAMConfig(mode=mode, lg_max_screened=lg_max_screened), scorer, matcher).lg_max_screened
+
+    assert cpu.config.max_screened == 128 and paper.config.max_screened is None
+    assert "the 128 most similar pairs screened" in cpu.describe()
+    assert screened(None, cpu) == 128 and screened(None, paper) is None and screened(0, cpu) is None
+    assert screened(None, cpu, mode="lightglue") is None  # nothing ranks its pairs
+
 
 def test_a_plain_run_on_a_cpu_says_what_it_uses(monkeypatch):
     from colonslam.features import device as device_module

@@ -288,6 +288,31 @@ def test_lightglue_pairs_most_similar_first_and_budgets():
     assert len(tried) == 5 and {p[1][0] for p in tried} == {1}  # the nearest node's pairs, then the cap
 
 
+
+def test_screen_cap_keeps_the_most_similar_pairs_of_the_window_in_node_order():
+    top = {((2, 4), (0, 2)): 0.9, ((2, 2), (1, 4)): 0.8, ((2, 0), (0, 0)): 0.7, ((2, 0), (1, 0)): 0.6}
+
+    def sim(q, r):
+        if q[0] == 2:
+            return top.get((q, r), 0.2)
+        return 0.1
+    matcher = TableMatcher(lambda a, b: 0)
+    slam = run(SLAMConfig(mode="full", lg_max_screened=4), TableScorer(sim), matcher, n=3)
+    tried = [p for p in matcher.pairs if p[0][0] == 2]
+    assert set(tried) == set(top)  # 4 of the 18 candidate pairs: the most similar ones
+    nodes = [p[1][0] for p in tried]
+    assert nodes == sorted(nodes, key=nodes.index)  # grouped by node, as the ranking orders them
+    for node in (0, 1):
+        mine = [top[p] for p in tried if p[1][0] == node]
+        assert mine == sorted(mine, reverse=True)
+    assert slam.recorded_config()["lg_max_screened_used"] == 4
+    matcher.pairs.clear()
+    run(SLAMConfig(mode="full", lg_max_screened=0), TableScorer(sim), matcher, n=3)
+    assert len([p for p in matcher.pairs if p[0][0] == 2]) == 18  # 0: no cap, as in the paper
+    lightglue = run(SLAMConfig(mode="lightglue", lg_max_screened=4), None, TableMatcher(lambda a, b: 0), n=3)
+    assert len([p for p in lightglue.matcher.pairs if p[0][0] == 2]) == 9 * 2  # no similarity: no cap
+    assert lightglue.recorded_config()["lg_max_screened_used"] is None
+
 def test_rules_by_name():
     from colonslam.topo.map import Decision, TopologicalMap
     from colonslam.topo.rules import search_window, trigger_a, trigger_b

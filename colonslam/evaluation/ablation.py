@@ -109,18 +109,18 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
     return AblationResult(rows, [s.name for s in sequences], list(variants), warmup)
 
 
-SLAM_FIELDS = [f.name for f in dataclasses.fields(SLAMConfig)]
 # Parameters a row without a place scorer / without LightGlue does not depend on.
 SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisibility_threshold",
                  "vote_threshold", "vote_candidates", "vote_lightglue"}
 MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints", "profile",
-                  "max_image_side", "prefilter", "lg_adaptive", "lg_min_pairs"}
+                  "max_image_side", "prefilter", "lg_adaptive", "lg_min_pairs", "lg_max_screened"}
 
 
 # What a run resolves beyond its options (map.json keeps it): the models' identities and the
 # thresholds and budgets actually used. A changed checkpoint or profile default shows only here.
 SCORER_USED = ("scorer", "scorer_id", "th_sim_used")
-MATCHER_USED = ("matcher_used", "th_lg_used", "lg_max_pairs_used", "lg_min_pairs_used", "matcher_settings")
+MATCHER_USED = ("matcher_used", "th_lg_used", "lg_max_pairs_used", "lg_min_pairs_used", "lg_max_screened_used",
+                "matcher_settings")
 
 
 def relevant(config: SLAMConfig) -> dict:
@@ -128,6 +128,7 @@ def relevant(config: SLAMConfig) -> dict:
     ignore = {"cache_dir", "lost_after"}
     ignore |= set() if config.scorer_mode else SCORER_FIELDS
     ignore |= set() if config.uses_lightglue else MATCHER_FIELDS
+    ignore |= set() if config.uses_lightglue and config.scorer_mode else {"lg_max_screened"}
     return {k: v for k, v in dataclasses.asdict(config).items() if k not in ignore}
 
 
@@ -143,7 +144,7 @@ def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig, models=None)
     """The map saved in ``folder`` when it was built from ``sequence`` with the same relevant
     parameters as ``config`` and, given ``models``, the same models, thresholds and budgets
     (``resolved``; only worked out once the options match), else None. A map that does not record
-    them (an older version's) is run again."""
+    them, or one of the options the row depends on (an older version's), is run again."""
     if not (folder / "map.json").exists():
         return None
     try:
@@ -151,7 +152,7 @@ def saved_row(folder: Path, sequence: Sequence, config: SLAMConfig, models=None)
     except MapError:
         return None
     same = (tmap.sequence_root == Path(sequence.root).resolve() and tmap.num_submaps == len(sequence)
-            and set(SLAM_FIELDS) <= set(tmap.config)
+            and set(relevant(config)) <= set(tmap.config)
             and relevant(config_from_map(tmap.config)) == relevant(config)
             and (models is None
                  or all(_same_json(tmap.config.get(k), v) for k, v in resolved(config, models).items())))

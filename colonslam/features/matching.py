@@ -78,6 +78,9 @@ class MatcherConfig:
     # Image pairs over th_LG one node needs when the SLAM config does not say (lg_min_pairs); the
     # paper: 1. The cpu profile sets 2 (measured: bench/place_rule.py, docs/matching.md).
     min_pairs: int = 1
+    # Candidate pairs per submap the loop screens when the SLAM config does not say
+    # (lg_max_screened), the most similar first; None: all, as in the paper. The cpu profile sets it.
+    max_screened: int | None = None
     cache_items: int = 4096  # keyframes whose features stay in memory
     # Mutual-neighbour screen before LightGlue; off by default (the paper matches every pair).
     # Its bound's None fields take the matcher's measured values (MatcherSpec).

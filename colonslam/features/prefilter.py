@@ -39,7 +39,8 @@ def mutual_counts(query: np.ndarray | torch.Tensor, candidates: Seq[np.ndarray |
 
     ``query`` (N, D) and each candidate (M_i, D) hold L2-normalised descriptors. A pair (a, b) of
     keypoints counts when b is a's nearest neighbour in the candidate, a is b's in the query, and
-    their cosine exceeds ``min_similarity`` (>= 0). Returns (C,) counts, or (C, T) for T floors.
+    their cosine exceeds ``min_similarity`` (>= 0); query keypoints tied for b's nearest all count
+    (ties only make the screen more permissive). Returns (C,) counts, or (C, T) for T floors.
     """
     thresholds = np.atleast_1d(np.asarray(min_similarity, np.float32))
     if (thresholds < 0).any():
@@ -51,7 +52,6 @@ def mutual_counts(query: np.ndarray | torch.Tensor, candidates: Seq[np.ndarray |
         width = max(max(sizes), 1)
         step = max(1, PAIR_BLOCK_BYTES // (4 * len(q) * width))
         limits = torch.as_tensor(thresholds, device=q.device)
-        rows = torch.arange(len(q), device=q.device)
         for start in range(0, len(candidates), step):
             chunk = range(start, min(start + step, len(candidates)))
             # zero rows pad the shorter candidates: their cosine 0 never passes a floor >= 0
@@ -59,10 +59,11 @@ def mutual_counts(query: np.ndarray | torch.Tensor, candidates: Seq[np.ndarray |
             for k, i in enumerate(chunk):
                 if sizes[i]:
                     padded[k, :sizes[i]] = torch.as_tensor(candidates[i], dtype=torch.float32).to(q.device)
-            # both directions as contiguous row maxima: a reduction across rows is several times slower
-            best, neighbour = torch.einsum("nd,cmd->cnm", q, padded).max(dim=2)  # (c, N) per query keypoint
-            back = torch.einsum("cmd,nd->cmn", padded, q).argmax(dim=2)  # (c, M) per candidate keypoint
-            mutual = back.gather(1, neighbour) == rows
+            # one product; a's nearest neighbour b is mutual when no query keypoint is closer to b
+            # than a (the column maximum: amax across rows is cheap where argmax is not)
+            sims = torch.einsum("nd,cmd->cnm", q, padded)  # (c, N, M)
+            best, neighbour = sims.max(dim=2)  # (c, N) per query keypoint
+            mutual = sims.amax(dim=1).gather(1, neighbour) <= best
             above = mutual[..., None] & (best[..., None] > limits)
             out[start:start + len(chunk)] = above.sum(dim=1).cpu().numpy()
     return out[:, 0] if np.ndim(min_similarity) == 0 else out

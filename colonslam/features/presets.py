@@ -34,11 +34,13 @@ class Preset:
     batch_pairs: int = 1  # LightGlue pairs per call
     max_pairs: int | None = None  # LightGlue pairs tried per submap (None: every candidate pair)
     min_pairs: int = 1  # image pairs over th_LG one node needs (the paper: 1)
+    max_screened: int | None = None  # candidate pairs per submap, most similar first (None: all)
 
 
 PRESETS: dict[str, Preset] = {
     "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=100),
-    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6, min_pairs=2),
+    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6, min_pairs=2,
+                  max_screened=128),
     "gpu": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=None, batch_pairs=8),
 }
 PROFILES = ("auto", *PRESETS)
@@ -65,17 +67,18 @@ class MatcherSettings:
         size = f"{e.resize} px" if e.resize else "native size"
         adaptive = ", adaptive LightGlue" if self.config.depth_confidence > 0 else ""
         cap = f"at most {self.config.max_pairs}" if self.config.max_pairs else "all"
+        screened = f", the {self.config.max_screened} most similar pairs screened" if self.config.max_screened else ""
         need = f", a node needs {self.config.min_pairs} pairs over th_LG" if self.config.min_pairs > 1 else ""
         return (f"profile {self.profile} ({self.reason}): {self.matcher}, {e.max_keypoints} keypoints, {size}, "
                 f"th_LG {self.th_lg}, pre-filter {'on' if self.config.prefilter.enabled else 'off'}, "
-                f"{cap} LightGlue pairs per submap{need}{adaptive}")
+                f"{cap} LightGlue pairs per submap{screened}{need}{adaptive}")
 
     def to_dict(self) -> dict:
         e = self.config.extractor
         return {"profile": self.profile, "matcher": self.matcher, "max_keypoints": e.max_keypoints,
                 "max_image_side": e.resize or 0, "th_lg": self.th_lg, "prefilter": self.config.prefilter.enabled,
                 "adaptive": self.config.depth_confidence > 0, "max_pairs": self.config.max_pairs,
-                "min_pairs": self.config.min_pairs,
+                "min_pairs": self.config.min_pairs, "max_screened": self.config.max_screened,
                 "device": str(self.device)}
 
 
@@ -91,8 +94,10 @@ def resolve_profile(profile: str, device: torch.device) -> tuple[str, str]:
 def matcher_settings(profile: str, device: torch.device, matcher: str | None = None,
                      max_keypoints: int | None = None, max_image_side: int | None = None,
                      prefilter: bool | None = None, adaptive: bool = False, th_lg: int | None = None,
-                     max_pairs: int | None = None, min_pairs: int | None = None) -> MatcherSettings:
-    """The profile's settings with every explicitly given one put over them (``max_pairs`` 0: no cap)."""
+                     max_pairs: int | None = None, min_pairs: int | None = None,
+                     max_screened: int | None = None) -> MatcherSettings:
+    """The profile's settings with every explicitly given one put over them (``max_pairs`` and
+    ``max_screened`` 0: no cap)."""
     from colonslam.features.matching import MATCHERS, MatcherConfig
 
     name, reason = resolve_profile(profile, device)
@@ -106,7 +111,8 @@ def matcher_settings(profile: str, device: torch.device, matcher: str | None = N
         extractor=ExtractorConfig(max_keypoints=max_keypoints or p.max_keypoints, resize=side),
         prefilter=PrefilterConfig(enabled=p.prefilter if prefilter is None else prefilter),
         batch_pairs=p.batch_pairs, max_pairs=p.max_pairs if max_pairs is None else (max_pairs or None),
-        min_pairs=p.min_pairs if min_pairs is None else min_pairs)
+        min_pairs=p.min_pairs if min_pairs is None else min_pairs,
+        max_screened=p.max_screened if max_screened is None else (max_screened or None))
     if adaptive:
         config = dataclasses.replace(config, depth_confidence=0.95, width_confidence=0.99)
     return MatcherSettings(name, reason, chosen, config, device)

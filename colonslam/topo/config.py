@@ -39,6 +39,11 @@ class SLAMConfig:
     # most similar pairs first, lightglue alone its window order). None: the profile's budget
     # (cpu: 6; gpu and paper: none); 0: no cap, as in the paper.
     lg_max_pairs: int | None = None
+    # At most this many candidate image pairs per submap reach the pre-filter and LightGlue, the
+    # most similar by the scorer (full/voting; lightglue alone has no similarity and keeps all).
+    # Bounds the cost of a window that holds most of the map. None: the profile's (cpu: 128;
+    # gpu and paper: none); 0: no cap, as in the paper.
+    lg_max_screened: int | None = None
     # Image pairs over th_lg one node needs for trigger a to fire (the paper: 1). One pair often
     # means only that the two submaps shared a strip of wall (consecutive submaps do); the cpu
     # profile asks for 2 (measured: docs/matching.md). None: the profile's.
@@ -93,7 +98,7 @@ def validate(config: SLAMConfig) -> None:
     one_of(config, mode=MODES, profile=PROFILES)
     if config.matcher is not None:  # None: the profile's
         one_of(config, matcher=MATCHERS)
-    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_min_pairs=1, vote_candidates=1, max_keypoints=1,
+    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1, vote_candidates=1, max_keypoints=1,
              max_image_side=0, lost_after=0)
     within(config, th_sim=(0.0, 1.0))
     if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):
@@ -115,7 +120,7 @@ def config_from_map(recorded: dict) -> SLAMConfig:
 
 def config_for_reuse(recorded: dict) -> SLAMConfig:
     """A map's options with what its matcher profile resolved to made explicit (matcher, keypoints,
-    image size, pre-filter, th_LG, pair budget and rule), so that localizing into it later, on another
+    image size, pre-filter, th_LG, pair budgets and rule), so that localizing into it later, on another
     machine or after a profile's defaults moved, verifies pairs as the map was built; ``--set`` still
     overrides. A map built without LightGlue, or by a version that did not record them, pins nothing."""
     config = config_from_map(recorded)
@@ -125,7 +130,8 @@ def config_for_reuse(recorded: dict) -> SLAMConfig:
     resolved = {"matcher": settings.get("matcher"), "max_keypoints": settings.get("max_keypoints"),
                 "max_image_side": settings.get("max_image_side"), "prefilter": settings.get("prefilter"),
                 "th_lg": recorded.get("th_lg_used"), "lg_min_pairs": recorded.get("lg_min_pairs_used"),
-                "lg_max_pairs": recorded.get("lg_max_pairs_used") or 0}
+                "lg_max_pairs": recorded.get("lg_max_pairs_used") or 0,
+                "lg_max_screened": recorded.get("lg_max_screened_used") or 0}
     pins = {k: v for k, v in resolved.items() if getattr(config, k) is None and v is not None}
     try:
         return apply_overrides(config, pins, source="map.json")

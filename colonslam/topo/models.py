@@ -22,7 +22,8 @@ class Models:
         self.device = resolve_device(config.device)
         self.settings = matcher_settings(config.profile, self.device, config.matcher, config.max_keypoints,
                                          config.max_image_side, config.prefilter, config.lg_adaptive,
-                                         max_pairs=config.lg_max_pairs, min_pairs=config.lg_min_pairs)
+                                         max_pairs=config.lg_max_pairs, min_pairs=config.lg_min_pairs,
+                                         max_screened=config.lg_max_screened)
         self._scorers: dict[str, object] = {}
         self._matcher = None
 

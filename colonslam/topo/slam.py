@@ -78,6 +78,10 @@ class ColonSLAM:
             getattr(matcher, "config", None), "max_pairs", None)
         self.lg_max_pairs = budget or None
         # image pairs over th_LG one node needs: the config's, else the matcher profile's (paper: 1)
+        # candidate pairs screened per submap (full/voting): the config's (0: all), else the profile's
+        screened = self.config.lg_max_screened if self.config.lg_max_screened is not None else getattr(
+            getattr(matcher, "config", None), "max_screened", None)
+        self.lg_max_screened = (screened or None) if self.config.uses_network else None
         self.lg_min_pairs = self.config.lg_min_pairs if self.config.lg_min_pairs is not None else int(getattr(
             getattr(matcher, "config", None), "min_pairs", 1))
         self.map = tmap if tmap is not None else TopologicalMap(config=self.recorded_config())
@@ -97,6 +101,7 @@ class ColonSLAM:
         recorded["th_lg_used"] = self.th_lg if self.matcher is not None else None
         recorded["lg_max_pairs_used"] = self.lg_max_pairs if self.matcher is not None else None
         recorded["lg_min_pairs_used"] = self.lg_min_pairs if self.matcher is not None else None
+        recorded["lg_max_screened_used"] = self.lg_max_screened if self.matcher is not None else None
         recorded["device_used"] = str(_device_of(self.scorer, self.matcher))
         settings = getattr(self.matcher, "settings", None)
         if callable(settings):
@@ -206,6 +211,9 @@ class ColonSLAM:
         pairs that cannot pass th_LG and ranks the rest within each node before the budget applies.
         With ``lg_min_pairs`` > 1 a node needs that many pairs over th_LG (``trigger_a_confirmed``):
         a node with one passing pair gets up to ``lg_max_pairs`` more of its own pairs to show it.
+        Given similarities, only the ``lg_max_screened`` most similar pairs of the whole window are
+        candidates at all: a window holding most of the map would otherwise cost a screen of every
+        image pair in it (their order stays: node by node, most similar first).
         """
         query_idx = sample_indices(len(keyframes), self.config.lg_images)
         pairs: list[tuple[int, int, int, int]] = []  # (node, query keyframe, map submap, its keyframe)
@@ -214,6 +222,10 @@ class ColonSLAM:
             if sim is not None and columns is not None:
                 mine.sort(key=lambda p: -float(sim[p[1], columns[p[2]] + p[3]]))
             pairs += mine
+        if sim is not None and columns is not None and self.lg_max_screened and len(pairs) > self.lg_max_screened:
+            similarity = np.array([sim[q, columns[s] + j] for _, q, s, j in pairs], np.float64)
+            chosen = np.sort(np.argsort(-similarity, kind="stable")[: self.lg_max_screened])
+            pairs = [pairs[n] for n in chosen]
         images = [(keyframes[q], self._keyframes[s][j]) for _, q, s, j in pairs]
         screen = getattr(self.matcher, "screen_pairs", None)
         if screen is not None and images:  # the pre-filter: only pairs that can still pass, best first per node
