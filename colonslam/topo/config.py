@@ -98,7 +98,8 @@ def validate(config: SLAMConfig) -> None:
     one_of(config, mode=MODES, profile=PROFILES)
     if config.matcher is not None:  # None: the profile's
         one_of(config, matcher=MATCHERS)
-    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1, vote_candidates=1, max_keypoints=1,
+    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1,
+             vote_candidates=1, max_keypoints=1,
              max_image_side=0, lost_after=0)
     within(config, th_sim=(0.0, 1.0))
     if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):
