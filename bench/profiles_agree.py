@@ -7,6 +7,11 @@ it means, not by node ids (which shift after the first disagreement): the set of
 the submap was put with (empty for a new node).
 
     python bench/profiles_agree.py SEQ [--max-submaps 8] [--a profile=cpu] [--b profile=paper]
+
+Two maps already built on one sequence (say with and without a budget) are compared the same
+way, with each map's per-submap loop time (median, p95) from its decisions:
+
+    python bench/profiles_agree.py --maps MAP_A MAP_B
 """
 
 from __future__ import annotations
@@ -17,9 +22,12 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from colonslam.evaluation.maps import score_map
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import slam_config
@@ -52,15 +60,40 @@ def run(sequence, submaps, sets: list[str], cache_dir: str | None):
     return slam, seconds, getattr(matcher, "pairs_matched", 0), models.describe(config), summary
 
 
+def agreement(a, b) -> str:
+    a, b = placed_with(a), placed_with(b)
+    same = sum(x == y for x, y in zip(a, b))
+    differ = [k for k, (x, y) in enumerate(zip(a, b)) if x != y]
+    return f"identical decisions: {same}/{len(a)} ({100 * same / len(a):.0f} %); differ at submaps {differ}"
+
+
+def compare_maps(paths: list[str]) -> int:
+    scores = [score_map(p) for p in paths]
+    for name, score in zip("ab", scores):
+        s = score.evaluation.summary()
+        seconds = np.array([d.elapsed_ms or 0.0 for d in score.tmap.decisions]) / 1000
+        print(f"{name} {score.tmap.sequence_root.name}/{score.name}: {len(score.tmap.nodes)} nodes; "
+              f"P {s['precision']:.3f} R {s['recall']:.3f} F0.5 {s['f05']:.3f} "
+              f"(TP {s['TP']}, FP {s['FP']}, TN {s['TN']}, FN {s['FN']}); loop per submap median "
+              f"{np.median(seconds):.2f} s, p95 {np.percentile(seconds, 95):.2f} s, total {seconds.sum():.0f} s")
+    print(agreement(*(s.tmap.decisions for s in scores)))
+    return 0
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("sequence")
+    parser.add_argument("sequence", nargs="?")
+    parser.add_argument("--maps", nargs=2, metavar="MAP", help="compare two saved maps instead of running")
     parser.add_argument("--a", action="append", default=None, metavar="KEY=VALUE", help="default: profile=cpu")
     parser.add_argument("--b", action="append", default=None, metavar="KEY=VALUE", help="default: profile=paper")
     parser.add_argument("--max-submaps", type=int, default=None)
     parser.add_argument("--cache", default=None, help="feature / descriptor cache folder")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
+    if args.maps:
+        return compare_maps(args.maps)
+    if args.sequence is None:
+        parser.error("give a sequence, or --maps MAP_A MAP_B")
     import os
 
     import torch
@@ -81,10 +114,7 @@ def main() -> int:
                                       f"(TP {s['TP']}, FP {s['FP']}, TN {s['TN']}, FN {s['FN']})")
         print(f"{name} {' '.join(sets)}: {seconds:.0f} s, {seconds / len(submaps):.1f} s per submap, "
               f"{pairs} LightGlue pairs, {len(slam.map.nodes)} nodes{score}\n   {line}", flush=True)
-    a, b = (placed_with(r.map.decisions) for r in results)
-    same = sum(x == y for x, y in zip(a, b))
-    differ = [k for k, (x, y) in enumerate(zip(a, b)) if x != y]
-    print(f"identical decisions: {same}/{len(a)} ({100 * same / len(a):.0f} %); differ at submaps {differ}")
+    print(agreement(*(r.map.decisions for r in results)))
     return 0
 
 
