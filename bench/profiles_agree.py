@@ -27,22 +27,13 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from colonslam.evaluation.diagnosis import placed_with
 from colonslam.evaluation.maps import score_map
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import slam_config
 from colonslam.topo.models import Models
 from colonslam.topo.slam import ColonSLAM
-
-
-def placed_with(decisions) -> list[frozenset[int]]:
-    """Per submap, the earlier submaps of the node it joined (empty: it started a node)."""
-    members: dict[int, set[int]] = {}
-    out = []
-    for d in decisions:
-        out.append(frozenset() if d.new_node else frozenset(members.get(d.node, set())))
-        members.setdefault(d.node, set()).add(d.submap)
-    return out
 
 
 def run(sequence, submaps, sets: list[str], cache_dir: str | None):

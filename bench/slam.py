@@ -8,7 +8,9 @@ idle core would take, so figures from a loaded machine stay comparable):
    it; per-submap latency median / p95 against the real-time target (the video time one submap
    covers, about 5 s);
 2. the same models again **warm** (every per-image result cached) for each mode: total,
-   per-submap median / p95, mean window size;
+   per-submap median / p95, mean window size; when the defaults cap the pairs screened per
+   submap (``lg_max_screened``), full + prior once more without the cap, with the time ratio and
+   the share of identical decisions;
 3. the **public code's cost profile** on a prefix of the first sequence: global descriptors of
    every window keyframe recomputed for every submap, local features re-extracted for every
    LightGlue pair, every candidate pair matched (no pre-filter, no early stop), nothing cached;
@@ -39,6 +41,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config
+from colonslam.evaluation.diagnosis import placed_with
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.tables import machine_description
 from colonslam.io.model import Keyframe, Submap
@@ -177,6 +180,17 @@ def main() -> int:
             _, warm = timed(sequence.submaps, config, scorer, matcher)
             entry[f"{config.label()} warm"] = warm
             print(line(f"{config.label()} warm", warm), flush=True)
+        capped = ColonSLAM(full, *models.for_config(full)).lg_max_screened
+        if capped:
+            uncapped = dataclasses.replace(full, lg_max_screened=0)
+            free_map, free = timed(sequence.submaps, uncapped, *models.for_config(uncapped))
+            same = sum(a == b for a, b in zip(placed_with(tmap.decisions), placed_with(free_map.decisions)))
+            ev_free = evaluate_nodes(free_map.nodes, sequence.labels) if sequence.labels else None
+            entry["full+prior warm, all pairs screened"] = {**free, "identical_decisions": same, "cap": capped}
+            print(line("  all pairs screened", free))
+            print(f"  screening the {capped} most similar pairs: {free['total_s'] / entry['full+prior warm']['total_s']:.1f}x "
+                  f"faster warm, {same}/{len(sequence)} identical decisions"
+                  + (f", without the cap P {ev_free.precision:.2f} R {ev_free.recall:.2f}" if ev_free else ""), flush=True)
 
     first = sequences[0]
     prefix = first.submaps[: args.baseline_submaps] if "baseline" in parts else []

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from colonslam.evaluation.diagnosis import error_causes
+from colonslam.evaluation.diagnosis import error_causes, placed_with
 from colonslam.io.model import CovisibilityLabels
 from colonslam.topo.map import Decision, TopologicalMap
 
@@ -27,3 +27,15 @@ def test_error_causes_on_a_constructed_map():
     assert causes == {("FP", "network", "other place, no wall"): 1, ("FP", "lightglue", "mixed node"): 1,
                       ("FN", "", "right node outside the window"): 1, ("FP", "network", "other place, same wall"): 1,
                       ("FN", "", "right node in the window"): 1}
+
+
+def test_placed_with_compares_decisions_by_their_members_not_node_ids():
+    one = [Decision(0, 0, True, "first"), Decision(1, 1, True, "none"), Decision(2, 0, False, "network"),
+           Decision(3, 1, False, "lightglue")]
+    # the same grouping under other node ids, except submap 3 (put with 0 and 2, not with 1)
+    two = [Decision(0, 1, True, "first"), Decision(1, 0, True, "none"), Decision(2, 1, False, "network"),
+           Decision(3, 1, False, "lightglue")]
+    a, b = placed_with(one), placed_with(two)
+    assert a == [frozenset(), frozenset(), {0}, {1}]
+    assert [x == y for x, y in zip(a, b)] == [True, True, True, False]  # 3 joined {0, 2} in the second
+

@@ -61,3 +61,17 @@ def _right_node(submap: int, members: dict[int, list[int]], place_of: dict[int, 
     counts = {node: sum(place_of.get(s) == place_of.get(submap) for s in subs) for node, subs in members.items()}
     best = max(counts, key=counts.get, default=None)
     return best if best is not None and counts[best] > 0 else None
+
+
+def placed_with(decisions) -> list[frozenset[int]]:
+    """Per decision, the earlier submaps of the node it joined (empty: it started a node).
+
+    What a decision means independently of node ids, which shift after the first disagreement:
+    two runs decided a submap alike when they put it with the same earlier submaps.
+    """
+    members: dict[int, set[int]] = {}
+    out = []
+    for d in decisions:
+        out.append(frozenset() if d.new_node else frozenset(members.get(d.node, set())))
+        members.setdefault(d.node, set()).add(d.submap)
+    return out
