@@ -110,6 +110,25 @@ def test_maps_that_do_not_record_their_models_are_run_again(tmp_path, monkeypatc
     assert capsys.readouterr().err.count("reused from") == 2  # the two LightGlue-only rows
 
 
+
+def test_an_option_added_later_reruns_only_the_rows_it_can_change(tmp_path, monkeypatch, capsys):
+    """Maps of a version before the screen cap (no lg_max_screened recorded): only the full row, which
+    the cap can change, is run again; the LightGlue-alone and scorer rows stay reused."""
+    import json
+
+    sequence, fakes, out, argv = ablation_run(tmp_path, monkeypatch)
+    assert main(argv) == 0
+    for path in (out / "maps" / "seqA").glob("*/map.json"):
+        data = json.loads(path.read_text())
+        for key in ("lg_max_screened", "lg_max_screened_used"):
+            data["config"].pop(key, None)
+        path.write_text(json.dumps(data))
+    capsys.readouterr()
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert {line.split()[1] for line in err.splitlines() if "reused from" in line} == {
+        "retrieval", "retrieval+prior", "lightglue", "lightglue+prior", "network", "network+prior"}
+
 def test_a_subset_of_rows_now_and_the_rest_later(tmp_path, monkeypatch, capsys):
     """--rows computes only the named rows; a later run of all seven reuses them and the table is
     the one a single run of all seven gives."""

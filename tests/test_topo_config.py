@@ -89,7 +89,7 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
     from colonslam.topo.slam import ColonSLAM
 
     matcher = TableMatcher(lambda a, b: 0, threshold=60)
-    matcher.config = SimpleNamespace(max_pairs=6, min_pairs=2)
+    matcher.config = SimpleNamespace(max_pairs=6, min_pairs=2, max_screened=128)
     matcher.settings = lambda: {"matcher": "xfeat+lighterglue", "max_keypoints": 1024, "max_image_side": 640,
                                 "prefilter": True, "th_lg": 60}
     scorer = TableScorer(lambda a, b: 0.0)
@@ -99,7 +99,8 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
 
     pinned = config_for_reuse(recorded(SLAMConfig(mode="full")))
     assert (pinned.matcher, pinned.max_keypoints, pinned.max_image_side, pinned.prefilter, pinned.th_lg,
-            pinned.lg_max_pairs, pinned.lg_min_pairs) == ("xfeat+lighterglue", 1024, 640, True, 60, 6, 2)
+            pinned.lg_max_pairs, pinned.lg_min_pairs, pinned.lg_max_screened) == (
+        "xfeat+lighterglue", 1024, 640, True, 60, 6, 2, 128)
     on_gpu = matcher_settings("gpu", torch.device("cpu"), pinned.matcher, pinned.max_keypoints, pinned.max_image_side,
                               pinned.prefilter, max_pairs=pinned.lg_max_pairs, min_pairs=pinned.lg_min_pairs)
     assert (on_gpu.matcher, on_gpu.config.extractor.max_keypoints, on_gpu.config.min_pairs) == (
@@ -110,5 +111,8 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
     unlimited = SimpleNamespace(max_pairs=None, min_pairs=1)
     matcher.config = unlimited
     assert config_for_reuse(recorded(SLAMConfig(mode="full"))).lg_max_pairs == 0  # no cap stays no cap
+    assert config_for_reuse(recorded(SLAMConfig(mode="full"))).lg_max_screened == 0
+    older = {k: v for k, v in recorded(SLAMConfig(mode="full")).items() if k != "lg_max_screened_used"}
+    assert config_for_reuse(older).lg_max_screened == 0  # built before the cap existed: screened every pair
     network_only = recorded(SLAMConfig(mode="network"))
     assert config_for_reuse(network_only) == config_from_map(network_only)
