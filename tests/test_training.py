@@ -270,6 +270,7 @@ def test_train_command_end_to_end(tmp_path):
     assert code == 0 and out.is_file()
     log = [json.loads(line) for line in (tmp_path / "L.pt.log.jsonl").read_text().splitlines()]
     assert [e["event"] for e in log][:2] == ["data", "epoch"] and log[-1]["event"] == "calibration"
+    assert log[0]["device"].startswith("cpu")  # no CUDA here: auto trains on the CPU and says so
     network = load_checkpoint(out)
     assert set(network.thresholds) == {"network", "retrieval", "retrieval-pretrained"}
     assert all(0.0 <= t <= 1.0 for t in network.thresholds.values())
@@ -291,6 +292,10 @@ def test_train_command_end_to_end(tmp_path):
     assert main(["train", "--sequences", str(root / "train"), "--val", str(root / "val"), "--out", str(out),
                  "--set", "no_such_option=1"]) == 2
     assert main(["train", "--sequences", str(root / "nope"), "--val", str(root / "val"), "--out", str(out)]) == 2
+    if not torch.cuda.is_available():  # asking for a GPU that is not there: one line, before any work
+        assert main(["train", "--sequences", str(root / "train"), "--val", str(root / "val"), "--out",
+                     str(tmp_path / "L3.pt"), "--set", "device=cuda"]) == 2
+        assert not (tmp_path / "L3.pt").exists()
 
 
 def test_head_only_training_keeps_the_backbone_and_stops_at_the_time_budget(sequences, backbone):

@@ -21,6 +21,7 @@ from colonslam.errors import SequenceError
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, PlaceNetwork, load_checkpoint
+from colonslam.features.device import describe_device, resolve_device
 from colonslam.io.sequence import read_sequence
 from colonslam.training.data import from_sequence
 from colonslam.training.loop import PairSet, TrainConfig, Trainer
@@ -49,6 +50,7 @@ def train_self_supervised(paths: list[Path], val_paths: list[Path], config: Trai
     torch.manual_seed(config.seed)
     init = Path(init) if init is not None else DEFAULT_CHECKPOINT
     network = load_checkpoint(init)
+    network.backbone.to(resolve_device(config.device))  # the trunk's pass runs there too
     cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
     step = None
     if progress is not None:
@@ -60,7 +62,8 @@ def train_self_supervised(paths: list[Path], val_paths: list[Path], config: Trai
     val = structural_pairs(val_paths, network, cache, config, step)
     log({"event": "data", "train_sequences": len(paths), "train_keyframes": len(train.features),
          "train_queries": len(train.queries), "val_sequences": len(val_paths),
-         "val_keyframes": len(val.features), "seconds": time.perf_counter() - t0, "self_supervised": True})
+         "val_keyframes": len(val.features), "seconds": time.perf_counter() - t0, "self_supervised": True,
+         "device": describe_device(resolve_device(config.device))})
     on_queries = lambda n: None
     if progress is not None:
         task = progress.add_task("training (queries)", total=config.queries_per_epoch * config.max_epochs)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 from colonslam.config import load_config
 from colonslam.errors import ConfigError
+from colonslam.features.device import resolve_device
 from colonslam.io.paths import check_output_file, check_output_folder
 from colonslam.training.data import find_sequences
 from colonslam.training.loop import TrainConfig
@@ -25,7 +26,8 @@ def describe_event(event: dict) -> str | None:
         return line
     if event["event"] == "data":
         return (f"{event['train_keyframes']} training keyframes in {event['train_sequences']} sequences, "
-                f"{event['val_keyframes']} validation keyframes ({event['seconds']:.0f} s)")
+                f"{event['val_keyframes']} validation keyframes ({event['seconds']:.0f} s)"
+                + (f"; training on {event['device']}" if "device" in event else ""))
     return None
 
 
@@ -51,6 +53,7 @@ def train_command(args) -> int:
     from colonslam.progress import progress_bar
 
     config = load_config(TrainConfig(), getattr(args, "config", None), getattr(args, "set", []) or [], table="train")
+    resolve_device(config.device)  # a device that is not there fails now, not after the trunk pass
     unlabelled = getattr(args, "self_supervised", None)
     if bool(unlabelled) == bool(args.sequences):
         raise ConfigError("--sequences", "give either --sequences (labelled) or --self-supervised (unlabelled)")

@@ -89,7 +89,7 @@ def metrics(scores: SplitScores, threshold: float, pair_threshold: float, beta: 
 
 
 def split_descriptors(backbone: Backbone, pairs: PairSet) -> list[np.ndarray]:
-    d = describe(backbone, pairs).numpy()
+    d = describe(backbone, pairs).cpu().numpy()
     return [d[a:b] for a, b in zip(pairs.offsets[:-1], pairs.offsets[1:])]
 
 

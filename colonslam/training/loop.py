@@ -11,6 +11,8 @@ With ``lr_backbone=0`` only the MLP learns and every descriptor is computed once
 CPU a tail step costs seconds and a head step milliseconds, which is what made 20 training colons
 affordable there. Training stops when the validation loss has not improved for ``patience``
 epochs, or before an epoch that would end past ``max_minutes``, and keeps the best trained epoch.
+The steps run on ``device`` (``auto``: CUDA when present); the trained models come back on the CPU,
+where calibration and saving run.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ import torch.nn.functional as F
 
 from colonslam.config import at_least, within
 from colonslam.features.backbones import Backbone, BackboneConfig
+from colonslam.features.device import resolve_device
 from colonslam.features.network import HIDDEN, PlaceMLP
 from colonslam.training.calibration import roc_auc
 from colonslam.training.data import PairMasks, TrainingSequence, pair_masks
@@ -64,6 +67,7 @@ class TrainConfig:
     seed: int = 0
     half: bool = True  # store the checkpoint's tensors in float16
     trunk_batch: int = 8
+    device: str = "auto"  # where the trunk activations and the training steps run (auto: CUDA when present)
 
     def __post_init__(self) -> None:
         at_least(self, queries_per_epoch=1, remine_every=1, batch_size=1, max_epochs=1, patience=0, lr_head=0.0,
@@ -116,12 +120,13 @@ def describe(backbone: Backbone, pairs: PairSet, indices: np.ndarray | None = No
     """Descriptors from the cached trunk activations (all keyframes, or ``indices``)."""
     idx = np.arange(len(pairs.features)) if indices is None else indices
     out = []
+    device = next(backbone.parameters()).device
     with torch.set_grad_enabled(grad):
         for start in range(0, len(idx), batch):
             sel = torch.from_numpy(idx[start:start + batch])
-            masks = pairs.masks[sel].float() if pairs.masks is not None else None
-            out.append(backbone.describe_features(pairs.features[sel].float(), masks))
-    return torch.cat(out) if out else torch.zeros(0, backbone.dim)
+            masks = pairs.masks[sel].float().to(device) if pairs.masks is not None else None
+            out.append(backbone.describe_features(pairs.features[sel].float().to(device), masks))
+    return torch.cat(out) if out else torch.zeros(0, backbone.dim, device=device)
 
 
 def per_sequence(pairs: PairSet, queries: np.ndarray, pick: Callable[[int, np.ndarray], np.ndarray]) -> np.ndarray:
@@ -178,13 +183,13 @@ def pair_loss(backbone: Backbone, head: PlaceMLP, pairs: PairSet, q: np.ndarray,
     groups = [q, p, n] if n_random is None else [q, p, n, n_random]
     unique, inverse = np.unique(np.concatenate(groups), return_inverse=True)
     with torch.set_grad_enabled(grad):
-        d = (descriptors[torch.from_numpy(unique)] if descriptors is not None
+        d = (descriptors[torch.from_numpy(unique).to(descriptors.device)] if descriptors is not None
              else describe(backbone, pairs, unique, batch=len(unique) or 1, grad=grad))
         idx = np.split(inverse, len(groups))
         diffs = [d[idx[0]] - d[i] for i in idx[1:]]
         logits = head(torch.cat(diffs))
         k = len(q)
-        target = torch.cat([torch.ones(k), torch.zeros(len(logits) - k)]).long()
+        target = torch.cat([torch.ones(k), torch.zeros(len(logits) - k)]).long().to(logits.device)
         each = F.cross_entropy(logits, target, reduction="none")
         loss = 0.5 * each[:k].mean() + 0.5 * (1 - random_weight) * each[k:2 * k].mean()
         if n_random is not None:
@@ -211,9 +216,11 @@ class Trainer:
         """``head``: start from this trained head (fine-tuning a checkpoint) instead of a fresh one."""
         self.backbone, self.train_set, self.val_set, self.config = backbone, train, val, config
         self.log, self.on_queries = log, on_queries
+        self.device = resolve_device(config.device)
+        backbone.to(self.device)
         self.pretrained = copy.deepcopy(backbone).eval()
         torch.manual_seed(config.seed)
-        self.head = head if head is not None else PlaceMLP((backbone.dim, *HIDDEN, 2))
+        self.head = (head if head is not None else PlaceMLP((backbone.dim, *HIDDEN, 2))).to(self.device)
         self.fine_tuning = head is not None  # then the starting model competes with the trained epochs
         # lr_backbone = 0 trains the head alone: descriptors are fixed, computed once per split
         self.frozen = config.lr_backbone == 0
@@ -227,7 +234,7 @@ class Trainer:
              {"params": self.head.parameters(), "lr": config.lr_head}], weight_decay=config.weight_decay)
         # fixed validation positives: the validation loss changes only through the model
         self.val_queries = val.queries
-        base = describe(self.pretrained, val).numpy()  # fixed validation positives, mined once
+        base = describe(self.pretrained, val).cpu().numpy()  # fixed validation positives, mined once
         self.val_pos = draw_positives(base, val, val.queries, np.random.default_rng(config.seed + 1),
                                       config.positives_per_submap)
         self.val_random = draw_negatives(val, val.queries, np.random.default_rng(config.seed + 2))
@@ -244,7 +251,7 @@ class Trainer:
         self.backbone.eval()
         self.head.eval()
         full = self._descriptors(self.val_set)
-        d = full.numpy()
+        d = full.cpu().numpy()
         neg = mine_negatives(d, self.val_set, self.val_queries)
         weight = self.config.random_negative_weight
         losses, pos_p, neg_p = [], [], []
@@ -254,8 +261,8 @@ class Trainer:
                                      neg[s], grad=False, n_random=self.val_random[s] if weight > 0 else None,
                                      random_weight=weight, descriptors=full if self.frozen else None)
             losses.append(float(loss) * len(pp))
-            pos_p.append(pp.numpy())
-            neg_p.append(pn.numpy())
+            pos_p.append(pp.cpu().numpy())
+            neg_p.append(pn.cpu().numpy())
         pos_p, neg_p = np.concatenate(pos_p), np.concatenate(neg_p)
         return {"val_loss": sum(losses) / max(len(pos_p), 1), "val_auc_hard": roc_auc(pos_p, neg_p),
                 "val_acc_hard": float(0.5 * ((pos_p > 0.5).mean() + (neg_p <= 0.5).mean()))}
@@ -270,7 +277,7 @@ class Trainer:
             block = queries[block_start:block_start + cfg.remine_every]
             self.backbone.eval()
             full = self._descriptors(self.train_set)
-            d = full.numpy()
+            d = full.cpu().numpy()
             pos = draw_positives(d, self.train_set, block, self.rng, cfg.positives_per_submap)
             neg = mine_negatives(d, self.train_set, block)
             rand = draw_negatives(self.train_set, block, self.rng) if cfg.random_negative_weight > 0 else None
@@ -321,6 +328,8 @@ class Trainer:
             t, temperature = fit_temperature(*validation_margins(self))
             fold_temperature(self.head, t)
             self.log({"event": "temperature", **temperature})
+        for model in (self.backbone, self.head, self.pretrained):
+            model.cpu()
         return TrainResult(self.backbone, self.head, self.pretrained, history, best[1], time.perf_counter() - t0,
                            temperature)
 
@@ -339,7 +348,7 @@ def validation_margins(trainer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     trainer.backbone.eval()
     trainer.head.eval()
     d = describe(trainer.backbone, val)
-    hard = mine_negatives(d.numpy(), val, queries)
+    hard = mine_negatives(d.cpu().numpy(), val, queries)
     w = trainer.config.random_negative_weight
     groups = [(trainer.val_pos, 1, 0.5), (hard, 0, 0.5 * (1 - w))]
     if w > 0:
@@ -349,7 +358,7 @@ def validation_margins(trainer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         for other, target, weight in groups:
             keep = other >= 0
             logits = trainer.head(d[queries[keep]] - d[other[keep]])
-            margins.append((logits[:, 1] - logits[:, 0]).numpy())
+            margins.append((logits[:, 1] - logits[:, 0]).cpu().numpy())
             targets.append(np.full(int(keep.sum()), target))
             weights.append(np.full(int(keep.sum()), weight / max(int(keep.sum()), 1)))
     return np.concatenate(margins), np.concatenate(targets), np.concatenate(weights)

@@ -20,6 +20,7 @@ from colonslam.errors import ConfigError, SequenceError
 from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
+from colonslam.features.device import describe_device, resolve_device
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.sequence import read_sequence
 from colonslam.sim.groundtruth import read_simulation_seed
@@ -69,6 +70,7 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
     torch.manual_seed(config.seed)
     start = load_checkpoint(init) if init is not None else None
     backbone = start.backbone if start is not None else build_backbone(config.backbone)
+    backbone.to(resolve_device(config.device))  # the frozen trunk's pass, the slow part, runs there too
     cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
     step = on_queries = None
     if progress is not None:
@@ -80,7 +82,8 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
     val = PairSet.build(load_split(val_paths, backbone, cache, config.trunk_batch, step), config)
     log({"event": "data", "train_sequences": len(train_paths), "train_keyframes": int(len(train.features)),
          "train_queries": int(len(train.queries)), "val_sequences": len(val_paths),
-         "val_keyframes": int(len(val.features)), "seconds": time.perf_counter() - t0})
+         "val_keyframes": int(len(val.features)), "seconds": time.perf_counter() - t0,
+         "device": describe_device(resolve_device(config.device))})
     if len(train.queries) == 0 or len(val.queries) == 0:
         where = train_paths[0] if len(train.queries) == 0 else val_paths[0]
         raise SequenceError(where, "no keyframe has both a positive and a negative (labels.txt names no "

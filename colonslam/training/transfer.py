@@ -45,7 +45,7 @@ def transfer_auc(network: PlaceNetwork, explorations: list[Path], cache_dir=None
     pairs = PairSet(sequences=[merged], features=merged.features, masks=merged.masks,
                     offsets=np.array([0, len(merged)]), pair_masks=[], queries=np.zeros(0, np.int64))
     pretrained = build_backbone(network.backbone.config)
-    tuned, base = describe(network.backbone, pairs).numpy(), describe(pretrained, pairs).numpy()
+    tuned, base = describe(network.backbone, pairs).cpu().numpy(), describe(pretrained, pairs).cpu().numpy()
     return {"network": within_vs_cross_auc(mlp_similarity(network.head), tuned, structure),
             "retrieval": within_vs_cross_auc(cosine_similarity, tuned, structure),
             "retrieval-pretrained": within_vs_cross_auc(cosine_similarity, base, structure)}
