@@ -180,7 +180,7 @@ def main() -> int:
             _, warm = timed(sequence.submaps, config, scorer, matcher)
             entry[f"{config.label()} warm"] = warm
             print(line(f"{config.label()} warm", warm), flush=True)
-        capped = ColonSLAM(full, *models.for_config(full)).lg_max_screened
+        capped = tmap.config.get("lg_max_screened_used")
         if capped:
             uncapped = dataclasses.replace(full, lg_max_screened=0)
             free_map, free = timed(sequence.submaps, uncapped, *models.for_config(uncapped))

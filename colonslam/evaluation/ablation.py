@@ -114,6 +114,8 @@ SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisi
                  "vote_threshold", "vote_candidates", "vote_lightglue"}
 MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints", "profile",
                   "max_image_side", "prefilter", "lg_adaptive", "lg_min_pairs", "lg_max_screened"}
+# ... and those that need both: a scorer ranking the pairs LightGlue is given (not LightGlue alone).
+RANKED_FIELDS = {"lg_max_screened"}
 
 
 # What a run resolves beyond its options (map.json keeps it): the models' identities and the
@@ -128,7 +130,7 @@ def relevant(config: SLAMConfig) -> dict:
     ignore = {"cache_dir", "lost_after"}
     ignore |= set() if config.scorer_mode else SCORER_FIELDS
     ignore |= set() if config.uses_lightglue else MATCHER_FIELDS
-    ignore |= set() if config.uses_lightglue and config.scorer_mode else {"lg_max_screened"}
+    ignore |= set() if config.uses_lightglue and config.scorer_mode else RANKED_FIELDS
     return {k: v for k, v in dataclasses.asdict(config).items() if k not in ignore}
 
 

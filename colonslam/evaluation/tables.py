@@ -117,16 +117,17 @@ def select_variants(keys: str | None) -> tuple[Variant, ...]:
     return tuple(v for v in TABLE1 if v.key in wanted)
 
 
-# The row an indented "+ prior" label continues (the full method extends L's rows).
-PARENT_MODE = {"retrieval": "retrieval", "lightglue": "lightglue", "network": "network", "full": "network"}
+def parent_mode(variant: Variant) -> str:
+    """The method whose row an indented "+ prior" label continues (the full method extends L's rows)."""
+    return "network" if variant.mode == "full" else variant.mode
 
 
 def shown_label(variant: Variant, above: Variant | None) -> str:
     """The label as printed under ``above``: an indented "+ prior" row whose own method's row is not
     above it (``--rows`` left that out) names the method, or it would read as the row above's."""
-    if not variant.label.startswith("  +") or (above is not None and above.mode == PARENT_MODE[variant.mode]):
+    if not variant.label.startswith("  +") or (above is not None and above.mode == parent_mode(variant)):
         return variant.label
-    parent = next(v for v in TABLE1 if v.mode == PARENT_MODE[variant.mode] and not v.prior)
+    parent = next(v for v in TABLE1 if v.mode == parent_mode(variant) and not v.prior)
     return f"{parent.label} {variant.label.strip()}"
 
 

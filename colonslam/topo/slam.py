@@ -216,15 +216,19 @@ class ColonSLAM:
         image pair in it (their order stays: node by node, most similar first).
         """
         query_idx = sample_indices(len(keyframes), self.config.lg_images)
+        ranked = sim is not None and columns is not None
         pairs: list[tuple[int, int, int, int]] = []  # (node, query keyframe, map submap, its keyframe)
+        similarity: list[float] = []  # of each pair, when ranked
         for node in nodes:
             mine = [(node, q, s, j) for q in query_idx for s in self.map.nodes[node] for j in self._sampled[s]]
-            if sim is not None and columns is not None:
-                mine.sort(key=lambda p: -float(sim[p[1], columns[p[2]] + p[3]]))
+            if ranked:  # most similar first (stable: ties keep their order)
+                scores = [float(sim[q, columns[s] + j]) for _, q, s, j in mine]
+                order = sorted(range(len(mine)), key=lambda k: -scores[k])
+                mine = [mine[k] for k in order]
+                similarity += [scores[k] for k in order]
             pairs += mine
-        if sim is not None and columns is not None and self.lg_max_screened and len(pairs) > self.lg_max_screened:
-            similarity = np.array([sim[q, columns[s] + j] for _, q, s, j in pairs], np.float64)
-            chosen = np.sort(np.argsort(-similarity, kind="stable")[: self.lg_max_screened])
+        if ranked and self.lg_max_screened and len(pairs) > self.lg_max_screened:
+            chosen = np.sort(np.argsort(-np.asarray(similarity), kind="stable")[: self.lg_max_screened])
             pairs = [pairs[n] for n in chosen]
         images = [(keyframes[q], self._keyframes[s][j]) for _, q, s, j in pairs]
         screen = getattr(self.matcher, "screen_pairs", None)

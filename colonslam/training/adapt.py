@@ -50,7 +50,8 @@ def train_self_supervised(paths: list[Path], val_paths: list[Path], config: Trai
     torch.manual_seed(config.seed)
     init = Path(init) if init is not None else DEFAULT_CHECKPOINT
     network = load_checkpoint(init)
-    network.backbone.to(resolve_device(config.device))  # the trunk's pass runs there too
+    device = resolve_device(config.device)
+    network.backbone.to(device)  # the trunk's pass runs there too
     cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
     step = None
     if progress is not None:
@@ -63,7 +64,7 @@ def train_self_supervised(paths: list[Path], val_paths: list[Path], config: Trai
     log({"event": "data", "train_sequences": len(paths), "train_keyframes": len(train.features),
          "train_queries": len(train.queries), "val_sequences": len(val_paths),
          "val_keyframes": len(val.features), "seconds": time.perf_counter() - t0, "self_supervised": True,
-         "device": describe_device(resolve_device(config.device))})
+         "device": describe_device(device)})
     on_queries = lambda n: None
     if progress is not None:
         task = progress.add_task("training (queries)", total=config.queries_per_epoch * config.max_epochs)

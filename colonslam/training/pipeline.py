@@ -70,7 +70,8 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
     torch.manual_seed(config.seed)
     start = load_checkpoint(init) if init is not None else None
     backbone = start.backbone if start is not None else build_backbone(config.backbone)
-    backbone.to(resolve_device(config.device))  # the frozen trunk's pass, the slow part, runs there too
+    device = resolve_device(config.device)
+    backbone.to(device)  # the frozen trunk's pass, the slow part, runs there too
     cache = ArrayCache("trunk", max_items=1_000_000, disk_dir=cache_dir)
     step = on_queries = None
     if progress is not None:
@@ -83,7 +84,7 @@ def train_network(train_paths: list[Path], val_paths: list[Path], config: TrainC
     log({"event": "data", "train_sequences": len(train_paths), "train_keyframes": int(len(train.features)),
          "train_queries": int(len(train.queries)), "val_sequences": len(val_paths),
          "val_keyframes": int(len(val.features)), "seconds": time.perf_counter() - t0,
-         "device": describe_device(resolve_device(config.device))})
+         "device": describe_device(device)})
     if len(train.queries) == 0 or len(val.queries) == 0:
         where = train_paths[0] if len(train.queries) == 0 else val_paths[0]
         raise SequenceError(where, "no keyframe has both a positive and a negative (labels.txt names no "
