@@ -33,7 +33,7 @@ from colonslam.training.loop import (
     mine_negatives,
     pair_loss,
 )
-from colonslam.training.mining import hardest_negatives, nearest_per_submap, valid_queries
+from colonslam.training.mining import hardest_negatives, nearby_negatives, nearest_per_submap, valid_queries
 
 SMALL = BackboneConfig(input_size=128)
 
@@ -160,6 +160,24 @@ def test_hardest_negative_is_the_closest_non_positive():
     assert hard[0] == 2 and hard[1] == 2 and hard[4] == 3
     negatives[3] = False
     assert hardest_negatives(d, negatives, np.array([3, 0]))[0] == -1
+
+
+def test_nearby_negatives_come_from_submaps_close_in_time():
+    submap = np.repeat(np.arange(10), 2)  # 10 submaps of 2 keyframes
+    negatives = submap[:, None] != submap[None, :]
+    negatives[:, 2:4] = False  # submap 1 is the same place as everything: never a negative
+    queries = np.array([0, 1, 10, 19])
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        picked = nearby_negatives(negatives, submap, queries, rng, window=2)
+        assert all(negatives[q, n] for q, n in zip(queries, picked))
+        # submap 0's only negative within 2 submaps is submap 2; submap 5's lie in 3..7
+        assert submap[picked[0]] == 2 and submap[picked[1]] == 2
+        assert 3 <= submap[picked[2]] <= 7 and submap[picked[2]] != 5
+        assert submap[picked[3]] in (7, 8)
+    negatives[0, 4:6] = False  # no negative near the first query: it draws from the whole sequence
+    far = {int(submap[nearby_negatives(negatives, submap, queries, rng, window=2)[0]]) for _ in range(200)}
+    assert far and min(far) > 2
 
 
 def test_auc_and_loop_threshold_by_hand():

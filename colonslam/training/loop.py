@@ -5,7 +5,9 @@ and the hardest negative of its own sequence, re-mined from the current descript
 ``remine_every`` queries. Unlike the paper, half of the negative loss goes to a uniformly drawn
 negative (``random_negative_weight``): trained on hardest negatives alone, the head scored
 unrelated places as the same (validation keyframe-pair AUC 0.55 against 0.75 for plain cosine on
-five simulated training colons); the paper had far more data. Only the backbone's tail (the last
+five simulated training colons); the paper had far more data. With ``nearby_negative_submaps`` the
+hardest negative is replaced by a random one from the submaps close in time: the places the
+topological prior keeps in the loop's window. Only the backbone's tail (the last
 two stages) and the MLP learn; the trunk's activations were computed once (``data.trunk_features``).
 With ``lr_backbone=0`` only the MLP learns and every descriptor is computed once: on a loaded 2-core
 CPU a tail step costs seconds and a head step milliseconds, which is what made 20 training colons
@@ -34,6 +36,7 @@ from colonslam.training.calibration import roc_auc
 from colonslam.training.data import PairMasks, TrainingSequence, pair_masks
 from colonslam.training.mining import (
     hardest_negatives,
+    nearby_negatives,
     nearest_per_submap,
     random_negatives,
     random_positives,
@@ -56,6 +59,7 @@ class TrainConfig:
     positives_per_submap: int = 3  # of a labelled covisible submap, its k keyframes nearest the query (0: all)
     use_ground_truth: bool = True  # simulated sequences: which wall each keyframe saw (see data.py)
     random_negative_weight: float = 0.5  # share of the negative loss on a random negative (0: hardest only)
+    nearby_negative_submaps: int = 0  # > 0: the other negative is a random one at most this many submaps away
     top_k: int = 3  # the loop's top-k mean per submap, used by calibration
     calibration_beta: float = 0.5  # th_sim maximises F_beta of the loop run on the validation sequences
     calibration_prior: bool = True  # ... with the topological prior, as `colonslam run` uses it
@@ -73,7 +77,7 @@ class TrainConfig:
         at_least(self, queries_per_epoch=1, remine_every=1, batch_size=1, max_epochs=1, patience=0, lr_head=0.0,
                  lr_backbone=0.0, weight_decay=0.0, same_submap_window=0, positives_per_submap=0, top_k=1,
                  calibration_beta=0.0, trunk_batch=1, calibration_m=0,
-                 far_seconds=0.0, max_minutes=0.0)
+                 far_seconds=0.0, max_minutes=0.0, nearby_negative_submaps=0)
         within(self, random_negative_weight=(0.0, 1.0))
         if self.precision_floor is not None:
             within(self, precision_floor=(0.0, 1.0))
@@ -170,6 +174,12 @@ def mine_negatives(descriptors: np.ndarray, pairs: PairSet, queries: np.ndarray)
         descriptors[pairs.offsets[k]:pairs.offsets[k + 1]], pairs.pair_masks[k].negatives, local))
 
 
+def draw_nearby_negatives(pairs: PairSet, queries: np.ndarray, rng: np.random.Generator, window: int) -> np.ndarray:
+    """One random negative (global index) per global query from submaps near it in time."""
+    return per_sequence(pairs, queries, lambda k, local: nearby_negatives(
+        pairs.pair_masks[k].negatives, pairs.sequences[k].submap, local, rng, window))
+
+
 def pair_loss(backbone: Backbone, head: PlaceMLP, pairs: PairSet, q: np.ndarray, p: np.ndarray, n: np.ndarray,
               grad: bool, n_random: np.ndarray | None = None, random_weight: float = 0.0,
               descriptors: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -238,6 +248,19 @@ class Trainer:
         self.val_pos = draw_positives(base, val, val.queries, np.random.default_rng(config.seed + 1),
                                       config.positives_per_submap)
         self.val_random = draw_negatives(val, val.queries, np.random.default_rng(config.seed + 2))
+        self.val_nearby = (draw_nearby_negatives(val, val.queries, np.random.default_rng(config.seed + 3),
+                                                 config.nearby_negative_submaps)
+                           if config.nearby_negative_submaps else None)
+
+    def other_negatives(self, d: np.ndarray, pairs: PairSet, queries: np.ndarray) -> np.ndarray:
+        """The negative beside the random one: the hardest by descriptor, or a nearby one (fixed on
+        the validation split, so its loss changes only through the model)."""
+        window = self.config.nearby_negative_submaps
+        if not window:
+            return mine_negatives(d, pairs, queries)
+        if pairs is self.val_set and queries is self.val_queries:
+            return self.val_nearby
+        return draw_nearby_negatives(pairs, queries, self.rng, window)
 
     def _descriptors(self, pairs: PairSet) -> torch.Tensor:
         if not self.frozen:
@@ -252,7 +275,7 @@ class Trainer:
         self.head.eval()
         full = self._descriptors(self.val_set)
         d = full.cpu().numpy()
-        neg = mine_negatives(d, self.val_set, self.val_queries)
+        neg = self.other_negatives(d, self.val_set, self.val_queries)
         weight = self.config.random_negative_weight
         losses, pos_p, neg_p = [], [], []
         for start in range(0, len(self.val_queries), 256):
@@ -279,7 +302,7 @@ class Trainer:
             full = self._descriptors(self.train_set)
             d = full.cpu().numpy()
             pos = draw_positives(d, self.train_set, block, self.rng, cfg.positives_per_submap)
-            neg = mine_negatives(d, self.train_set, block)
+            neg = self.other_negatives(d, self.train_set, block)
             rand = draw_negatives(self.train_set, block, self.rng) if cfg.random_negative_weight > 0 else None
             self.backbone.train()
             self.head.train()
@@ -348,7 +371,7 @@ def validation_margins(trainer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     trainer.backbone.eval()
     trainer.head.eval()
     d = describe(trainer.backbone, val)
-    hard = mine_negatives(d.cpu().numpy(), val, queries)
+    hard = trainer.other_negatives(d.cpu().numpy(), val, queries)
     w = trainer.config.random_negative_weight
     groups = [(trainer.val_pos, 1, 0.5), (hard, 0, 0.5 * (1 - w))]
     if w > 0:

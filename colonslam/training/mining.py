@@ -63,6 +63,23 @@ def random_negatives(negatives: np.ndarray, queries: np.ndarray, rng: np.random.
     return random_positives(negatives, queries, rng)
 
 
+def nearby_negatives(negatives: np.ndarray, submap: np.ndarray, queries: np.ndarray, rng: np.random.Generator,
+                     window: int) -> np.ndarray:
+    """One random negative per query from the submaps at most ``window`` submaps away in time.
+
+    These are the places the topological prior leaves in the loop's window (the last few places
+    visited), so they are the negatives the loop actually has to reject; a random negative from the
+    whole colon is usually easy. Queries without such a negative get one from the whole sequence.
+    """
+    submap = np.asarray(submap)
+    close = np.abs(submap[queries][:, None] - submap[None, :]) <= window
+    pool = np.zeros_like(negatives)
+    pool[queries] = negatives[queries] & close
+    empty = ~pool[queries].any(axis=1)
+    pool[queries[empty]] = negatives[queries[empty]]
+    return random_positives(pool, queries, rng)
+
+
 def valid_queries(positives: np.ndarray, negatives: np.ndarray) -> np.ndarray:
     """Keyframes that have at least one positive and one negative."""
     return np.flatnonzero(positives.any(axis=1) & negatives.any(axis=1))
