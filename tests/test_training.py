@@ -336,3 +336,23 @@ def test_head_only_training_keeps_the_backbone_and_stops_at_the_time_budget(sequ
     temperature = next(e for e in events if e["event"] == "temperature")
     assert temperature["nll"] <= temperature["nll_at_1"] and result.temperature == {
         k: v for k, v in temperature.items() if k != "event"}
+
+
+def test_nearby_negatives_replace_the_hardest_and_stay_fixed_on_validation(sequences, backbone):
+    train, _ = sequences
+    config = TrainConfig(backbone=SMALL, queries_per_epoch=32, remine_every=32, batch_size=16, max_epochs=1,
+                         lr_backbone=0.0, nearby_negative_submaps=1, seed=3)
+    pairs = PairSet.build(train, config)
+    trainer = Trainer(backbone, pairs, pairs, config)
+    d = describe(backbone, pairs).numpy()
+    fixed = trainer.other_negatives(d, pairs, trainer.val_queries)
+    assert fixed is trainer.val_nearby  # the validation loss moves only with the model
+    drawn = trainer.other_negatives(d, pairs, pairs.queries)
+    assert not np.array_equal(drawn, mine_negatives(d, pairs, pairs.queries))  # not the hardest any more
+    seq, off = pairs.sequence_of(pairs.queries), pairs.offsets
+    for k, a, b in zip(seq, pairs.queries - off[seq], drawn - off[seq]):
+        m, submap = pairs.pair_masks[k], pairs.sequences[k].submap
+        assert m.negatives[a, b]
+        if (m.negatives[a] & (np.abs(submap - submap[a]) <= 1)).any():
+            assert abs(submap[a] - submap[b]) <= 1
+    assert trainer.run().best_epoch == 1

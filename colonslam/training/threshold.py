@@ -143,15 +143,22 @@ def recalibrate_checkpoint(checkpoint, val_paths, out, cache_dir=None, precision
                            prior: bool = True, m: int = 5) -> dict:
     """Re-calibrate a checkpoint's thresholds in the loop on ``val_paths`` (weights unchanged) and
     write it to ``out``; returns {mode: calibration dict}."""
+    from colonslam.features.checkpoint import load_checkpoint
+
+    return recalibrate_network(load_checkpoint(checkpoint), val_paths, out, cache_dir, precision_floor, prior, m)
+
+
+def recalibrate_network(network, val_paths, out, cache_dir=None, precision_floor: float | None = None,
+                        prior: bool = True, m: int = 5) -> dict:
+    """``recalibrate_checkpoint`` for a loaded (or assembled) network."""
     from dataclasses import replace
 
     from colonslam.features.backbones import build_backbone
     from colonslam.features.cache import ArrayCache
-    from colonslam.features.checkpoint import load_checkpoint, save_checkpoint
+    from colonslam.features.checkpoint import save_checkpoint
     from colonslam.sim.groundtruth import read_simulation_seed
     from colonslam.training.data import load_training_sequence
 
-    network = load_checkpoint(checkpoint)
     stored = {k: v for k, v in network.info.get("config", {}).items()
               if k in TrainConfig.__dataclass_fields__ and k != "backbone"}
     config = replace(TrainConfig(**stored), calibration_prior=prior, calibration_m=m, precision_floor=precision_floor)

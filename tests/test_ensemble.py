@@ -1,0 +1,31 @@
+"""Folding heads into one MLP: the folded head scores exactly the mean of the heads' logits."""
+
+import pytest
+import torch
+
+from colonslam.features.network import PlaceMLP
+from colonslam.training.ensemble import fold_heads, main
+
+
+def test_folded_head_scores_the_mean_of_the_logits():
+    torch.manual_seed(0)
+    heads = [PlaceMLP((16, 8, 4, 2)) for _ in range(3)]
+    folded = fold_heads(heads)
+    g = torch.randn(5, 16)
+    with torch.no_grad():
+        assert torch.allclose(folded(g), sum(h(g) for h in heads) / 3, atol=1e-5)
+        q, r = torch.randn(4, 16), torch.randn(6, 16)
+        assert torch.allclose(folded.pair_logits(q, r), sum(h.pair_logits(q, r) for h in heads) / 3, atol=1e-5)
+        mean_prob = torch.softmax(sum(h.pair_logits(q, r) for h in heads) / 3, dim=-1)[..., 1]
+        assert torch.allclose(folded.same_probability(q, r), mean_prob, atol=1e-5)
+    assert [layer.out_features for layer in folded.layers] == [24, 12, 2]
+    assert torch.equal(fold_heads(heads[:1])(g), heads[0](g))
+
+
+def test_heads_of_other_shapes_do_not_fold_and_one_checkpoint_is_refused(capsys):
+    with pytest.raises(ValueError):
+        fold_heads([PlaceMLP((16, 8, 2)), PlaceMLP((16, 8, 4, 2))])
+    with pytest.raises(ValueError):
+        fold_heads([PlaceMLP((16, 8, 2)), PlaceMLP((12, 8, 2))])
+    assert main(["--checkpoint", "a.pt", "--val", "v", "--out", "o.pt"]) == 2
+    assert "two or more" in capsys.readouterr().err
