@@ -29,3 +29,23 @@ def test_heads_of_other_shapes_do_not_fold_and_one_checkpoint_is_refused(capsys)
         fold_heads([PlaceMLP((16, 8, 2)), PlaceMLP((12, 8, 2))])
     assert main(["--checkpoint", "a.pt", "--val", "v", "--out", "o.pt"]) == 2
     assert "two or more" in capsys.readouterr().err
+
+
+def test_only_heads_on_one_backbone_fold(tmp_path):
+    from colonslam.errors import ConfigError
+    from colonslam.features.backbones import BackboneConfig, build_backbone
+    from colonslam.features.checkpoint import PlaceNetwork, save_checkpoint
+    from colonslam.training.ensemble import ensemble_checkpoint, same_backbone
+
+    config = BackboneConfig(input_size=128)
+    a, b = build_backbone(config), build_backbone(config)
+    assert same_backbone(a, b)
+    with torch.no_grad():
+        next(iter(b.tail_parameters())).add_(0.01)  # another fine-tuning of the tail
+    assert not same_backbone(a, b)
+    paths = [tmp_path / "a.pt", tmp_path / "b.pt"]
+    for path, backbone in zip(paths, (a, b)):
+        save_checkpoint(path, PlaceNetwork(backbone, PlaceMLP((backbone.dim, 8, 2))), half=False)
+    with pytest.raises(ConfigError, match="b.pt: another backbone"):
+        ensemble_checkpoint(paths, [], tmp_path / "out.pt")
+    assert not (tmp_path / "out.pt").exists()
