@@ -3,8 +3,10 @@
 Prints one row per method with the mean and the spread (standard deviation, min-max) of P, R and
 F0.5 over the sequences, beside the paper's figures on real Endomapper data:
 
-- ceiling: the loop (L + prior) with the simulator's ground truth as its scorer, at its best
-  threshold: what a perfect L scores on these labels (anything below ~0.95 is a label problem);
+- ceilings: the loop (L + prior) with the simulator's ground truth as its scorer, at its best
+  threshold: knowing the place relation (what a perfect localizer scores on these labels; anything
+  below ~0.95 is a label problem), and knowing only which wall each image saw (the most an
+  image-pair network such as L can score through this loop);
 - retrieval (cosine) and L (network), each without and with the topological prior, at the
   checkpoint's calibrated thresholds;
 - LightGlue alone and the full method (L + prior + LightGlue), with the matcher settings given by
@@ -75,11 +77,9 @@ def spread(values: list[float]) -> str:
 
 
 def ceiling_rows(sequences, base: SLAMConfig) -> list[tuple[str, list]]:
-    from colonslam.evaluation.oracle import CeilingVariant, ceiling
+    from colonslam.evaluation.oracle import CEILING_ROWS, scorer_ceiling
 
-    variant = CeilingVariant("ceiling: ground truth as L, + prior", "network", True)
-    evaluations = [ceiling(s, base, (0.0,), (variant,)).rows[0].evaluation for s in sequences]
-    return [(variant.label, evaluations)]
+    return [(label, [scorer_ceiling(s, base, level) for s in sequences]) for label, level in CEILING_ROWS]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -5,9 +5,10 @@
 
 For each checkpoint, each scoring mode it was calibrated for runs the loop at the checkpoint's own
 threshold, without and with the topological prior (m = 5): L (``network``), cosine on its
-fine-tuned backbone (``retrieval``) and cosine on the untouched pre-trained backbone. The ceiling
-row (the simulator's ground truth as L, + prior) sits beside them: rows far below it are the
-model's fault, not the labels'. Mean ± sd (min–max) of P, R and F0.5 over the colons, and each
+fine-tuned backbone (``retrieval``) and cosine on the untouched pre-trained backbone. Two ceiling
+rows (the simulator's ground truth as L, + prior) sit beside them: knowing the place relation, and
+knowing only which wall each image saw, the most an image-pair network can score through this
+loop; rows far below the second are the model's fault, not the labels'. Mean ± sd (min–max) of P, R and F0.5 over the colons, and each
 colon's F0.5.
 
 Descriptors come from the frozen trunk's cached activations (``--cache-dir``, shared with
@@ -33,6 +34,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
+from colonslam.evaluation.oracle import CEILING_ROWS, scorer_ceiling
 from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
@@ -109,13 +111,6 @@ def spread(values: list[float]) -> str:
     return f"{np.mean(v):.2f} ± {np.std(v):.2f} ({min(v):.2f}–{max(v):.2f})"
 
 
-def ceiling_evaluation(sequence: Sequence) -> Evaluation:
-    from colonslam.evaluation.oracle import CeilingVariant, ceiling
-
-    variant = CeilingVariant("ceiling", "network", True)
-    return ceiling(sequence, SLAMConfig(mode="network", prior=True, m=5), (0.0,), (variant,)).rows[0].evaluation
-
-
 def checkpoint_rows(path: Path, sequences: list[Sequence], cache: ArrayCache, m: int) -> list[dict]:
     network = load_checkpoint(path)
     pretrained = build_backbone(network.backbone.config)
@@ -163,8 +158,10 @@ def main(argv: list[str] | None = None) -> int:
                 return 2
     t0 = time.perf_counter()
     cache = ArrayCache("trunk", max_items=100_000, disk_dir=args.cache_dir)
-    rows = [] if args.no_ceiling else [{"checkpoint": "", "method": "ceiling: ground truth as L, + prior",
-                                        "evaluations": [ceiling_evaluation(s) for s in sequences]}]
+    base = SLAMConfig(mode="network", prior=True, m=args.m)
+    rows = [] if args.no_ceiling else [{"checkpoint": "", "method": label,
+                                        "evaluations": [scorer_ceiling(s, base, level) for s in sequences]}
+                                       for label, level in CEILING_ROWS]
     for path in checkpoints:
         rows.extend(checkpoint_rows(path, sequences, cache, args.m))
     names = ", ".join(s.root.name for s in sequences)

@@ -225,3 +225,14 @@ def test_a_perfect_localizer_reuses_a_map_perfectly(tiny_sequence, tmp_path):
     positives = {j: {i for i in range(split) if labels.covisible(split + j, i)} for j in range(len(folders) - split)}
     ev = evaluate_reuse(result.decisions, tmap.nodes, positives)
     assert ev.tp == len(folders) - split and ev.fp == 0, ev.outcome
+
+
+def test_the_scorer_ceilings_are_the_ceiling_rows_of_their_level(tiny_sequence):
+    from colonslam.evaluation.oracle import scorer_ceiling
+
+    sequence = read_sequence(tiny_sequence)
+    rows = _ceiling_by_key(tiny_sequence)
+    for level in ("submap", "keyframe"):
+        ev = scorer_ceiling(sequence, level=level)
+        assert ev.outcome == rows[(f"{level}/network+prior", 0.0)].evaluation.outcome, level
+    assert scorer_ceiling(sequence).outcome != scorer_ceiling(sequence, level="keyframe").outcome

@@ -247,6 +247,23 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
     return result
 
 
+def scorer_ceiling(sequence: Sequence, base: SLAMConfig | None = None, level: Level = "submap") -> Evaluation:
+    """L + prior with the ground truth as L at ``level``, at its best threshold.
+
+    ``submap`` knows the place relation itself; ``keyframe`` knows only which wall each image saw,
+    which is all that an image-pair network like L could ever learn. The second is the bound an L
+    has to be judged against: two submaps of different places that share a stretch of wall look,
+    image by image, like one place.
+    """
+    config = dataclasses.replace(base or SLAMConfig(), mode="network", prior=True)
+    variant = CeilingVariant(f"ceiling ({level})", "network", True, level)
+    return ceiling(sequence, config, (0.0,), (variant,)).rows[0].evaluation
+
+
+CEILING_ROWS = (("ceiling: ground truth as L, + prior", "submap"),
+                ("ceiling: image-level ground truth as L, + prior", "keyframe"))
+
+
 def parse_noises(text: str) -> list[float]:
     """``--noise``: comma-separated noise levels in [0, 1]."""
     try:
