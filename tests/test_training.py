@@ -356,3 +356,18 @@ def test_nearby_negatives_replace_the_hardest_and_stay_fixed_on_validation(seque
         if (m.negatives[a] & (np.abs(submap - submap[a]) <= 1)).any():
             assert abs(submap[a] - submap[b]) <= 1
     assert trainer.run().best_epoch == 1
+
+
+def test_recalibration_keeps_the_seeds_that_chose_the_network(sequences, backbone, tmp_path):
+    from colonslam.features.checkpoint import load_checkpoint
+    from colonslam.training.threshold import recalibrate_network
+
+    _, val = sequences
+    network = PlaceNetwork(backbone, PlaceMLP((backbone.dim, 8, 2)), {"network": 0.5},
+                           {"val_seeds": [2000], "train_seeds": [1000]})
+    out = tmp_path / "recal.pt"
+    result = recalibrate_network(network, [val[0].keyframes[0].image_path.parents[2]], out)
+    assert set(result) == {"network", "retrieval", "retrieval-pretrained"}
+    stored = load_checkpoint(out)
+    assert stored.info["val_seeds"] == [2000]  # an early-stopping seed is still "used" after re-calibration
+    assert stored.thresholds["network"] == result["network"]["threshold"]

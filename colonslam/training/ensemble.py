@@ -70,7 +70,9 @@ def ensemble_checkpoint(paths: Seq[str | Path], val_paths: Seq[Path], out: Path,
             raise ConfigError(path, f"another backbone than {paths[0]}'s; only heads on one backbone fold")
     network = networks[0]
     network.head = fold_heads([n.head for n in networks])
-    network.info = dict(network.info) | {"ensemble": [
+    # every member's data counts as used, so a bench still refuses colons any of them saw
+    used = {key: sorted({s for n in networks for s in n.info.get(key, [])}) for key in ("train_seeds", "val_seeds")}
+    network.info = dict(network.info) | used | {"ensemble": [
         {"checkpoint": Path(p).name, "seed": n.info.get("config", {}).get("seed"),
          "best_epoch": n.info.get("best_epoch"), "thresholds": n.thresholds} for p, n in zip(paths, networks)]}
     return recalibrate_network(network, val_paths, out, cache_dir, precision_floor)

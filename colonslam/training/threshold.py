@@ -171,7 +171,9 @@ def recalibrate_network(network, val_paths, out, cache_dir=None, precision_floor
     info["calibration_previous"] = info.get("calibration")
     info["calibration"] = {mode: {"threshold": c.threshold, "in_loop": c.as_dict()} for mode, c in result.items()}
     info["val_sequences"] = [str(p) for p in val_paths]
-    info["val_seeds"] = [s for s in map(read_simulation_seed, val_paths) if s is not None]
+    # the earlier validation seeds stay: they chose this network's epoch (or an ensemble member's)
+    new_seeds = [s for s in map(read_simulation_seed, val_paths) if s is not None]
+    info["val_seeds"] = sorted(set(info.get("val_seeds", [])) | set(new_seeds))
     network.info = info
     save_checkpoint(out, network, half=True)
     return info["calibration"]
