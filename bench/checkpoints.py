@@ -8,8 +8,8 @@ threshold, without and with the topological prior (m = 5): L (``network``), cosi
 fine-tuned backbone (``retrieval``) and cosine on the untouched pre-trained backbone. Two ceiling
 rows (the simulator's ground truth as L, + prior) sit beside them: knowing the place relation, and
 knowing only which wall each image saw, the most an image-pair network can score through this
-loop; rows far below the second are the model's fault, not the labels'. Mean ± sd (min–max) of P, R and F0.5 over the colons, and each
-colon's F0.5.
+loop; rows far below the second are the model's fault, not the labels'. Mean ± sd (min–max) of
+P, R and F0.5 over the colons, and each colon's F0.5.
 
 Descriptors come from the frozen trunk's cached activations (``--cache-dir``, shared with
 ``colonslam train``) through each checkpoint's tail, exactly as training and calibration compute

@@ -255,9 +255,8 @@ def scorer_ceiling(sequence: Sequence, base: SLAMConfig | None = None, level: Le
     has to be judged against: two submaps of different places that share a stretch of wall look,
     image by image, like one place.
     """
-    config = dataclasses.replace(base or SLAMConfig(), mode="network", prior=True)
     variant = CeilingVariant(f"ceiling ({level})", "network", True, level)
-    return ceiling(sequence, config, (0.0,), (variant,)).rows[0].evaluation
+    return ceiling(sequence, base, (0.0,), (variant,)).rows[0].evaluation
 
 
 CEILING_ROWS = (("ceiling: ground truth as L, + prior", "submap"),

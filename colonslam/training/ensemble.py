@@ -82,8 +82,8 @@ def main(argv: list[str] | None = None) -> int:
     import argparse
     import sys
 
-    from colonslam.errors import ColonSLAMError
     from colonslam.training.data import find_sequences
+    from colonslam.training.threshold import report_calibration
 
     parser = argparse.ArgumentParser(description="fold checkpoints' heads (one backbone) into one, calibrated")
     parser.add_argument("--checkpoint", action="append", required=True, help="two or more, same backbone")
@@ -97,18 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     if len(args.checkpoint) < 2:
         print("error: --checkpoint: give two or more checkpoints to fold", file=sys.stderr)
         return 2
-    try:
-        result = ensemble_checkpoint(args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir,
-                                     args.precision_floor)
-    except ColonSLAMError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    for mode, c in result.items():
-        loop = c["in_loop"]
-        print(f"{mode:>21}: th_sim {c['threshold']:.4f}  P {loop['precision']:.3f} R {loop['recall']:.3f} "
-              f"F0.5 {loop['f_beta']:.3f}  ({loop['rule']}, prior {loop['prior']})")
-    return 0
-
+    return report_calibration(lambda: ensemble_checkpoint(
+        args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir, args.precision_floor))
 
 if __name__ == "__main__":
     raise SystemExit(main())

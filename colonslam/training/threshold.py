@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -181,12 +182,10 @@ def recalibrate_network(network, val_paths, out, cache_dir=None, precision_floor
 
 def main(argv: list[str] | None = None) -> int:
     import argparse
-    import sys
     from pathlib import Path
 
     import torch
 
-    from colonslam.errors import ColonSLAMError
     from colonslam.features.checkpoint import DEFAULT_CHECKPOINT
     from colonslam.training.data import find_sequences
 
@@ -200,9 +199,19 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    return report_calibration(lambda: recalibrate_checkpoint(
+        args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir, args.precision_floor,
+        prior=not args.no_prior))
+
+
+def report_calibration(calibrate: Callable[[], dict]) -> int:
+    """A calibrating command's exit: one line per mode, or the one-line error and exit code 2."""
+    import sys
+
+    from colonslam.errors import ColonSLAMError
+
     try:
-        result = recalibrate_checkpoint(args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir,
-                                        args.precision_floor, prior=not args.no_prior)
+        result = calibrate()
     except ColonSLAMError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
