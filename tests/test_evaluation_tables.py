@@ -182,4 +182,6 @@ def test_a_row_is_reused_only_when_the_parameters_it_depends_on_agree():
     assert relevant(lightglue) != relevant(SLAMConfig(mode="lightglue", lg_max_pairs=9))
     assert relevant(network) == relevant(SLAMConfig(mode="network", lg_max_pairs=9, matcher="xfeat+lighterglue"))
     assert relevant(network) != relevant(SLAMConfig(mode="network", checkpoint="other.pt"))
+    assert relevant(network) != relevant(SLAMConfig(mode="network", score_rule="coverage"))
+    assert relevant(lightglue) == relevant(SLAMConfig(mode="lightglue", score_rule="coverage"))
     assert relevant(SLAMConfig(mode="full")) != relevant(SLAMConfig(mode="full", lg_max_pairs=9))

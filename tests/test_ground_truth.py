@@ -236,3 +236,15 @@ def test_the_scorer_ceilings_are_the_ceiling_rows_of_their_level(tiny_sequence):
         ev = scorer_ceiling(sequence, level=level)
         assert ev.outcome == rows[(f"{level}/network+prior", 0.0)].evaluation.outcome, level
     assert scorer_ceiling(sequence).outcome != scorer_ceiling(sequence, level="keyframe").outcome
+
+
+def test_the_coverage_rule_keeps_the_place_level_ceiling(tiny_sequence):
+    # With the place relation as L every keyframe of a submap scores alike, so asking most of them
+    # to agree must rebuild the labelled places exactly as the paper's vote does.
+    from colonslam.evaluation.oracle import scorer_ceiling
+    from colonslam.topo.config import SLAMConfig
+
+    sequence = read_sequence(tiny_sequence)
+    covered = scorer_ceiling(sequence, SLAMConfig(score_rule="coverage"))
+    assert covered.outcome == scorer_ceiling(sequence).outcome
+    assert covered.precision == 1.0 and covered.recall == 1.0

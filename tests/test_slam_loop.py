@@ -9,8 +9,10 @@ from topo_fakes import TableMatcher, TableScorer, make_submap
 from colonslam.errors import ConfigError
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.scoring import (
+    coverage,
     largest_covisible_set,
     max_per_node,
+    reached_by,
     sample_indices,
     topk_mean_per_submap,
     vote,
@@ -55,6 +57,42 @@ def test_vote_median_of_most_voted_and_tie_goes_to_higher_median():
     assert [c.votes for c in tie.ranking] == [2, 2]
 
 
+def test_reached_by_is_the_score_that_a_fraction_of_entries_reach():
+    scores = np.array([0.9, 0.5, 0.7, 0.6, 0.8], np.float32)
+    assert reached_by(scores, 0.7) == pytest.approx(0.6)  # 3.5 of 5 asked: the 4th best
+    assert reached_by(scores, 0.0) == pytest.approx(0.9) and reached_by(scores, 1.0) == pytest.approx(0.5)
+    np.testing.assert_allclose(reached_by(np.array([[0.1, 1.0], [0.3, 0.2]]), 0.5), [0.3, 1.0])
+
+
+def test_coverage_rejects_a_shared_strip_that_the_vote_accepts():
+    # Two query keyframes saw submap A's wall (0.99); the other two saw B a little (0.6), A hardly.
+    sim = np.array([[0.99] * 4 + [0.05] * 4, [0.99] * 4 + [0.05] * 4,
+                    [0.1] * 4 + [0.6] * 4, [0.1] * 4 + [0.6] * 4], np.float32)
+    lengths, nodes = np.array([4, 4]), np.array([1, 1])
+    paper = vote(max_per_node(topk_mean_per_submap(sim, lengths, 3), nodes))
+    assert paper.best == 0 and paper.score_l == pytest.approx(0.99)  # 2 votes each: the higher median wins
+    covered = coverage(sim, lengths, nodes, top_k=3, fraction=0.7)
+    assert covered.best == 0 and covered.score_l == pytest.approx(0.1)  # 3 of 4 query keyframes must agree
+    assert [c.votes for c in covered.ranking] == [2, 2] and covered.ranking[1].score == pytest.approx(0.05)
+
+
+def test_coverage_asks_the_map_submap_too():
+    # Both query keyframes see the first two of submap C's six keyframes; the other four see nothing.
+    sim = np.array([[0.99, 0.99, 0.05, 0.05, 0.05, 0.05]] * 2, np.float32)
+    assert vote(topk_mean_per_submap(sim, np.array([6]), 1)).score_l == pytest.approx(0.99)
+    assert coverage(sim, np.array([6]), np.array([1]), top_k=1, fraction=0.7).score_l == pytest.approx(0.05)
+
+
+def test_coverage_of_a_node_is_its_best_submap_and_ranks_nodes_by_score():
+    # Node 0 = submaps E (unrelated) and D (the same wall, one weak pair); node 1 = submap F (0.5).
+    d = np.full((3, 3), 0.97, np.float32)
+    d[0, 1] = 0.2
+    sim = np.concatenate([np.full((3, 2), 0.1, np.float32), d, np.full((3, 3), 0.5, np.float32)], axis=1)
+    verdict = coverage(sim, np.array([2, 3, 3]), np.array([2, 1]), top_k=1, fraction=0.7)
+    assert verdict.best == 0 and verdict.score_l == pytest.approx(0.97)
+    assert [(c.node, round(c.score, 2)) for c in verdict.ranking] == [(0, 0.97), (1, 0.5)]
+
+
 def test_voting_scores_are_fractions_of_pairs_above_threshold():
     sim = np.array([[0.96, 0.2, 0.99], [0.97, 0.96, 0.1]], np.float32)
     assert voting_scores(sim, np.array([2, 1]), 0.95).tolist() == pytest.approx([3 / 4, 1 / 2])
@@ -69,6 +107,23 @@ def test_largest_mutually_covisible_set_and_samples():
 
 
 # --- the loop
+def test_the_coverage_rule_in_the_loop_keeps_a_shared_strip_apart():
+    # Submap 2's first three keyframes saw submap 0's wall, its last two nothing known; submap 3 is
+    # all of submap 0's place. The vote merges 2 (most keyframes vote node 0, median 0.99).
+    def sim(q, r):
+        if r[0] == 0 and (q[0] == 3 or (q[0] == 2 and q[1] < 3)):
+            return 0.99
+        return 0.1
+    paper = run(SLAMConfig(mode="network", th_sim=0.95), TableScorer(sim), n=4)
+    assert paper.map.nodes == [[0, 2, 3], [1]]
+    covered = run(SLAMConfig(mode="network", th_sim=0.95, score_rule="coverage"), TableScorer(sim), n=4)
+    assert covered.map.nodes == [[0, 3], [1], [2]]
+    assert covered.map.decisions[3].score_l == pytest.approx(0.99)
+    for bad in ({"score_rule": "median"}, {"coverage_fraction": 1.5}):
+        with pytest.raises(ConfigError):
+            SLAMConfig(**bad)
+
+
 def test_first_submap_creates_node_zero_and_new_places_chain_with_edges():
     slam = run(SLAMConfig(mode="network"), TableScorer(places_sim({})), n=4)
     assert slam.map.nodes == [[0], [1], [2], [3]]

@@ -110,7 +110,7 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
 
 
 # Parameters a row without a place scorer / without LightGlue does not depend on.
-SCORER_FIELDS = {"th_sim", "top_k", "checkpoint", "covisibility_filter", "covisibility_threshold",
+SCORER_FIELDS = {"th_sim", "top_k", "score_rule", "coverage_fraction", "checkpoint", "covisibility_filter", "covisibility_threshold",
                  "vote_threshold", "vote_candidates", "vote_lightglue"}
 MATCHER_FIELDS = {"th_lg", "lg_images", "lg_max_nodes", "lg_max_pairs", "matcher", "max_keypoints", "profile",
                   "max_image_side", "prefilter", "lg_adaptive", "lg_min_pairs", "lg_max_screened"}

@@ -15,6 +15,7 @@ from colonslam.config import apply_overrides, at_least, load_config, one_of, wit
 from colonslam.errors import ConfigError
 
 MODES = ("full", "network", "retrieval", "lightglue", "voting")
+SCORE_RULES = ("votes", "coverage")
 # The names colonslam.features.matching.MATCHERS defines (kept here so that checking a config loads no
 # torch; a test keeps the two equal). Checked in every mode, so a typo is never recorded in a map.
 MATCHERS = ("aliked+lightglue", "xfeat+lighterglue")
@@ -30,6 +31,11 @@ class SLAMConfig:
     th_sim: float | None = None  # None: the scorer's calibrated threshold (0.95 in the paper)
     th_lg: int | None = None  # LightGlue: same place when matches > th_lg (None: the matcher's; paper: 100)
     top_k: int = 3  # a keyframe's score against a submap = mean of its top-k similarities
+    # How keyframe scores become score_L: "votes" (the paper's: the most-voted node, median of its
+    # votes) or "coverage" (a submap scores what coverage_fraction of the query's keyframes and of
+    # its own reach; not the paper's: docs/algorithm.md, measured in docs/evaluation.md).
+    score_rule: Literal["votes", "coverage"] = "votes"
+    coverage_fraction: float = 0.7
     # LightGlue trigger: which images of the incoming submap and of each map submap are tried.
     lg_images: Literal["first_middle_last", "all"] = "first_middle_last"
     # At most this many nodes (best network candidates first) are verified by LightGlue per
@@ -95,13 +101,13 @@ class SLAMConfig:
 
 def validate(config: SLAMConfig) -> None:
     """ConfigError (naming the option) for a value the loop cannot run with."""
-    one_of(config, mode=MODES, profile=PROFILES)
+    one_of(config, mode=MODES, profile=PROFILES, score_rule=SCORE_RULES)
     if config.matcher is not None:  # None: the profile's
         one_of(config, matcher=MATCHERS)
     at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1,
              vote_candidates=1, max_keypoints=1,
              max_image_side=0, lost_after=0)
-    within(config, th_sim=(0.0, 1.0))
+    within(config, th_sim=(0.0, 1.0), coverage_fraction=(0.0, 1.0))
     if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):
         raise ConfigError(None, f"device must be auto, cpu, cuda or cuda:N, got {config.device!r}")
 

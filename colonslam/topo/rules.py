@@ -21,7 +21,7 @@ import networkx as nx
 import numpy as np
 
 from colonslam.topo.map import TopologicalMap
-from colonslam.topo.scoring import Verdict, max_per_node, topk_mean_per_submap, vote
+from colonslam.topo.scoring import Verdict, coverage, max_per_node, topk_mean_per_submap, vote
 
 Image = TypeVar("Image")
 
@@ -43,17 +43,20 @@ def search_window(tmap: TopologicalMap, center: int | None, hops: int | None) ->
     return Window(sorted(distance), sorted(distance, key=lambda n: (distance[n], -n)))
 
 
-def score_l(sim: np.ndarray, submap_lengths: Sequence[int], submaps_per_node: Sequence[int], top_k: int = 3
-            ) -> Verdict:
+def score_l(sim: np.ndarray, submap_lengths: Sequence[int], submaps_per_node: Sequence[int], top_k: int = 3,
+            rule: str = "votes", fraction: float = 0.7) -> Verdict:
     """The network's answer for one submap over a window.
 
     ``sim`` is (query keyframes x map keyframes), the map keyframes laid out submap by submap and
     the submaps node by node. A keyframe's score against a submap is the mean of its top-k
     similarities; against a node, the best of the node's submaps; each keyframe votes for its best
     node and score_L is the median vote score of the most-voted node (ties: the higher median).
+    ``rule="coverage"`` replaces the vote by ``scoring.coverage`` (not the paper's).
     """
-    per_submap = topk_mean_per_submap(sim, np.asarray(submap_lengths, np.int64), top_k)
-    return vote(max_per_node(per_submap, np.asarray(submaps_per_node, np.int64)))
+    lengths, counts = np.asarray(submap_lengths, np.int64), np.asarray(submaps_per_node, np.int64)
+    if rule == "coverage":
+        return coverage(sim, lengths, counts, top_k, fraction)
+    return vote(max_per_node(topk_mean_per_submap(sim, lengths, top_k), counts))
 
 
 def trigger_a(pairs: Iterable[tuple[Image, Image]], count: Callable[[Image, Image], int], th_lg: int

@@ -58,7 +58,7 @@ def max_per_node(submap_scores: np.ndarray, submaps_per_node: np.ndarray) -> np.
 class Candidate:
     node: int  # index into the window's node list
     votes: int
-    score: float  # median of the vote scores (votes > 0), else median of the node's scores
+    score: float  # votes rule: median of the vote scores (votes > 0), else of the node's scores; coverage: its coverage score
 
     def to_dict(self, node_ids: list[int]) -> dict:
         return {"node": int(node_ids[self.node]), "score": float(self.score), "votes": int(self.votes)}
@@ -95,6 +95,42 @@ def vote(node_scores: np.ndarray) -> Verdict:
     ranking.sort(key=lambda c: (-c.votes, -c.score))
     best = ranking[0]
     return Verdict(best.node, best.score, ranking)
+
+
+def reached_by(scores: np.ndarray, fraction: float, axis: int = 0) -> np.ndarray:
+    """The score that at least ``fraction`` of the entries along ``axis`` reach (at least one entry)."""
+    n = scores.shape[axis]
+    rank = max(int(np.ceil(fraction * n)) - 1, 0)
+    return -np.partition(-scores, rank, axis=axis).take(rank, axis=axis)
+
+
+def coverage(sim: np.ndarray, submap_lengths: np.ndarray, submaps_per_node: np.ndarray, top_k: int = 3,
+             fraction: float = 0.7) -> Verdict:
+    """A submap scores what ``fraction`` of the query's keyframes reach against it *and* ``fraction``
+    of its own keyframes reach against the query (a map keyframe: its best similarity to any query
+    keyframe); a node scores as its best submap.
+
+    Not the paper's rule. The paper's vote lets the keyframes that saw a shared strip of wall decide
+    alone, so a perfect image-level localizer merges neighbouring places; asking most keyframes on
+    both sides to agree is what "the two submaps saw mostly the same wall" means image by image
+    (docs/evaluation.md has the measured ceilings). ``votes`` still counts each keyframe's best node.
+    """
+    lengths = np.asarray(submap_lengths, np.int64)
+    counts = np.asarray(submaps_per_node, np.int64)
+    num_q = sim.shape[0]
+    if num_q == 0 or len(counts) == 0:
+        return Verdict(None, None, [])
+    sim = np.asarray(sim, np.float32)
+    forward = reached_by(topk_mean_per_submap(sim, lengths, top_k), fraction)
+    best_query = sim.max(axis=0)
+    backward = np.array([reached_by(best_query[a:a + n], fraction) for a, n in zip(segment_offsets(lengths), lengths)],
+                        np.float32)
+    node_scores = max_per_node(np.minimum(forward, backward)[None, :], counts)[0]
+    votes = np.bincount(np.argmax(max_per_node(topk_mean_per_submap(sim, lengths, top_k), counts), axis=1),
+                        minlength=len(counts))
+    ranking = [Candidate(n, int(votes[n]), float(node_scores[n])) for n in range(len(counts))]
+    ranking.sort(key=lambda c: -c.score)  # stable: equal scores keep window order
+    return Verdict(ranking[0].node, ranking[0].score, ranking)
 
 
 def voting_scores(sim: np.ndarray, keyframes_per_node: np.ndarray, threshold: float) -> np.ndarray:

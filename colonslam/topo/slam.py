@@ -173,7 +173,8 @@ class ColonSLAM:
         columns = dict(zip(submaps, segment_offsets(np.array(lengths, np.int64)).tolist())) if submaps else {}
         if mode == "voting":
             return self._voting(keyframes, sim, window, members, columns)
-        verdict = score_l(sim, lengths, [len(g) for g in members], self.config.top_k)
+        verdict = score_l(sim, lengths, [len(g) for g in members], self.config.top_k, self.config.score_rule,
+                          self.config.coverage_fraction)
         candidates = [c.to_dict(window.nodes) for c in verdict.ranking[:NUM_CANDIDATES_RECORDED]]
         if mode == "full":  # trigger a first: preferred over trigger b when both fire
             order = [window.nodes[c.node] for c in verdict.ranking][: self.config.lg_max_nodes]
