@@ -37,11 +37,14 @@ test: install
 	$(PY) -m pytest -q
 
 # The simulated demo colon (seed 7) and its map are cached in $(DEMO_DIR): a rerun only serves.
-# The map is rebuilt when the sequence is newer (re-simulated); `make clean-demo` starts over.
+# The map is rebuilt when the sequence (re-simulated) or the shipped checkpoint is newer;
+# `make clean-demo` starts over.
+DEMO_CHECKPOINT := assets/colonslam-L-efficientnet-lite0.pt
 demo: install
 	@test -f $(DEMO_DIR)/sequence/labels.txt || $(VENV)/bin/colonslam simulate --profile demo \
 	  --seed $(DEMO_SEED) --out $(DEMO_DIR)/sequence --overwrite
-	@test $(DEMO_DIR)/map/map.json -nt $(DEMO_DIR)/sequence/labels.txt || \
+	@test $(DEMO_DIR)/map/map.json -nt $(DEMO_DIR)/sequence/labels.txt -a \
+	  $(DEMO_DIR)/map/map.json -nt $(DEMO_CHECKPOINT) || \
 	  $(VENV)/bin/colonslam run $(DEMO_DIR)/sequence --out $(DEMO_DIR)/map --overwrite --mode full $(DEMO_SLAM)
 	$(VENV)/bin/colonslam explore $(DEMO_DIR)/map --labels $(DEMO_DIR)/sequence/labels.txt --port $(PORT)
 

@@ -27,7 +27,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 HELD_OUT_SEED = 3000
 
 def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
-    assert DEFAULT_CHECKPOINT.is_file() and DEFAULT_CHECKPOINT.stat().st_size < 8e6
+    assert DEFAULT_CHECKPOINT.is_file() and DEFAULT_CHECKPOINT.stat().st_size < 12e6  # three heads, folded
     network = load_scorer()
     retrieval = load_scorer("retrieval")
     assert isinstance(network, NetworkScorer) and isinstance(network, PlaceScorer)
@@ -67,8 +67,6 @@ def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
     assert np.abs(d - tuned[:3]).max() < 1e-4 and np.all((d @ tuned[:3].T).diagonal() > 0.9999)
 
 
-@pytest.mark.xfail(strict=True, reason="on this held-out colon the shipped L + prior scores below cosine + prior "
-                   "(F0.5 0.50 vs 0.79, assets/README.md); a checkpoint that passes must drop this mark")
 def test_shipped_network_beats_cosine_in_the_loop(heldout_colon):
     """The loop (L + prior vs cosine retrieval + prior, each at its calibrated th_sim) on the fresh
     held-out colon: the F0.5 of the maps, not a pair statistic."""
