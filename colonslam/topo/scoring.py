@@ -58,7 +58,7 @@ def max_per_node(submap_scores: np.ndarray, submaps_per_node: np.ndarray) -> np.
 class Candidate:
     node: int  # index into the window's node list
     votes: int
-    score: float  # votes rule: median of the vote scores (votes > 0), else of the node's scores; coverage: its coverage score
+    score: float  # vote: median of the vote scores (votes > 0), else of the node's scores; coverage: its score
 
     def to_dict(self, node_ids: list[int]) -> dict:
         return {"node": int(node_ids[self.node]), "score": float(self.score), "votes": int(self.votes)}
@@ -121,13 +121,13 @@ def coverage(sim: np.ndarray, submap_lengths: np.ndarray, submaps_per_node: np.n
     if num_q == 0 or len(counts) == 0:
         return Verdict(None, None, [])
     sim = np.asarray(sim, np.float32)
-    forward = reached_by(topk_mean_per_submap(sim, lengths, top_k), fraction)
+    per_submap = topk_mean_per_submap(sim, lengths, top_k)
+    forward = reached_by(per_submap, fraction)
     best_query = sim.max(axis=0)
     backward = np.array([reached_by(best_query[a:a + n], fraction) for a, n in zip(segment_offsets(lengths), lengths)],
                         np.float32)
     node_scores = max_per_node(np.minimum(forward, backward)[None, :], counts)[0]
-    votes = np.bincount(np.argmax(max_per_node(topk_mean_per_submap(sim, lengths, top_k), counts), axis=1),
-                        minlength=len(counts))
+    votes = np.bincount(np.argmax(max_per_node(per_submap, counts), axis=1), minlength=len(counts))
     ranking = [Candidate(n, int(votes[n]), float(node_scores[n])) for n in range(len(counts))]
     ranking.sort(key=lambda c: -c.score)  # stable: equal scores keep window order
     return Verdict(ranking[0].node, ranking[0].score, ranking)
