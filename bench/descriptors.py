@@ -28,9 +28,10 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone  # noqa: E402
+from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint  # noqa: E402
 from colonslam.features.descriptors import DescriptorExtractor  # noqa: E402
 from colonslam.features.endofm import TimeSformer, ViTConfig  # noqa: E402
-from colonslam.features.network import PlaceMLP  # noqa: E402
+from colonslam.features.network import PlaceMLP, head_dims  # noqa: E402
 from colonslam.io.model import CovisibilityLabels  # noqa: E402
 from colonslam.training.data import TrainingSequence  # noqa: E402
 from colonslam.training.loop import PairSet, TrainConfig, Trainer  # noqa: E402
@@ -80,21 +81,30 @@ def bench_extraction(threads: int, quick: bool) -> None:
 def bench_pairs(threads: int) -> None:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    head = PlaceMLP().eval()
+    dense = load_checkpoint(DEFAULT_CHECKPOINT).head.float().eval()
+    grouped = load_checkpoint(DEFAULT_CHECKPOINT).head.float().eval()
+    blocks = grouped.freeze_blocks()  # as the loop's NetworkScorer runs it
+    heads = {"one head": PlaceMLP().eval(), f"shipped {head_dims(dense)}, dense": dense,
+             f"shipped, {blocks} blocks (as run)": grouped}
     q = torch.nn.functional.normalize(torch.randn(15, 1280), dim=1)
     for r_count in (150, 1500):
         r = torch.nn.functional.normalize(torch.randn(r_count, 1280), dim=1)
-        t_batched = best_of(lambda: head.same_probability(q, r), 3)
-
-        def naive():
-            with torch.no_grad():
-                g = (q[:, None, :] - r[None, :, :]).reshape(-1, 1280)
-                return torch.softmax(head(g), -1)[:, 1].reshape(15, r_count)
-
-        t_naive = best_of(naive, 3)
         pairs = 15 * r_count
-        print(f"  {threads} thread(s), 15 x {r_count:4d}: batched {pairs / t_batched / 1e3:7.0f} k pairs/s, "
-              f"one MLP input per pair {pairs / t_naive / 1e3:7.0f} k pairs/s (x{t_naive / t_batched:.1f})")
+        seconds = {}
+        for name, head in heads.items():
+            seconds[name] = best_of(lambda: head.same_probability(q, r), 3)
+
+            def naive():
+                with torch.no_grad():
+                    g = (q[:, None, :] - r[None, :, :]).reshape(-1, 1280)
+                    return torch.softmax(head(g), -1)[:, 1].reshape(15, r_count)
+
+            t_naive = best_of(naive, 3)
+            print(f"  {threads} thread(s), 15 x {r_count:4d}, {name}: batched {pairs / seconds[name] / 1e3:7.0f} k pairs/s, "
+                  f"one MLP input per pair {pairs / t_naive / 1e3:7.0f} k pairs/s (x{t_naive / seconds[name]:.1f})")
+        one, full, run = seconds.values()
+        print(f"  {threads} thread(s), 15 x {r_count:4d}: the shipped head costs x{run / one:.1f} one head "
+              f"(x{full / one:.1f} dense)")
 
 
 def synthetic_pairs(num_sequences: int, keyframes: int, rng: np.random.Generator) -> PairSet:

@@ -22,6 +22,23 @@ def test_folded_head_scores_the_mean_of_the_logits():
     assert torch.equal(fold_heads(heads[:1])(g), heads[0](g))
 
 
+def test_a_folded_head_runs_block_by_block_with_the_same_scores():
+    torch.manual_seed(1)
+    heads = [PlaceMLP((16, 8, 6, 4, 2)) for _ in range(3)]
+    folded = fold_heads(heads).eval()
+    q, r = torch.randn(4, 16), torch.randn(7, 16)
+    with torch.no_grad():
+        dense = folded.pair_logits(q, r)
+        assert folded.freeze_blocks() == 3
+        assert torch.allclose(folded.pair_logits(q, r), dense, atol=1e-5)
+        assert torch.allclose(folded.same_probability(q, r), torch.softmax(dense, -1)[..., 1], atol=1e-6)
+        folded.layers[1].weight[0, -1] = 0.5  # one weight across blocks: no longer block-diagonal
+        assert folded.freeze_blocks() == 1
+    assert heads[0].eval().freeze_blocks() == 1  # a plain head is left as it is
+    folded.train()
+    assert folded._blocks is None  # training drops the frozen copy
+
+
 def test_heads_of_other_shapes_do_not_fold_and_one_checkpoint_is_refused(capsys):
     with pytest.raises(ValueError):
         fold_heads([PlaceMLP((16, 8, 2)), PlaceMLP((16, 8, 4, 2))])

@@ -33,6 +33,26 @@ class PlaceMLP(nn.Module):
         # Unit descriptors have entries ~1/sqrt(D): scaling g by sqrt(D) makes them O(1), so the
         # freshly initialised layers pass a signal instead of a constant (a fixed reparametrisation).
         self.scale = float(dims[0]) ** 0.5
+        self._blocks: list[tuple[torch.Tensor, torch.Tensor]] | None = None
+
+    def train(self, mode: bool = True) -> PlaceMLP:
+        if mode:
+            self._blocks = None  # the weights will change: the frozen grouped copy would be stale
+        return super().train(mode)
+
+    def freeze_blocks(self) -> int:
+        """Inference only: run block-diagonal hidden layers (a folded ensemble's) as their blocks.
+
+        The logits are the same; the multiply-adds of those layers drop by the number of blocks (a
+        dense 1536 x 768 layer of three heads costs nine heads' worth, its blocks three). Returns the
+        number of blocks used (1: a plain head, nothing changes). ``train()`` drops the copy.
+        """
+        groups = block_groups(self)
+        self._blocks = None
+        if groups > 1:
+            self._blocks = [(diagonal_blocks(layer.weight.detach(), groups), layer.bias.detach().reshape(groups, 1, -1))
+                            for layer in self.layers[1:-1]]
+        return groups
 
     def forward(self, g: torch.Tensor) -> torch.Tensor:
         """Logits (..., 2) [different, same] for differences g (..., D)."""
@@ -47,6 +67,8 @@ class PlaceMLP(nn.Module):
         a = (query * self.scale) @ first.weight.T + first.bias
         b = (reference * self.scale) @ first.weight.T
         x = torch.relu(a[:, None, :] - b[None, :, :])
+        if self._blocks is not None:
+            return rest[-1](grouped_hidden(x, self._blocks))
         for layer in rest[:-1]:
             x = torch.relu(layer(x))
         return rest[-1](x)
@@ -61,6 +83,36 @@ class PlaceMLP(nn.Module):
             logits = self.pair_logits(query, reference[start:start + step])
             out[:, start:start + step] = torch.softmax(logits, dim=-1)[..., 1]
         return out
+
+
+def diagonal_blocks(weight: torch.Tensor, groups: int) -> torch.Tensor:
+    """(groups, out / groups, in / groups): the diagonal blocks of a block-diagonal weight."""
+    rows, cols = weight.shape[0] // groups, weight.shape[1] // groups
+    return torch.stack([weight[i * rows:(i + 1) * rows, i * cols:(i + 1) * cols] for i in range(groups)])
+
+
+def block_groups(head: PlaceMLP, most: int = 16) -> int:
+    """The most equal diagonal blocks every hidden layer after the first splits into exactly (zeros
+    elsewhere), 1 when there are none: the members of a folded ensemble of equal heads."""
+    hidden = [layer.weight.detach() for layer in head.layers[1:-1]]
+    if not hidden:
+        return 1
+    for groups in range(most, 1, -1):
+        if any(w.shape[0] % groups or w.shape[1] % groups for w in hidden):
+            continue
+        if all(torch.count_nonzero(w) == torch.count_nonzero(diagonal_blocks(w, groups)) for w in hidden):
+            return groups
+    return 1
+
+
+def grouped_hidden(x: torch.Tensor, blocks: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+    """The hidden layers (ReLU after each) on (..., H) activations, block by block."""
+    lead = x.shape[:-1]
+    groups = blocks[0][0].shape[0]
+    x = x.reshape(-1, groups, x.shape[-1] // groups).transpose(0, 1)  # (groups, N, H / groups)
+    for weight, bias in blocks:
+        x = torch.relu(torch.baddbmm(bias, x, weight.transpose(1, 2)))
+    return x.transpose(0, 1).reshape(*lead, -1)
 
 
 def head_dims(head: PlaceMLP) -> tuple[int, ...]:
@@ -88,6 +140,7 @@ class NetworkScorer:
         self.extractor = extractor
         self.device = getattr(extractor, "device", torch.device("cpu"))
         self.head = head.to(self.device).eval()
+        self.head.freeze_blocks()
         self.threshold = float(threshold)
         h = hashlib.blake2b(digest_size=8)
         update_digest(h, self.head.state_dict())
