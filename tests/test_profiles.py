@@ -102,6 +102,11 @@ def test_a_plain_run_on_a_cpu_says_what_it_uses(monkeypatch):
     line = Models(config).describe(config)
     assert line.startswith("device cpu (") and "profile cpu (auto: no CUDA device)" in line
     assert "xfeat+lighterglue, 1024 keypoints, 640 px" in line and "pre-filter on" in line
+    assert "calibrated for the vote" not in line
+    covered = SLAMConfig(score_rule="coverage")
+    assert "score_rule coverage with the checkpoint's th_sim" in Models(covered).describe(covered)
+    pinned = SLAMConfig(score_rule="coverage", th_sim=0.9)  # a threshold of the user's own: nothing to say
+    assert "calibrated for the vote" not in Models(pinned).describe(pinned)
 
 
 def test_cpu_profile_asks_two_pairs_per_node_and_the_paper_one():

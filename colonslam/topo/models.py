@@ -54,4 +54,9 @@ class Models:
         from colonslam.features.device import describe_device
 
         line = f"device {describe_device(self.device)}"
-        return f"{line}; {self.settings.describe()}" if config.uses_lightglue else line
+        if config.uses_lightglue:
+            line = f"{line}; {self.settings.describe()}"
+        if config.uses_network and config.score_rule != "votes" and config.th_sim is None:
+            line += (f"; score_rule {config.score_rule} with the checkpoint's th_sim, which was calibrated for the "
+                     "vote: sweep it (colonslam evaluate --sweep SEQ --set score_rule=...)")
+        return line
