@@ -67,7 +67,7 @@ class PlaceMLP(nn.Module):
         a = (query * self.scale) @ first.weight.T + first.bias
         b = (reference * self.scale) @ first.weight.T
         x = torch.relu(a[:, None, :] - b[None, :, :])
-        if self._blocks is not None:
+        if self._blocks is not None and not self.training:  # a copy of the weights: never for training
             return rest[-1](grouped_hidden(x, self._blocks))
         for layer in rest[:-1]:
             x = torch.relu(layer(x))
