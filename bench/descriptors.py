@@ -17,6 +17,7 @@ Prints:
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 import time
 from pathlib import Path
@@ -78,14 +79,18 @@ def bench_extraction(threads: int, quick: bool) -> None:
     print(f"  endofm ViT-B/16,     {threads} thread(s): {len(few) / t:6.1f} images/s end to end")
 
 
-def bench_pairs(threads: int) -> None:
+def pair_heads() -> dict[str, PlaceMLP]:
+    """One plain head, and the shipped head run dense and block by block (as NetworkScorer runs it)."""
+    dense = load_checkpoint(DEFAULT_CHECKPOINT).head.float().eval()
+    grouped = copy.deepcopy(dense)
+    blocks = grouped.freeze_blocks()
+    return {"one head": PlaceMLP().eval(), f"shipped {head_dims(dense)}, dense": dense,
+            f"shipped, {blocks} blocks (as run)": grouped}
+
+
+def bench_pairs(threads: int, heads: dict[str, PlaceMLP]) -> None:
     torch.set_num_threads(threads)
     torch.manual_seed(0)
-    dense = load_checkpoint(DEFAULT_CHECKPOINT).head.float().eval()
-    grouped = load_checkpoint(DEFAULT_CHECKPOINT).head.float().eval()
-    blocks = grouped.freeze_blocks()  # as the loop's NetworkScorer runs it
-    heads = {"one head": PlaceMLP().eval(), f"shipped {head_dims(dense)}, dense": dense,
-             f"shipped, {blocks} blocks (as run)": grouped}
     q = torch.nn.functional.normalize(torch.randn(15, 1280), dim=1)
     for r_count in (150, 1500):
         r = torch.nn.functional.normalize(torch.randn(r_count, 1280), dim=1)
@@ -162,8 +167,9 @@ def main() -> None:
     for threads in args.threads:
         bench_extraction(threads, args.quick)
     print("2. MLP head, one query submap (15 keyframes) against a map")
+    heads = pair_heads()
     for threads in args.threads:
-        bench_pairs(threads)
+        bench_pairs(threads, heads)
     print("3. training epoch on cached trunk activations")
     for threads in args.threads:
         bench_epoch(threads, args.quick)
