@@ -83,6 +83,7 @@ def pair_heads() -> dict[str, PlaceMLP]:
     """One plain head, and the shipped head run dense and block by block (as NetworkScorer runs it)."""
     dense = load_checkpoint(DEFAULT_CHECKPOINT).head.float().eval()
     grouped = copy.deepcopy(dense)
+    dense.run_blocks = False
     blocks = grouped.freeze_blocks()
     return {"one head": PlaceMLP().eval(), f"shipped {head_dims(dense)}, dense": dense,
             f"shipped, {blocks} blocks (as run)": grouped}

@@ -28,15 +28,40 @@ def test_a_folded_head_runs_block_by_block_with_the_same_scores():
     folded = fold_heads(heads).eval()
     q, r = torch.randn(4, 16), torch.randn(7, 16)
     with torch.no_grad():
+        folded.run_blocks = False
         dense = folded.pair_logits(q, r)
-        assert folded.freeze_blocks() == 3
+        assert folded._blocks is None
+        folded.run_blocks = True
         assert torch.allclose(folded.pair_logits(q, r), dense, atol=1e-5)
+        assert folded._blocks is not None  # inference took the block copy by itself
+        assert folded.freeze_blocks() == 3
         assert torch.allclose(folded.same_probability(q, r), torch.softmax(dense, -1)[..., 1], atol=1e-6)
         folded.layers[1].weight[0, -1] = 0.5  # one weight across blocks: no longer block-diagonal
+        changed = folded.same_probability(q, r)  # the copy is taken again from the changed weights
+        assert folded._blocks is None
+        folded.run_blocks = False
+        assert torch.allclose(changed, folded.same_probability(q, r), atol=1e-6)
+        assert not torch.allclose(changed, torch.softmax(dense, -1)[..., 1], atol=1e-4)
         assert folded.freeze_blocks() == 1
     assert heads[0].eval().freeze_blocks() == 1  # a plain head is left as it is
+    folded.run_blocks = True
+    with torch.no_grad():
+        folded.same_probability(q, r)
     folded.train()
     assert folded._blocks is None  # training drops the frozen copy
+    with torch.no_grad():
+        training_logits = folded.pair_logits(q, r)  # training mode runs dense, whatever the weights
+    assert folded._blocks is None and training_logits.shape == (4, 7, 2)
+
+
+def test_a_block_copy_follows_weights_loaded_in_place():
+    torch.manual_seed(2)
+    first, second = fold_heads([PlaceMLP((16, 8, 6, 2)) for _ in range(2)]).eval(), \
+        fold_heads([PlaceMLP((16, 8, 6, 2)) for _ in range(2)]).eval()
+    q, r = torch.randn(3, 16), torch.randn(5, 16)
+    first.same_probability(q, r)
+    first.load_state_dict(second.state_dict())  # copies in place: same storage, newer version
+    assert torch.allclose(first.same_probability(q, r), second.same_probability(q, r), atol=1e-6)
 
 
 def test_heads_of_other_shapes_do_not_fold_and_one_checkpoint_is_refused(capsys):

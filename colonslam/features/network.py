@@ -33,26 +33,42 @@ class PlaceMLP(nn.Module):
         # Unit descriptors have entries ~1/sqrt(D): scaling g by sqrt(D) makes them O(1), so the
         # freshly initialised layers pass a signal instead of a constant (a fixed reparametrisation).
         self.scale = float(dims[0]) ** 0.5
+        self.run_blocks = True  # inference runs a folded ensemble's block-diagonal layers block by block
         self._blocks: list[tuple[torch.Tensor, torch.Tensor]] | None = None
+        self._stamp: tuple | None = None  # which weights the block copy was taken from
 
     def train(self, mode: bool = True) -> PlaceMLP:
         if mode:
-            self._blocks = None  # the weights will change: the frozen grouped copy would be stale
+            self._blocks, self._stamp = None, None  # the weights will change: a block copy would be stale
         return super().train(mode)
 
     def freeze_blocks(self) -> int:
-        """Inference only: run block-diagonal hidden layers (a folded ensemble's) as their blocks.
+        """Take the copy that runs block-diagonal hidden layers (a folded ensemble's) as their blocks.
 
         The logits are the same; the multiply-adds of those layers drop by the number of blocks (a
         dense 1536 x 768 layer of three heads costs nine heads' worth, its blocks three). Returns the
-        number of blocks used (1: a plain head, nothing changes). ``train()`` drops the copy.
+        number of blocks used (1: a plain head, nothing changes). Inference takes the copy by itself
+        and takes it again after any change to the weights (``_inference_blocks``).
         """
         groups = block_groups(self)
         self._blocks = None
         if groups > 1:
             self._blocks = [(diagonal_blocks(layer.weight.detach(), groups), layer.bias.detach().reshape(groups, 1, -1))
                             for layer in self.layers[1:-1]]
+        self._stamp = self._weights_stamp()
         return groups
+
+    def _weights_stamp(self) -> tuple:
+        # storage and in-place version of every weight: moved, cast, loaded or stepped weights all change it
+        return tuple((p.data_ptr(), p._version) for p in self.parameters())
+
+    def _inference_blocks(self) -> list[tuple[torch.Tensor, torch.Tensor]] | None:
+        """The block copy when scoring without gradients, current with the weights; None otherwise."""
+        if self.training or torch.is_grad_enabled() or not self.run_blocks:
+            return None
+        if self._stamp != self._weights_stamp():
+            self.freeze_blocks()
+        return self._blocks
 
     def forward(self, g: torch.Tensor) -> torch.Tensor:
         """Logits (..., 2) [different, same] for differences g (..., D)."""
@@ -67,8 +83,9 @@ class PlaceMLP(nn.Module):
         a = (query * self.scale) @ first.weight.T + first.bias
         b = (reference * self.scale) @ first.weight.T
         x = torch.relu(a[:, None, :] - b[None, :, :])
-        if self._blocks is not None and not self.training:  # a copy of the weights: never for training
-            return rest[-1](grouped_hidden(x, self._blocks))
+        blocks = self._inference_blocks()
+        if blocks is not None:
+            return rest[-1](grouped_hidden(x, blocks))
         for layer in rest[:-1]:
             x = torch.relu(layer(x))
         return rest[-1](x)
@@ -140,7 +157,6 @@ class NetworkScorer:
         self.extractor = extractor
         self.device = getattr(extractor, "device", torch.device("cpu"))
         self.head = head.to(self.device).eval()
-        self.head.freeze_blocks()
         self.threshold = float(threshold)
         h = hashlib.blake2b(digest_size=8)
         update_digest(h, self.head.state_dict())
