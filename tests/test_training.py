@@ -345,8 +345,9 @@ def test_nearby_negatives_replace_the_hardest_and_stay_fixed_on_validation(seque
     pairs = PairSet.build(train, config)
     trainer = Trainer(backbone, pairs, pairs, config)
     d = describe(backbone, pairs).numpy()
-    fixed = trainer.other_negatives(d, pairs, trainer.val_queries)
-    assert fixed is trainer.val_nearby  # the validation loss moves only with the model
+    assert trainer.validation_negatives(d) is trainer.val_nearby  # the validation loss moves only with the model
+    # training on the validation split's own queries still draws afresh (no split recognised by identity)
+    assert trainer.other_negatives(d, pairs, trainer.val_queries) is not trainer.val_nearby
     drawn = trainer.other_negatives(d, pairs, pairs.queries)
     assert not np.array_equal(drawn, mine_negatives(d, pairs, pairs.queries))  # not the hardest any more
     seq, off = pairs.sequence_of(pairs.queries), pairs.offsets

@@ -253,14 +253,18 @@ class Trainer:
                            if config.nearby_negative_submaps else None)
 
     def other_negatives(self, d: np.ndarray, pairs: PairSet, queries: np.ndarray) -> np.ndarray:
-        """The negative beside the random one: the hardest by descriptor, or a nearby one (fixed on
-        the validation split, so its loss changes only through the model)."""
+        """The training negative beside the random one: the hardest by descriptor, or a nearby one."""
         window = self.config.nearby_negative_submaps
         if not window:
             return mine_negatives(d, pairs, queries)
-        if pairs is self.val_set and queries is self.val_queries:
-            return self.val_nearby
         return draw_nearby_negatives(pairs, queries, self.rng, window)
+
+    def validation_negatives(self, d: np.ndarray) -> np.ndarray:
+        """The same on the validation split, where nearby negatives are drawn once: its loss then
+        changes only through the model."""
+        if self.config.nearby_negative_submaps:
+            return self.val_nearby
+        return mine_negatives(d, self.val_set, self.val_queries)
 
     def _descriptors(self, pairs: PairSet) -> torch.Tensor:
         if not self.frozen:
@@ -275,7 +279,7 @@ class Trainer:
         self.head.eval()
         full = self._descriptors(self.val_set)
         d = full.cpu().numpy()
-        neg = self.other_negatives(d, self.val_set, self.val_queries)
+        neg = self.validation_negatives(d)
         weight = self.config.random_negative_weight
         losses, pos_p, neg_p = [], [], []
         for start in range(0, len(self.val_queries), 256):
@@ -371,7 +375,7 @@ def validation_margins(trainer) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     trainer.backbone.eval()
     trainer.head.eval()
     d = describe(trainer.backbone, val)
-    hard = trainer.other_negatives(d.cpu().numpy(), val, queries)
+    hard = trainer.validation_negatives(d.cpu().numpy())
     w = trainer.config.random_negative_weight
     groups = [(trainer.val_pos, 1, 0.5), (hard, 0, 0.5 * (1 - w))]
     if w > 0:
