@@ -25,14 +25,9 @@ from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, PlaceNetwork, load_checkpoint
 from colonslam.features.network import cosine_similarity
 from colonslam.training.data import from_sequence
+from colonslam.training.evaluate import mlp_similarity
 from colonslam.training.loop import PairSet, describe
 from colonslam.training.selfsup import merge, within_vs_cross_auc
-
-
-def mlp_similarity(head):
-    def sim(q: np.ndarray, r: np.ndarray) -> np.ndarray:
-        return head.same_probability(torch.from_numpy(q), torch.from_numpy(r)).numpy()
-    return sim
 
 
 def transfer_auc(network: PlaceNetwork, explorations: list[Path], cache_dir=None) -> dict:
