@@ -33,20 +33,33 @@ def _scope_image(rng, size=96, margin=0):
     return np.pad(image, ((margin, margin), (margin + 7, margin + 7), (0, 0)), constant_values=5) if margin else image
 
 
-def test_efficientnet_matches_the_reference_implementation():
+@pytest.mark.parametrize("variant, size, cells", [("efficientnet-lite0", 224, 7), ("efficientnet-lite1", 240, 8),
+                                                  ("efficientnet-lite2", 260, 9)])
+def test_efficientnet_matches_the_reference_implementation(variant, size, cells):
     reference = pytest.importorskip("efficientnet_lite_pytorch")
-    from colonslam.features.efficientnet import load_imagenet_lite0
+    from colonslam.features.efficientnet import load_imagenet
     from colonslam.features.weights import weight_path
 
-    ours = load_imagenet_lite0()
-    ref = reference.EfficientNet.from_name("efficientnet-lite0")
-    ref.load_state_dict(torch.load(weight_path("efficientnet-lite0"), weights_only=True))
+    ours = load_imagenet(variant)
+    ref = reference.EfficientNet.from_name(variant)
+    ref.load_state_dict(torch.load(weight_path(variant), weights_only=True))
     ref.eval()
-    x = torch.randn(1, 3, 224, 224, generator=torch.Generator().manual_seed(0))
+    x = torch.randn(1, 3, size, size, generator=torch.Generator().manual_seed(0))
     with torch.no_grad():
         a, b = ours(x), ref.extract_features(x)
-    assert a.shape == (1, 1280, 7, 7)
+    assert a.shape == (1, 1280, cells, cells)
     assert torch.allclose(a, b, atol=1e-4)
+
+
+def test_weights_of_another_size_are_a_one_line_error(tmp_path, monkeypatch):
+    from colonslam.errors import WeightsError
+    from colonslam.features import efficientnet
+    from colonslam.features.weights import weight_path
+
+    lite0 = weight_path("efficientnet-lite0")
+    monkeypatch.setattr(efficientnet, "weight_path", lambda key: lite0)
+    with pytest.raises(WeightsError, match="not efficientnet-lite2 weights"):
+        efficientnet.load_imagenet("efficientnet-lite2")
 
 
 def test_preprocessing_masks_the_border_and_ignores_its_width(backbone):

@@ -19,7 +19,8 @@ from torch import nn
 from colonslam.errors import ConfigError
 from colonslam.features.weights import weight_path
 
-BACKBONES = ("efficientnet-lite0", "endofm")
+EFFICIENTNETS = ("efficientnet-lite0", "efficientnet-lite1", "efficientnet-lite2")
+BACKBONES = (*EFFICIENTNETS, "endofm")
 
 
 @dataclass(frozen=True)
@@ -32,8 +33,8 @@ class BackboneConfig:
 
 
 # ImageNet statistics for EfficientNet; Endo-FM was pre-trained with its config's 0.45 / 0.225
-NORMALISATION = {
-    "efficientnet-lite0": ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225)),
+IMAGENET_STATISTICS = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
+NORMALISATION = {name: IMAGENET_STATISTICS for name in EFFICIENTNETS} | {
     "endofm": ((0.45, 0.45, 0.45), (0.225, 0.225, 0.225)),
 }
 
@@ -127,11 +128,11 @@ def file_digest(path: Path) -> str:
 
 def build_backbone(config: BackboneConfig = BackboneConfig()) -> Backbone:
     """The backbone with its pre-trained weights (ImageNet from the wheel, or the user's Endo-FM file)."""
-    if config.name == "efficientnet-lite0":
-        from colonslam.features.efficientnet import load_imagenet_lite0
+    if config.name in EFFICIENTNETS:
+        from colonslam.features.efficientnet import load_imagenet
 
-        network = load_imagenet_lite0()
-        weights_id = f"imagenet:{weight_path('efficientnet-lite0').name}"
+        network = load_imagenet(config.name)
+        weights_id = f"imagenet:{weight_path(config.name).name}"
     elif config.name == "endofm":
         from colonslam.features.endofm import ENDOFM_SOURCE, load_endofm
 
