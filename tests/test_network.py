@@ -51,8 +51,7 @@ def test_efficientnet_matches_the_reference_implementation(variant, size, cells)
     assert torch.allclose(a, b, atol=1e-4)
 
 
-def test_weights_of_another_size_are_a_one_line_error(tmp_path, monkeypatch):
-    from colonslam.errors import WeightsError
+def test_weights_of_another_size_are_a_one_line_error(monkeypatch):
     from colonslam.features import efficientnet
     from colonslam.features.weights import weight_path
 
@@ -146,3 +145,23 @@ def test_load_scorer_errors(tmp_path):
         build_backbone(BackboneConfig(name="endofm"))
     with pytest.raises(ConfigError, match="unknown backbone"):
         build_backbone(BackboneConfig(name="resnet"))
+
+
+def test_a_checkpoint_on_a_larger_efficientnet_round_trips(tmp_path):
+    from colonslam.features.checkpoint import PlaceNetwork, load_checkpoint, save_checkpoint
+
+    config = BackboneConfig(name="efficientnet-lite2", input_size=64)
+    backbone = build_backbone(config)
+    assert backbone.network.tail_modules()[0]._project_conv.out_channels == 352  # Lite2's last stage
+    torch.manual_seed(0)
+    with torch.no_grad():
+        for p in backbone.tail_parameters():
+            p.add_(0.01 * torch.randn_like(p))  # a fine-tuned tail, not the ImageNet one
+    path = tmp_path / "L2.pt"
+    save_checkpoint(path, PlaceNetwork(backbone, PlaceMLP().eval(), {"network": 0.9}, {}), half=False)
+    loaded = load_checkpoint(path)
+    x = torch.randn(2, 3, 64, 64)
+    with torch.no_grad():
+        assert loaded.backbone.name == "efficientnet-lite2"
+        assert torch.allclose(loaded.backbone(x), backbone(x), atol=1e-6)
+        assert not torch.allclose(build_backbone(config)(x), backbone(x), atol=1e-4)
