@@ -2,7 +2,8 @@
 
 Prints:
 1. descriptor extraction, images/s (preprocessing + backbone), per backbone and thread count:
-   EfficientNet-Lite0 (ImageNet weights), its cached-trunk tail alone (what training runs), and
+   EfficientNet-Lite0, -Lite1 and -Lite2 at their native sizes (ImageNet weights; time against
+   Lite0's), each one's cached-trunk tail alone (what training runs), and
    EndoFM's ViT-B/16 (random weights: the same compute as the real checkpoint, which cannot be
    downloaded here);
 2. MLP pair scores/s: the scorer's batched call (first layer factorised) against scoring each
@@ -56,21 +57,28 @@ def scope_images(n: int, rng: np.random.Generator) -> list[np.ndarray]:
     return images
 
 
+SIZES = (("efficientnet-lite0", 224), ("efficientnet-lite1", 240), ("efficientnet-lite2", 260))
+
+
 def bench_extraction(threads: int, quick: bool) -> None:
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
     images = scope_images(8 if quick else 16, rng)
-    backbone = build_backbone(BackboneConfig())
-    extractor = DescriptorExtractor(backbone, "bench", batch_size=8)
-    extractor.describe_images(images[:2])
-    t = best_of(lambda: extractor.describe_images(images), 2)
-    t_pre = best_of(lambda: [extractor.prepare(im) for im in images], 2)
-    x = torch.from_numpy(np.stack([extractor.prepare(im)[0] for im in images]))
-    with torch.no_grad():
-        feats = backbone.trunk(x)
-        t_tail = best_of(lambda: backbone.describe_features(feats), 3)
-    print(f"  efficientnet-lite0, {threads} thread(s): {len(images) / t:6.1f} images/s end to end "
-          f"(preprocessing {len(images) / t_pre:6.0f} images/s); cached-trunk tail {len(images) / t_tail:6.0f} images/s")
+    baseline = None
+    for name, size in SIZES:
+        backbone = build_backbone(BackboneConfig(name=name, input_size=size))
+        extractor = DescriptorExtractor(backbone, "bench", batch_size=8)
+        extractor.describe_images(images[:2])
+        t = best_of(lambda: extractor.describe_images(images), 2)
+        t_pre = best_of(lambda: [extractor.prepare(im) for im in images], 2)
+        x = torch.from_numpy(np.stack([extractor.prepare(im)[0] for im in images]))
+        with torch.no_grad():
+            feats = backbone.trunk(x)
+            t_tail = best_of(lambda: backbone.describe_features(feats), 3)
+        baseline = baseline or t
+        print(f"  {name} at {size} px, {threads} thread(s): {len(images) / t:6.1f} images/s end to end "
+              f"(x{t / baseline:.2f} Lite0's time; preprocessing {len(images) / t_pre:6.0f} images/s); "
+              f"cached-trunk tail {len(images) / t_tail:6.0f} images/s")
     vit = Backbone(BackboneConfig(name="endofm"), TimeSformer(ViTConfig()).eval(), "random")
     vit_extractor = DescriptorExtractor(vit, "bench", batch_size=4)
     few = images[:4]
@@ -164,7 +172,7 @@ def main() -> None:
     from colonslam.evaluation.tables import machine_description
 
     print(f"ColonSLAM localization network benchmark on {machine_description()}")
-    print("1. descriptor extraction (320x256 input -> 224x224)")
+    print("1. descriptor extraction (320x256 input -> the backbone's size)")
     for threads in args.threads:
         bench_extraction(threads, args.quick)
     print("2. MLP head, one query submap (15 keyframes) against a map")
