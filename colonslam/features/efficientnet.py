@@ -40,13 +40,13 @@ HEAD_CHANNELS = 1280
 class LiteVariant:
     width: float  # channel multiplier
     depth: float  # repeat multiplier
-    resolution: int  # the ImageNet training resolution
 
 
+# trained on ImageNet at 224, 240 and 260 px (set backbone.input_size to match)
 VARIANTS = {
-    "efficientnet-lite0": LiteVariant(1.0, 1.0, 224),
-    "efficientnet-lite1": LiteVariant(1.0, 1.1, 240),
-    "efficientnet-lite2": LiteVariant(1.1, 1.2, 260),
+    "efficientnet-lite0": LiteVariant(1.0, 1.0),
+    "efficientnet-lite1": LiteVariant(1.0, 1.1),
+    "efficientnet-lite2": LiteVariant(1.1, 1.2),
 }
 
 
@@ -121,7 +121,6 @@ class EfficientNetLite(nn.Module):
         if variant not in VARIANTS:
             raise ValueError(f"unknown EfficientNet-Lite size {variant!r} (use one of {', '.join(VARIANTS)})")
         stages = scaled_stages(VARIANTS[variant])
-        self.variant = variant
         self._conv_stem = SameConv2d(3, STEM_CHANNELS, 3, stride=2, bias=False)
         self._bn0 = _bn(STEM_CHANNELS)
         blocks = []
