@@ -165,3 +165,14 @@ def test_a_checkpoint_on_a_larger_efficientnet_round_trips(tmp_path):
         assert loaded.backbone.name == "efficientnet-lite2"
         assert torch.allclose(loaded.backbone(x), backbone(x), atol=1e-6)
         assert not torch.allclose(build_backbone(config)(x), backbone(x), atol=1e-4)
+
+
+@pytest.mark.parametrize("name, native", [("efficientnet-lite0", 224), ("efficientnet-lite2", 260)])
+def test_an_unset_input_size_is_the_size_the_weights_were_trained_at(name, native):
+    from colonslam.config import apply_overrides
+    from colonslam.training.loop import TrainConfig
+
+    assert build_backbone(BackboneConfig(name=name)).config.input_size == native
+    assert build_backbone(BackboneConfig(name=name, input_size=96)).config.input_size == 96
+    config = apply_overrides(TrainConfig(), {"backbone": {"name": name}})
+    assert config.backbone.input_size is None and build_backbone(config.backbone).config.input_size == native

@@ -8,7 +8,7 @@ field-of-view mask so the scope's black corners do not dilute the descriptor.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Literal
 
@@ -26,11 +26,13 @@ BACKBONES = (*EFFICIENTNETS, "endofm")
 @dataclass(frozen=True)
 class BackboneConfig:
     name: str = "efficientnet-lite0"
-    input_size: int = 224
+    input_size: int | None = None  # None: the size the weights were trained at (NATIVE_SIZES; Endo-FM: its checkpoint's)
     pooling: Literal["gem", "avg"] = "gem"  # CNN only; EndoFM's descriptor is its CLS token
     gem_p: float = 3.0
     endofm_weights: str | None = None  # path to the Endo-FM checkpoint (endofm only)
 
+
+NATIVE_SIZES = {"efficientnet-lite0": 224, "efficientnet-lite1": 240, "efficientnet-lite2": 260}
 
 # ImageNet statistics for EfficientNet; Endo-FM was pre-trained with its config's 0.45 / 0.225
 IMAGENET_STATISTICS = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
@@ -63,6 +65,9 @@ class Backbone(nn.Module):
 
     def __init__(self, config: BackboneConfig, network: nn.Module, weights_id: str):
         super().__init__()
+        if config.input_size is None:
+            native = NATIVE_SIZES.get(config.name) or network.config.image_size
+            config = replace(config, input_size=native)
         self.config = config
         self.network = network
         self.weights_id = weights_id  # identifies the base weights for cache keys and checkpoints
@@ -140,7 +145,7 @@ def build_backbone(config: BackboneConfig = BackboneConfig()) -> Backbone:
             raise ConfigError(None, f"the endofm backbone needs endofm_weights=<path to the Endo-FM checkpoint>; "
                                     f"get it from {ENDOFM_SOURCE}")
         network = load_endofm(config.endofm_weights)
-        if config.input_size != network.config.image_size:
+        if config.input_size not in (None, network.config.image_size):
             raise ConfigError(None, f"endofm expects input_size={network.config.image_size}")
         weights_id = f"endofm:{file_digest(Path(config.endofm_weights))}"
     else:

@@ -42,7 +42,7 @@ class LiteVariant:
     depth: float  # repeat multiplier
 
 
-# trained on ImageNet at 224, 240 and 260 px (set backbone.input_size to match)
+# trained on ImageNet at 224, 240 and 260 px: backbones.NATIVE_SIZES
 VARIANTS = {
     "efficientnet-lite0": LiteVariant(1.0, 1.0),
     "efficientnet-lite1": LiteVariant(1.0, 1.1),
