@@ -222,6 +222,8 @@ def wait_until(predicate, what: str, timeout: float = 10.0) -> None:
     raise AssertionError(f"timed out waiting for {what}")
 
 
+# viser warns that the 40-entry camera quaternion below does not match its annotation: the malformed message is the point
+@pytest.mark.filterwarnings("ignore:.*does not match annotation:UserWarning")
 def test_hostile_messages_leave_every_client_served(served):
     ex, port = served
     total = len(ex.decisions)
