@@ -29,7 +29,7 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from colonslam.features.backbones import Backbone, BackboneConfig, build_backbone  # noqa: E402
+from colonslam.features.backbones import EFFICIENTNETS, Backbone, BackboneConfig, build_backbone  # noqa: E402
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint  # noqa: E402
 from colonslam.features.descriptors import DescriptorExtractor  # noqa: E402
 from colonslam.features.endofm import TimeSformer, ViTConfig  # noqa: E402
@@ -57,16 +57,14 @@ def scope_images(n: int, rng: np.random.Generator) -> list[np.ndarray]:
     return images
 
 
-SIZES = (("efficientnet-lite0", 224), ("efficientnet-lite1", 240), ("efficientnet-lite2", 260))
-
-
 def bench_extraction(threads: int, quick: bool) -> None:
     torch.set_num_threads(threads)
     rng = np.random.default_rng(0)
     images = scope_images(8 if quick else 16, rng)
     baseline = None
-    for name, size in SIZES:
-        backbone = build_backbone(BackboneConfig(name=name, input_size=size))
+    for name in EFFICIENTNETS:
+        backbone = build_backbone(BackboneConfig(name=name))  # at its native size
+        size = backbone.config.input_size
         extractor = DescriptorExtractor(backbone, "bench", batch_size=8)
         extractor.describe_images(images[:2])
         t = best_of(lambda: extractor.describe_images(images), 2)

@@ -17,22 +17,21 @@ import torch.nn.functional as F
 from torch import nn
 
 from colonslam.errors import ConfigError
+from colonslam.features.efficientnet import VARIANTS, load_imagenet
 from colonslam.features.weights import weight_path
 
-EFFICIENTNETS = ("efficientnet-lite0", "efficientnet-lite1", "efficientnet-lite2")
+EFFICIENTNETS = tuple(VARIANTS)
 BACKBONES = (*EFFICIENTNETS, "endofm")
 
 
 @dataclass(frozen=True)
 class BackboneConfig:
     name: str = "efficientnet-lite0"
-    input_size: int | None = None  # None: the size the weights were trained at (NATIVE_SIZES; Endo-FM: its checkpoint's)
+    input_size: int | None = None  # None: the size the weights were trained at (Endo-FM: its checkpoint's)
     pooling: Literal["gem", "avg"] = "gem"  # CNN only; EndoFM's descriptor is its CLS token
     gem_p: float = 3.0
     endofm_weights: str | None = None  # path to the Endo-FM checkpoint (endofm only)
 
-
-NATIVE_SIZES = {"efficientnet-lite0": 224, "efficientnet-lite1": 240, "efficientnet-lite2": 260}
 
 # ImageNet statistics for EfficientNet; Endo-FM was pre-trained with its config's 0.45 / 0.225
 IMAGENET_STATISTICS = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
@@ -66,7 +65,7 @@ class Backbone(nn.Module):
     def __init__(self, config: BackboneConfig, network: nn.Module, weights_id: str):
         super().__init__()
         if config.input_size is None:
-            native = NATIVE_SIZES.get(config.name) or network.config.image_size
+            native = VARIANTS[config.name].resolution if config.name in VARIANTS else network.config.image_size
             config = replace(config, input_size=native)
         self.config = config
         self.network = network
@@ -134,8 +133,6 @@ def file_digest(path: Path) -> str:
 def build_backbone(config: BackboneConfig = BackboneConfig()) -> Backbone:
     """The backbone with its pre-trained weights (ImageNet from the wheel, or the user's Endo-FM file)."""
     if config.name in EFFICIENTNETS:
-        from colonslam.features.efficientnet import load_imagenet
-
         network = load_imagenet(config.name)
         weights_id = f"imagenet:{weight_path(config.name).name}"
     elif config.name == "endofm":

@@ -40,13 +40,13 @@ HEAD_CHANNELS = 1280
 class LiteVariant:
     width: float  # channel multiplier
     depth: float  # repeat multiplier
+    resolution: int  # the input size its ImageNet weights were trained at
 
 
-# trained on ImageNet at 224, 240 and 260 px: backbones.NATIVE_SIZES
 VARIANTS = {
-    "efficientnet-lite0": LiteVariant(1.0, 1.0),
-    "efficientnet-lite1": LiteVariant(1.0, 1.1),
-    "efficientnet-lite2": LiteVariant(1.1, 1.2),
+    "efficientnet-lite0": LiteVariant(1.0, 1.0, 224),
+    "efficientnet-lite1": LiteVariant(1.0, 1.1, 240),
+    "efficientnet-lite2": LiteVariant(1.1, 1.2, 260),
 }
 
 
