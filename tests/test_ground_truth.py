@@ -235,7 +235,8 @@ def test_the_scorer_ceilings_are_the_ceiling_rows_of_their_level(tiny_sequence):
     for level in ("submap", "keyframe"):
         ev = scorer_ceiling(sequence, level=level)
         assert ev.outcome == rows[(f"{level}/network+prior", 0.0)].evaluation.outcome, level
-    assert scorer_ceiling(sequence).outcome != scorer_ceiling(sequence, level="keyframe").outcome
+    # knowing only the wall each image saw is never better than knowing the places
+    assert scorer_ceiling(sequence, level="keyframe").f05 <= scorer_ceiling(sequence).f05 == 1.0
 
 
 def test_the_coverage_rule_keeps_the_place_level_ceiling(tiny_sequence):

@@ -114,7 +114,7 @@ def test_the_coverage_rule_in_the_loop_keeps_a_shared_strip_apart():
         if r[0] == 0 and (q[0] == 3 or (q[0] == 2 and q[1] < 3)):
             return 0.99
         return 0.1
-    paper = run(SLAMConfig(mode="network", th_sim=0.95), TableScorer(sim), n=4)
+    paper = run(SLAMConfig(mode="network", th_sim=0.95, acceptance="best"), TableScorer(sim), n=4)
     assert paper.map.nodes == [[0, 2, 3], [1]]
     covered = run(SLAMConfig(mode="network", th_sim=0.95, score_rule="coverage"), TableScorer(sim), n=4)
     assert covered.map.nodes == [[0, 3], [1], [2]]
@@ -168,8 +168,10 @@ def test_max_over_submaps_of_a_node():
     def sim(q, r):
         pair = {q[0], r[0]}
         return 0.99 if pair in ({0, 2}, {2, 3}) else 0.1
-    slam = run(SLAMConfig(mode="network"), TableScorer(sim), n=4)
+    slam = run(SLAMConfig(mode="network", acceptance="best"), TableScorer(sim), n=4)
     assert slam.map.nodes == [[0, 2, 3], [1]]
+    # the place check asks node A's other member too: 3 does not look like 0, so it starts a node
+    assert run(SLAMConfig(mode="network", acceptance="majority"), TableScorer(sim), n=4).map.nodes == [[0, 2], [1], [3]]
 
 
 def test_most_voted_node_and_median_decide_score_l():

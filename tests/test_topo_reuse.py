@@ -54,7 +54,7 @@ def test_reuse_with_start_node_and_extension_by_localized_submaps():
     # q0 sees place 1; q1 is only similar to q0 (not to any map submap): found through q0's node.
     scorer.sim = lambda q, r: 0.99 if (q[0], r[0]) in ((100, 1), (101, 100)) else 0.1
     second = sequence([100, 101], "second")
-    result = localize(tmap, first, second, scorer, None, SLAMConfig(mode="network"), start_node=1)
+    result = localize(tmap, first, second, scorer, None, SLAMConfig(mode="network", acceptance="best"), start_node=1)
     assert [d.node for d in result.decisions] == [1, 1] and result.decisions[0].adds_edge
     with pytest.raises(MapError):
         localize(tmap, first, second, scorer, None, SLAMConfig(mode="network"), start_node=7)

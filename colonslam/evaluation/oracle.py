@@ -11,8 +11,9 @@ Two levels of knowledge:
 - ``submap``: every keyframe pair scores the wall overlap of the two submaps (the place relation
   itself, what labels.txt is grouped from); the matcher fires when the two submaps image one place.
 - ``keyframe``: a keyframe pair scores the overlap of the wall the two images saw (what an ideal
-  image-level network could know); the matcher fires when the two images saw a common wall, as an
-  ideal image matcher would.
+  image-level network could know); the matcher fires as the real matcher does for that overlap:
+  with the pass rate of th_LG measured against keyframe overlap (``PASS_RATE``), drawn once per
+  image pair, so a pair that shares only a little wall rarely passes, as with LightGlue.
 """
 
 from __future__ import annotations
@@ -43,6 +44,13 @@ from colonslam.topo.slam import map_sequence
 
 Level = Literal["submap", "keyframe"]
 LEVELS = ("submap", "keyframe")
+
+# How often XFeat + LighterGlue (the cpu profile: 1024 keypoints, 640 px, the pre-filter) gives more
+# than th_LG = 100 matches for an image pair, by the overlap coefficient of the wall the two images
+# saw: (lower bound of the overlap bin, pass rate). Measured by ``bench/covisibility.py`` on the
+# first/middle/last image pairs of every submap pair sharing wall in held-out simulated colons
+# (docs/evaluation.md); the image-level LightGlue oracle fires at these rates.
+PASS_RATE = ((0.0, 0.005), (0.5, 0.05), (0.6, 0.09), (0.7, 0.20), (0.8, 0.35))
 
 
 @dataclass
@@ -107,25 +115,42 @@ class GroundTruthScorer:
         return self.table[np.ix_(q, r)]
 
 
-class GroundTruthMatcher:
-    """The ``Matcher`` contract answered from the ground truth: th_LG + 1 matches when the pair is
-    the same place (``submap``) or saw a common wall (``keyframe``), else none."""
+def pass_rate(overlap: float, rates: Seq[tuple[float, float]] = PASS_RATE) -> float:
+    """The measured rate at which an image pair with this wall overlap passes th_LG."""
+    rate = 0.0
+    for lower, value in rates:
+        if overlap >= lower:
+            rate = value
+    return rate
 
-    def __init__(self, knowledge: Knowledge, level: Level = "submap", threshold: int = 100):
+
+class GroundTruthMatcher:
+    """The ``Matcher`` contract answered from the ground truth: th_LG + 1 matches or none.
+
+    ``submap``: the pair's two submaps are covisible (the place relation). ``keyframe``: the pair
+    passes as often as the real matcher does at the wall overlap the two images share (``rates``,
+    default ``PASS_RATE``), decided once per image pair by a seeded draw.
+    """
+
+    def __init__(self, knowledge: Knowledge, level: Level = "submap", threshold: int = 100,
+                 rates: Seq[tuple[float, float]] = PASS_RATE, seed: int = 0):
         if level not in LEVELS:
             raise ValueError(f"level must be one of {LEVELS}, got {level!r}")
         self.knowledge = knowledge
         self.level = level
         self.name = f"ground-truth-{level}"
         self.threshold = threshold
+        self.rates = tuple(rates)
         self.pairs_matched = 0
+        n = len(knowledge.submap_of)
+        self._draw = np.random.default_rng(seed).random((n, n)) if level == "keyframe" else None
 
     def same(self, a: Keyframe, b: Keyframe) -> bool:
         k = self.knowledge
         i, j = k.keyframe_index(a), k.keyframe_index(b)
         if self.level == "submap":
             return k.submap_overlap[k.submap_of[i], k.submap_of[j]] >= k.place_threshold
-        return k.keyframe_overlap[i, j] >= k.keyframe_threshold
+        return bool(self._draw[i, j] < pass_rate(float(k.keyframe_overlap[i, j]), self.rates))
 
     def count_matches(self, a: Keyframe, b: Keyframe) -> int:
         self.pairs_matched += 1

@@ -3,15 +3,14 @@
 The simulated SLAM's labels (``sequence/labels.txt`` of a simulated video) are about *its* submaps.
 The front end cuts the same video elsewhere, so carrying those labels over by time is only an
 approximation, and a poor one: two front-end submaps inside one simulated submap need not image
-the same wall (a fast pass covers much more than a Jaccard of 0.5 allows), and front-end submaps
+the same wall (a fast pass covers far more than either of them), and front-end submaps
 tracked through a stretch the simulated SLAM lost have no simulated submap at all. A metric that
 a perfect localizer cannot pass measures the labels, not the map.
 
 So the front end's submaps are labelled exactly as the simulator labels its own: each keyframe's
 view of the wall is ray-cast from the video's true camera pose (the frame the keyframe came from)
 in the colon deformed as at the submap's mid-time, cut into wall cells (``observed_cells``), and
-the places follow from the submaps' walls (``derive_places``: Jaccard, chronological single
-linkage). The same cells give the ``Knowledge`` a perfect localizer uses
+the covisible pairs follow from the submaps' walls (``derive_places``). The same cells give the ``Knowledge`` a perfect localizer uses
 (``colonslam.evaluation.oracle``), so the map's figures can be set beside their ceiling.
 """
 
@@ -26,7 +25,7 @@ from colonslam.errors import SequenceError
 from colonslam.evaluation.oracle import Knowledge
 from colonslam.io.model import CovisibilityLabels, Sequence
 from colonslam.sim.config import GroundTruthConfig
-from colonslam.sim.groundtruth import Places, derive_places, keyframe_covisibility, labels_from_places, observed_cells
+from colonslam.sim.groundtruth import Places, derive_places, keyframe_covisibility, observed_cells
 
 
 @dataclass
@@ -72,5 +71,5 @@ def frontend_truth(truth: dict, sequence: Sequence, ground_truth: GroundTruthCon
     places = derive_places(observed, owner, spans, camera_s, gt)
     knowledge = Knowledge(index, owner, places.overlap, keyframe_covisibility(places.cells), gt.place_threshold,
                           gt.keyframe_threshold)
-    return FrontendTruth(places, labels_from_places(places.places), knowledge)
+    return FrontendTruth(places, places.labels, knowledge)
 

@@ -109,32 +109,93 @@ class Submap:
 
 @dataclass
 class CovisibilityLabels:
-    """Ground-truth places: each a chronological list of the ids of submaps that image it."""
+    """Ground truth: which submaps image the same location.
+
+    The paper labels *pairs* ("which submaps are covisible"), a relation that need not be
+    transitive: a submap can share wall with two others that share none. ``pairs`` holds that
+    relation when the labels came as pairs (``covisible_pairs.csv``, or the simulator's); ``places``
+    is always a partition, the ``labels.txt`` view the public code reads, and when ``pairs`` is None
+    it is the relation too (two submaps are covisible when they are on one line).
+    """
 
     places: list[list[int]]
+    pairs: frozenset[tuple[int, int]] | None = None  # (a, b) with a < b
 
     def __post_init__(self) -> None:
         self._place_of = {s: p for p, place in enumerate(self.places) for s in place}
+        self._partners: dict[int, set[int]] = {}
+        if self.pairs is not None:
+            for a, b in self.pairs:
+                self._partners.setdefault(a, set()).add(b)
+                self._partners.setdefault(b, set()).add(a)
+
+    @classmethod
+    def from_pairs(cls, pairs, num_submaps: int | None = None) -> CovisibilityLabels:
+        """Pair labels, with the partition export that agrees with them (``places_from_pairs``)."""
+        normal = frozenset((min(int(a), int(b)), max(int(a), int(b))) for a, b in pairs if int(a) != int(b))
+        count = num_submaps if num_submaps is not None else 1 + max((b for _, b in normal), default=-1)
+        return cls(places_from_pairs(normal, count), normal)
+
+    @property
+    def pairwise(self) -> bool:
+        return self.pairs is not None
 
     def place_of(self, submap: int) -> int | None:
         return self._place_of.get(submap)
 
     def positives(self, submap: int) -> set[int]:
-        """The other submaps labelled as imaging the same place."""
+        """The other submaps labelled covisible with ``submap``."""
+        if self.pairs is not None:
+            return set(self._partners.get(submap, ()))
         place = self.place_of(submap)
         return set() if place is None else set(self.places[place]) - {submap}
 
     def covisible(self, a: int, b: int) -> bool:
+        if a == b:
+            return False
+        if self.pairs is not None:
+            return (min(a, b), max(a, b)) in self.pairs
         place = self.place_of(a)
-        return a != b and place is not None and place == self.place_of(b)
+        return place is not None and place == self.place_of(b)
 
     def is_place_start(self, submap: int) -> bool:
-        """True when ``submap`` should start a new node: first on its line, or on no line."""
+        """True when ``submap`` should start a new node: it is first in its place of the partition,
+        or in none. For pair labels the partition is ``places_from_pairs``, the map a perfect
+        localizer under the majority rule builds: a submap that shares wall with an earlier one but
+        that no earlier place could take by majority is right to start a node (docs/evaluation.md)."""
         place = self.place_of(submap)
         return place is None or self.places[place][0] == submap
 
     def revisited_places(self) -> list[list[int]]:
         return [place for place in self.places if len(place) > 1]
+
+    def pair_list(self) -> list[tuple[int, int]]:
+        """Every covisible pair (a < b), sorted: the pairs themselves, or those of the partition."""
+        if self.pairs is not None:
+            return sorted(self.pairs)
+        return sorted((a, b) for place in self.places for i, a in enumerate(place) for b in place[i + 1:])
+
+
+def places_from_pairs(pairs: frozenset[tuple[int, int]], num_submaps: int) -> list[list[int]]:
+    """The partition a perfect localizer under the majority rule builds from pair labels.
+
+    Submaps in order: each joins the earlier place where most members are covisible with it (the
+    one with most such members; ties: the earlier place), else starts a place. Scoring this
+    partition as a map against the pairs gives no false localization, so ``labels.txt`` written
+    from it never contradicts the pairs it came from. Only places of more than one submap are kept.
+    """
+    places: list[list[int]] = []
+    for submap in range(num_submaps):
+        best, best_count = None, 0
+        for index, members in enumerate(places):
+            count = sum((min(m, submap), max(m, submap)) in pairs for m in members)
+            if 2 * count > len(members) and count > best_count:
+                best, best_count = index, count
+        if best is None:
+            places.append([submap])
+        else:
+            places[best].append(submap)
+    return [p for p in places if len(p) > 1]
 
 
 @dataclass

@@ -17,7 +17,7 @@ from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import image_size, read_image
 from colonslam.io.jsonfile import read_json
-from colonslam.io.labels import read_labels, write_labels
+from colonslam.io.labels import read_sequence_labels, write_sequence_labels
 from colonslam.io.layout import (
     KEYFRAME_DIR,
     MAX_FRAME,
@@ -52,9 +52,7 @@ def read_sequence(root: str | Path, check_images: bool = False) -> Sequence:
     submaps = [_read_submap(i, d, fps) for i, d in enumerate(find_submap_dirs(root))]
     sequence = Sequence(name=meta.get("name") or root.name, root=root, submaps=submaps, camera=camera,
                         fps=fps, source=meta.get("source"))
-    labels_path = root / "labels.txt"
-    if labels_path.exists():
-        sequence.labels = read_labels(labels_path, num_submaps=len(submaps))
+    sequence.labels = read_sequence_labels(root, num_submaps=len(submaps))
     if check_images:
         validate_images(sequence)
     return sequence
@@ -250,7 +248,7 @@ def write_sequence_metadata(sequence: Sequence, root: str | Path) -> None:
         if submap.points is not None:
             write_points_ply(folder / "points.ply", submap.points, submap.colors)
     if sequence.labels is not None:
-        write_labels(root / "labels.txt", sequence.labels)
+        write_sequence_labels(root, sequence.labels)
 
 
 def write_sequence(sequence: Sequence, out: str | Path, overwrite: bool = False,

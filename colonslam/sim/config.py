@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from colonslam.config import above, at_least, ordered_range, within
+from colonslam.config import above, at_least, one_of, ordered_range, within
 from colonslam.errors import ConfigError
 from colonslam.io.images import MAX_IMAGE_PIXELS, MIN_IMAGE_SIDE
 
@@ -145,7 +145,11 @@ class GroundTruthConfig:
     cell_angle_bins: int = 16
     max_range_mm: float = 150.0  # wall farther than this is lost in the dark lumen
     min_pixels_per_cell: int = 16  # a keyframe observes a cell that covers this many of its pixels
-    place_threshold: float = 0.5  # Jaccard index of two submaps' walls at which they image one place
+    # Two submaps are covisible (the paper's pair labels: "observe the same location") when this
+    # measure of their walls reaches place_threshold: "overlap" is |A n B| / min(|A|, |B|) (most of
+    # the smaller one's wall is shared), "jaccard" |A n B| / |A u B| (the stricter earlier labels).
+    place_measure: str = "overlap"
+    place_threshold: float = 0.5
     keyframe_threshold: float = 0.1  # overlap coefficient at which two keyframes saw a common wall
     local_revisit_seconds: float = 60.0  # a revisit is "local" when the place was last seen this recently
     local_revisit_submaps: int = 3  # ... and at most this many submaps before
@@ -155,6 +159,7 @@ class GroundTruthConfig:
         above(self, cell_s_mm=0, max_range_mm=0)
         at_least(self, cell_angle_bins=1, min_pixels_per_cell=1, local_revisit_seconds=0.0, local_revisit_submaps=0)
         within(self, place_threshold=(0.0, 1.0), keyframe_threshold=(0.0, 1.0))
+        one_of(self, place_measure=("overlap", "jaccard"))
 
 
 @dataclass

@@ -6,19 +6,16 @@ are attached to the tissue, so deformation between passes does not move them. A 
 than ``max_range_mm``: far wall that is still imaged with some texture counts, a sliver of wall at
 the edge of the lumen does not. A submap observes the union of what its keyframes observed.
 
-Two notions of "same place", one definition (docs/simulator.md has the measurements behind it):
+Two relations, one definition of "wall seen" (docs/evaluation.md has the measurements behind them):
 
 - **keyframes** are covisible when they observed a common piece of wall: the overlap coefficient
   |A n B| / min(|A|, |B|) of their cell sets reaches ``keyframe_threshold``. This is what image
   matching can see; it is what the LightGlue checks and the training pairs are measured against.
-- **submaps** image the same place when the Jaccard index |A n B| / |A u B| of their walls reaches
-  ``place_threshold``: they share most of what they saw, not only a strip at the boundary.
-
-Places (the lines of labels.txt) are the submaps grouped by chronological single linkage: each
-submap joins the place of the earlier submap it overlaps most when that overlap reaches the
-threshold, else it starts a new place. That is exactly the map a perfect localizer builds with the
-ColonSLAM rule (a node scores as its best submap), so a correct map scores precision and recall 1
-under the paper's protocol; the Jaccard index keeps chaining along a slow withdrawal short.
+- **submaps** are covisible, the paper's pair labels ("they observe the same location"), when the
+  ``place_measure`` of their walls reaches ``place_threshold``: by default the overlap coefficient,
+  so a short submap whose wall lies mostly inside a longer one's is covisible with it. The relation
+  is not transitive and is kept as pairs (``covisible_pairs.csv``); ``labels.txt`` is its partition
+  export (``places_from_pairs``), which a perfect localizer under the majority rule rebuilds.
 """
 
 from __future__ import annotations
@@ -132,9 +129,21 @@ def keyframe_covisibility(cells: KeyframeCells) -> np.ndarray:
     return overlap_coefficient(cells.incidence())
 
 
-def submap_overlap(cells: KeyframeCells, submap_of_keyframe: np.ndarray, num_submaps: int) -> np.ndarray:
-    """(S, S) Jaccard index of the submaps' observed walls: the place relation."""
-    return jaccard(submap_walls(cells.incidence(), submap_of_keyframe, num_submaps))
+PLACE_MEASURES = {"overlap": overlap_coefficient, "jaccard": jaccard}
+MEASURE_TEXT = {"overlap": "overlap coefficient |A n B| / min(|A|, |B|) of the wall cells two submaps observed",
+                "jaccard": "Jaccard index |A n B| / |A u B| of the wall cells two submaps observed"}
+
+
+def submap_overlap(cells: KeyframeCells, submap_of_keyframe: np.ndarray, num_submaps: int,
+                   measure: str = "jaccard") -> np.ndarray:
+    """(S, S) ``measure`` ("overlap" or "jaccard") of the submaps' observed walls."""
+    return PLACE_MEASURES[measure](submap_walls(cells.incidence(), submap_of_keyframe, num_submaps))
+
+
+def covisible_pairs(overlap: np.ndarray, threshold: float) -> frozenset[tuple[int, int]]:
+    """Submap pairs (a < b) whose wall measure reaches the threshold: the pair labels."""
+    a, b = np.nonzero(np.triu(overlap >= threshold, 1))
+    return frozenset(zip(a.tolist(), b.tolist()))
 
 
 def places_from_overlap(overlap: np.ndarray, threshold: float) -> list[list[int]]:
@@ -213,13 +222,14 @@ def labels_from_places(places: list[list[int]]) -> CovisibilityLabels:
 
 @dataclass
 class Places:
-    """The place partition of one sequence, with what it was derived from."""
+    """The ground truth of one sequence: the pair relation, its partition, what they came from."""
 
     cells: KeyframeCells  # the wall each keyframe observed
-    overlap: np.ndarray  # (S, S) submap overlap
-    places: list[list[int]]
+    overlap: np.ndarray  # (S, S) submap wall measure (GroundTruthConfig.place_measure)
+    places: list[list[int]]  # the partition export, places of more than one submap
     revisits: list[tuple[int, int, str]]
     statistics: LabelStatistics
+    labels: CovisibilityLabels  # the pairs (what evaluation scores with) and the partition
 
 
 def derive_places(observed: list[tuple[np.ndarray, np.ndarray]], submap_of_keyframe: np.ndarray,
@@ -228,10 +238,11 @@ def derive_places(observed: list[tuple[np.ndarray, np.ndarray]], submap_of_keyfr
     """Everything labels.txt and covisibility.json say, from the wall each keyframe observed
     (``observed_cells`` per keyframe, in keyframe order)."""
     cells = KeyframeCells.from_lists(observed)
-    overlap = submap_overlap(cells, submap_of_keyframe, len(spans))
-    places = places_from_overlap(overlap, config.place_threshold)
+    overlap = submap_overlap(cells, submap_of_keyframe, len(spans), config.place_measure)
+    labels = CovisibilityLabels.from_pairs(covisible_pairs(overlap, config.place_threshold), len(spans))
+    places = labels.places
     return Places(cells, overlap, places, revisit_kinds(places, spans, config),
-                  label_statistics(places, overlap, spans, config, camera_s))
+                  label_statistics(places, overlap, spans, config, camera_s), labels)
 
 
 def _json(path: Path, data) -> None:
@@ -245,7 +256,7 @@ def write_places(folder: Path, places: Places, config: GroundTruthConfig) -> Non
     folder.mkdir(parents=True, exist_ok=True)
     places.cells.save(folder / KEYFRAME_CELLS)
     _json(folder / "covisibility.json", {
-        "measure": "Jaccard index |A n B| / |A u B| of the wall cells two submaps observed",
+        "measure": MEASURE_TEXT[config.place_measure], "place_measure": config.place_measure,
         "place_threshold": config.place_threshold, "keyframe_threshold": config.keyframe_threshold,
         "keyframe_measure": "overlap coefficient |A n B| / min(|A|, |B|) of the wall cells two keyframes observed",
         "cell_s_mm": config.cell_s_mm, "cell_angle_bins": config.cell_angle_bins, "max_range_mm": config.max_range_mm,

@@ -19,14 +19,13 @@ import numpy as np
 from colonslam.config import apply_overrides, to_dict
 from colonslam.errors import ColonSLAMError, SequenceError
 from colonslam.io.atomic import atomic_write_text
-from colonslam.io.labels import write_labels
+from colonslam.io.labels import write_sequence_labels
 from colonslam.sim.config import GroundTruthConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.groundtruth import (
     GROUND_TRUTH_DIR,
     LabelStatistics,
     derive_places,
-    labels_from_places,
     observed_cells,
     write_places,
 )
@@ -70,7 +69,7 @@ def recorded_world(root: str | Path, mesh: list[str] | None, centerline: str | N
 
 def relabel_sequence(root: str | Path, ground_truth: GroundTruthConfig | None = None, world: World | None = None,
                      log: Callable[[str], None] | None = None) -> LabelStatistics:
-    """Rewrite labels.txt and the ground-truth covisibility of a simulated sequence in place.
+    """Rewrite labels.txt, covisible_pairs.csv and the ground-truth covisibility of a simulated sequence in place.
 
     ``ground_truth``: the settings to label with (default: this version's). A CT-mesh sequence needs
     its ``world`` (the mesh is not copied into the sequence). Files are replaced atomically, labels
@@ -118,7 +117,7 @@ def relabel_sequence(root: str | Path, ground_truth: GroundTruthConfig | None = 
         record = json.loads(record_path.read_text(encoding="utf-8"))
         record["config"]["ground_truth"] = to_dict(gt)
         atomic_write_text(record_path, json.dumps(record, separators=(",", ":")) + "\n")
-        write_labels(root / "labels.txt", labels_from_places(places.places))
+        write_sequence_labels(root, places.labels)
     except OSError as exc:
         raise ColonSLAMError(root, f"cannot write the new ground truth ({exc.strerror or exc})") from None
     return places.statistics

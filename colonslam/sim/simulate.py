@@ -31,7 +31,6 @@ from colonslam.sim.groundtruth import (
     GROUND_TRUTH_DIR,
     LabelStatistics,
     derive_places,
-    labels_from_places,
     observed_cells,
     write_places,
 )
@@ -235,7 +234,7 @@ def _simulate_into(root: Path, config: SimulationConfig, seed: int, world: World
     places = derive_places(cells, np.array([k["submap"] for k in gt_keyframes]), spans, camera_s,
                            config.ground_truth)
     sequence = Sequence(name=sequence_name or root.name, root=root, submaps=submaps, camera=Camera(**camera.to_dict()),
-                        fps=trajectory.fps, labels=labels_from_places(places.places),
+                        fps=trajectory.fps, labels=places.labels,
                         source=f"colonslam {__version__} simulate: profile {config.profile}, seed {seed}, {world.source}")
     write_sequence_metadata(sequence, root)
     _write_ground_truth(root / GROUND_TRUTH_DIR, config, seed, world, trajectory, losses, dropped, gt_keyframes,

@@ -16,6 +16,7 @@ from colonslam.errors import ConfigError
 
 MODES = ("full", "network", "retrieval", "lightglue", "voting")
 SCORE_RULES = ("votes", "coverage")
+ACCEPTANCES = ("best", "majority")
 # The names colonslam.features.matching.MATCHERS defines (kept here so that checking a config loads no
 # torch; a test keeps the two equal). Checked in every mode, so a typo is never recorded in a map.
 MATCHERS = ("aliked+lightglue", "xfeat+lighterglue")
@@ -54,6 +55,14 @@ class SLAMConfig:
     # means only that the two submaps shared a strip of wall (consecutive submaps do); the cpu
     # profile asks for 2 (measured: docs/matching.md). None: the profile's.
     lg_min_pairs: int | None = None
+    # Which node a trigger may localize a submap in: "best" (the paper's: the node of the image or
+    # submap that triggered) or "majority" (place-level: the submap must also agree with most of the
+    # node's submaps, each checked by L at place_th and, where L does not agree, by LightGlue on up to
+    # check_pairs of its most similar image pairs; docs/algorithm.md). None: the profile's (paper:
+    # best; cpu and gpu: majority).
+    acceptance: str | None = None
+    place_th: float | None = None  # a member agrees by L when its score_L exceeds this (None: th_sim)
+    check_pairs: int = 2  # LightGlue image pairs tried per member that L does not confirm (0: L alone)
     # voting (the public code's default rule): a node's votes = mean over query keyframes of the
     # fraction of the node's keyframes whose similarity exceeds th_sim.
     vote_threshold: float = 0.5
@@ -104,12 +113,21 @@ def validate(config: SLAMConfig) -> None:
     one_of(config, mode=MODES, profile=PROFILES, score_rule=SCORE_RULES)
     if config.matcher is not None:  # None: the profile's
         one_of(config, matcher=MATCHERS)
-    at_least(config, m=0, top_k=1, th_lg=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1,
+    if config.acceptance is not None:  # None: the profile's
+        one_of(config, acceptance=ACCEPTANCES)
+    at_least(config, m=0, top_k=1, th_lg=0, check_pairs=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1,
              vote_candidates=1, max_keypoints=1,
              max_image_side=0, lost_after=0)
-    within(config, th_sim=(0.0, 1.0), coverage_fraction=(0.0, 1.0))
+    within(config, th_sim=(0.0, 1.0), coverage_fraction=(0.0, 1.0), place_th=(0.0, 1.0))
     if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):
         raise ConfigError(None, f"device must be auto, cpu, cuda or cuda:N, got {config.device!r}")
+
+
+def resolved_acceptance(config: SLAMConfig) -> str:
+    """The acceptance rule a run uses: the config's, else the profile's (the paper's loop: best)."""
+    if config.acceptance is not None:
+        return config.acceptance
+    return "best" if config.profile == "paper" else "majority"
 
 
 def config_from_map(recorded: dict) -> SLAMConfig:

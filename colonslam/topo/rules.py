@@ -5,7 +5,9 @@
 - ``trigger_a``: LightGlue finds more than th_LG matches for a candidate image pair;
 - ``trigger_a_confirmed``: trigger a that wants more than one such pair in the same node (not in
   the paper: one pair over th_LG often means only "shared a strip of wall", docs/matching.md);
-- ``trigger_b``: score_L is above th_sim.
+- ``trigger_b``: score_L is above th_sim;
+- ``majority_agrees``: the place-level check (not in the paper): a node is accepted only when the
+  submap agrees with most of its submaps, the rule the evaluation scores a localization by.
 
 Node creation is ``TopologicalMap.apply`` (topo/map.py); the loop that composes these rules is
 ``ColonSLAM`` (topo/slam.py), and map reuse (topo/reuse.py) composes the same ones.
@@ -72,7 +74,8 @@ def trigger_a(pairs: Iterable[tuple[Image, Image]], count: Callable[[Image, Imag
 
 def trigger_a_confirmed(pairs: Sequence[tuple[Image, Image]], nodes: Sequence[int],
                         count: Callable[[Image, Image], int], th_lg: int, min_pairs: int = 1,
-                        budget: int | None = None) -> tuple[int, int] | None:
+                        budget: int | None = None, accept: Callable[[int], bool] | None = None
+                        ) -> tuple[int, int] | None:
     """Trigger a, where a node needs ``min_pairs`` image pairs over ``th_lg``, not one.
 
     ``pairs`` are every candidate pair in the order they are tried and ``nodes[i]`` the node of
@@ -81,7 +84,9 @@ def trigger_a_confirmed(pairs: Sequence[tuple[Image, Image]], nodes: Sequence[in
     first, then up to ``budget`` more beyond it, until ``min_pairs`` have passed (the node wins:
     the first passing pair's index and count) or the node cannot reach it (it is dropped and the
     search goes on with the next node). So the extra LightGlue calls are spent only on a node
-    that already has one pair over th_LG. ``min_pairs = 1`` is ``trigger_a`` itself.
+    that already has one pair over th_LG. ``min_pairs = 1`` is ``trigger_a`` itself. ``accept``
+    (given the index of the node's first passing pair) has the last word on a node that passed; a
+    refused node is dropped like one that could not reach ``min_pairs``.
     """
     limit = len(pairs) if budget is None else min(budget, len(pairs))
     extra = len(pairs) if budget is None else budget
@@ -101,7 +106,7 @@ def trigger_a_confirmed(pairs: Sequence[tuple[Image, Image]], nodes: Sequence[in
                 continue
             spent += other >= limit
             passed += int(count(*pairs[other])) > th_lg
-        if passed >= min_pairs:
+        if passed >= min_pairs and (accept is None or accept(index)):
             return index, matches
         dropped.add(node)
     return None
@@ -112,3 +117,24 @@ def trigger_b(score: float | np.ndarray | None, th_sim: float) -> bool | np.ndar
     if score is None:
         return False
     return np.asarray(score) > th_sim
+
+
+def member_scores(sim: np.ndarray, submap_lengths: Sequence[int], top_k: int = 3) -> np.ndarray:
+    """(S,): score_L of the query against each window submap alone (median over its keyframes of
+    their top-k means), which is what the vote gives for a node of that one submap."""
+    per = topk_mean_per_submap(sim, np.asarray(submap_lengths, np.int64), top_k)
+    return np.median(per, axis=0) if per.shape[0] else np.zeros(per.shape[1], np.float32)
+
+
+def majority_agrees(members: Sequence[int], agrees: Callable[[int], bool]) -> bool:
+    """True when ``agrees`` holds for more than half of ``members`` (asked in order, stopping as
+    soon as the answer is certain, so costly checks run only while they can change it)."""
+    need = len(members) // 2 + 1
+    yes = 0
+    for asked, member in enumerate(members, start=1):
+        yes += bool(agrees(member))
+        if yes >= need:
+            return True
+        if yes + len(members) - asked < need:
+            return False
+    return False

@@ -21,9 +21,17 @@ import numpy as np
 from colonslam.config import to_dict
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.model import Keyframe, Sequence, Submap
-from colonslam.topo.config import SLAMConfig, validate
+from colonslam.topo.config import SLAMConfig, resolved_acceptance, validate
 from colonslam.topo.map import Decision, TopologicalMap
-from colonslam.topo.rules import Window, score_l, search_window, trigger_a_confirmed, trigger_b
+from colonslam.topo.rules import (
+    Window,
+    majority_agrees,
+    member_scores,
+    score_l,
+    search_window,
+    trigger_a_confirmed,
+    trigger_b,
+)
 from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, voting_scores
 from colonslam.topo.store import DescriptorStore, MatchMemo, SimilarityMemo, window_similarity
 
@@ -84,6 +92,8 @@ class ColonSLAM:
         self.lg_max_screened = (screened or None) if self.config.uses_network else None
         self.lg_min_pairs = self.config.lg_min_pairs if self.config.lg_min_pairs is not None else int(getattr(
             getattr(matcher, "config", None), "min_pairs", 1))
+        self.acceptance = resolved_acceptance(self.config) if self.config.mode != "voting" else "best"
+        self.place_th = self.config.place_th if self.config.place_th is not None else self.th_sim
         self.map = tmap if tmap is not None else TopologicalMap(config=self.recorded_config())
         self.store = DescriptorStore()
         self.memo = memo
@@ -102,6 +112,8 @@ class ColonSLAM:
         recorded["lg_max_pairs_used"] = self.lg_max_pairs if self.matcher is not None else None
         recorded["lg_min_pairs_used"] = self.lg_min_pairs if self.matcher is not None else None
         recorded["lg_max_screened_used"] = self.lg_max_screened if self.matcher is not None else None
+        recorded["acceptance_used"] = self.acceptance
+        recorded["place_th_used"] = self.place_th if self.acceptance == "majority" else None
         recorded["device_used"] = str(_device_of(self.scorer, self.matcher))
         settings = getattr(self.matcher, "settings", None)
         if callable(settings):
@@ -161,10 +173,15 @@ class ColonSLAM:
 
     def search(self, submap_id: int, keyframes: list[Keyframe], descriptors: np.ndarray | None,
                window: Window) -> Localization:
-        """Apply the mode's triggers to one submap over the given window of nodes."""
+        """Apply the mode's triggers to one submap over the given window of nodes.
+
+        With ``acceptance="majority"`` a node a trigger names must also pass ``place_check``; a
+        node that fails it is passed over (LightGlue's: the network's candidates are tried next).
+        """
         mode = self.config.mode
         if mode == "lightglue":
-            found = self.lightglue(keyframes, window.lightglue_order)
+            found = self.lightglue(keyframes, window.lightglue_order,
+                                   accept=lambda node, member: self.place_check(node, keyframes, {member}))
             return Localization(None, "none") if found is None else Localization(found[0], "lightglue", None, found[1])
         members = [self.map.nodes[n] for n in window.nodes]
         submaps = [s for group in members for s in group]
@@ -176,14 +193,64 @@ class ColonSLAM:
         verdict = score_l(sim, lengths, [len(g) for g in members], self.config.top_k, self.config.score_rule,
                           self.config.coverage_fraction)
         candidates = [c.to_dict(window.nodes) for c in verdict.ranking[:NUM_CANDIDATES_RECORDED]]
+        scores = dict(zip(submaps, member_scores(sim, lengths, self.config.top_k).tolist())) if submaps else {}
         if mode == "full":  # trigger a first: preferred over trigger b when both fire
             order = [window.nodes[c.node] for c in verdict.ranking][: self.config.lg_max_nodes]
-            found = self.lightglue(keyframes, order, sim, columns)
+            found = self.lightglue(keyframes, order, sim, columns, accept=lambda node, member: self.place_check(
+                node, keyframes, {member}, scores, sim, columns))
             if found is not None:
                 return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
         if trigger_b(verdict.score_l, self.th_sim):
-            return Localization(window.nodes[verdict.best], "network", verdict.score_l, None, candidates)
+            if self.acceptance == "best":
+                return Localization(window.nodes[verdict.best], "network", verdict.score_l, None, candidates)
+            for candidate in verdict.ranking:  # best first: the first that fires and most of whose members agree
+                if not trigger_b(candidate.score, self.th_sim):
+                    break
+                node = window.nodes[candidate.node]
+                if self.place_check(node, keyframes, set(), scores, sim, columns):
+                    return Localization(node, "network", verdict.score_l, None, candidates)
         return Localization(None, "none", verdict.score_l, None, candidates)
+
+    def place_check(self, node: int, keyframes: list[Keyframe], confirmed: set[int],
+                    scores: dict[int, float] | None = None, sim: np.ndarray | None = None,
+                    columns: dict[int, int] | None = None) -> bool:
+        """Does the submap agree with most of the node's submaps (always True with acceptance "best")?
+
+        A member agrees when a trigger already matched it (``confirmed``), when its score_L
+        (``scores``) exceeds place_th, or when LightGlue passes th_LG on one of its ``check_pairs``
+        most similar image pairs (without similarities: first/middle/last pairs in order). This is
+        the rule the evaluation applies to the map, so a wrong merge is refused where it would count.
+        """
+        if self.acceptance == "best":
+            return True
+        scores = scores or {}
+        # cheap answers first, then LightGlue on the most similar members, so its pairs are spent last
+        members = sorted(self.map.nodes[node], key=lambda m: (m not in confirmed, -scores.get(m, 0.0)))
+
+        def agrees(member: int) -> bool:
+            if member in confirmed:
+                return True
+            if member in scores and self.place_th is not None and scores[member] > self.place_th:
+                return True
+            return self.matcher is not None and self._member_matches(member, keyframes, sim, columns)
+
+        return majority_agrees(members, agrees)
+
+    def _member_matches(self, member: int, keyframes: list[Keyframe], sim: np.ndarray | None,
+                        columns: dict[int, int] | None) -> bool:
+        budget = self.config.check_pairs
+        if budget <= 0:
+            return False
+        theirs = self._keyframes[member]
+        if sim is not None and columns is not None and member in columns:
+            block = sim[:, columns[member]:columns[member] + len(theirs)]
+            flat = np.argsort(-block, axis=None, kind="stable")[:budget]
+            pairs = [(int(q), int(j)) for q, j in zip(*np.unravel_index(flat, block.shape))]
+        else:
+            mine = sample_indices(len(keyframes), self.config.lg_images)
+            pairs = [(q, j) for q, j in zip(mine, self._sampled[member])][:budget]
+        count = self._pair_counter([(keyframes[q], theirs[j]) for q, j in pairs])
+        return any(count(keyframes[q], theirs[j]) > self.th_lg for q, j in pairs)
 
     def _voting(self, keyframes: list[Keyframe], sim: np.ndarray, window: Window, members: list[list[int]],
                 columns: dict[int, int]) -> Localization:
@@ -202,7 +269,8 @@ class ColonSLAM:
         return Localization(None, "none", best, None, candidates)
 
     def lightglue(self, keyframes: list[Keyframe], nodes: list[int], sim: np.ndarray | None = None,
-                  columns: dict[int, int] | None = None) -> tuple[int, int] | None:
+                  columns: dict[int, int] | None = None, accept: Callable[[int, int], bool] | None = None
+                  ) -> tuple[int, int] | None:
         """Trigger a over candidate nodes in order: (node, match count) of the first success, or None.
 
         Each node contributes its image pairs (the sampled images of the submap against those of
@@ -240,8 +308,9 @@ class ColonSLAM:
         # one pair over th_LG (min_pairs 1, the paper's rule) reaches only the budget's pairs; more pairs
         # per node may reach beyond it, for a node that already has one
         reach = images if self.lg_min_pairs > 1 else images[: self.lg_max_pairs]
+        check = None if accept is None else (lambda index: accept(pairs[index][0], pairs[index][2]))
         found = trigger_a_confirmed(images, [p[0] for p in pairs], self._pair_counter(reach), self.th_lg,
-                                    self.lg_min_pairs, self.lg_max_pairs)
+                                    self.lg_min_pairs, self.lg_max_pairs, check)
         return None if found is None else (pairs[found[0]][0], found[1])
 
     def _pair_counter(self, images: list[tuple[Keyframe, Keyframe]]) -> Callable[[Keyframe, Keyframe], int]:
