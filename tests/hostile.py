@@ -6,10 +6,12 @@ naming the file and the problem, no traceback, and the disk exactly as it was be
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
-from collections.abc import Callable
+import signal
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -114,6 +116,30 @@ def snapshot(root: Path) -> dict[str, str]:
     return state
 
 
+def fifo(path: Path) -> Path:
+    """A named pipe at ``path``: opening it for reading waits for a writer that never comes."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.exists():
+        path.unlink()
+    os.mkfifo(path)
+    return path
+
+
+@contextlib.contextmanager
+def deadline(seconds: int) -> Iterator[None]:
+    """Fail instead of hanging: a command blocked on a FIFO would otherwise stop the whole suite."""
+    def expired(signum, frame):
+        raise AssertionError(f"the command did not end within {seconds} s (blocked reading?)")
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    signal.alarm(seconds)
+    try:
+        yield
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, previous)
+
+
 def assert_refused(case: Case, tmp: Path, capfd) -> str:
     """Run ``case`` through the CLI in this process: exit 2, one line with both strings, disk untouched."""
     from colonslam.cli import main
@@ -121,7 +147,8 @@ def assert_refused(case: Case, tmp: Path, capfd) -> str:
     argv = case.build(tmp)
     capfd.readouterr()
     before = snapshot(tmp)
-    code = main(argv)
+    with deadline(120):
+        code = main(argv)
     out, err = capfd.readouterr()
     lines = err.strip().splitlines()
     assert code == 2, (out, err)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, sequence, tiny_map
+from hostile import Case, assert_refused, fifo, sequence, tiny_map
 
 from colonslam.io.images import write_image
 
@@ -46,6 +46,13 @@ def _batch(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
     return ["batch", str(sequence(tmp / "seq")), "--out", str(out or tmp / "bout"), "--sequential", *extra]
 
 
+def _fifo_ground_truth(tmp: Path) -> list[str]:
+    root = sequence(tmp / "seq")
+    (root / "labels.txt").write_text("0\n1\n2\n")
+    fifo(root / "ground_truth" / "covisibility.json")
+    return ["evaluate", "--ceiling", str(root)]
+
+
 CASES = {
     # video
     "video input missing": Case(lambda t: ["video", str(t / "nope.mp4"), "--out", str(t / "o")], "nope.mp4",
@@ -54,7 +61,7 @@ CASES = {
     "video --out the input frames": Case(lambda t: _video(t, out=t / "frames"), "frames", "would replace the input"),
     "video --overwrite of an unrelated folder": Case(lambda t: _video(t, "--overwrite", out=_nonempty(t)), "notes",
                                                      "holds no sequence; refusing to replace it"),
-    "video --camera a folder": Case(lambda t: _video(t, "--camera", str(t)), "{tmp}", "cannot read camera file"),
+    "video --camera a folder": Case(lambda t: _video(t, "--camera", str(t)), "{tmp}", "is a folder, not a camera file"),
     # simulate-video, simulate
     "simulate-video --out under a file": Case(lambda t: _simulate_video(t, out=_file(t) / "o"), "a_file",
                                               "is a file, not a folder"),
@@ -100,6 +107,7 @@ CASES = {
                                                              "--out", str(_file(t) / "o")], "a_file", "is a file"),
     "evaluate --ceiling of a sequence without ground truth": Case(
         lambda t: ["evaluate", "--ceiling", str(sequence(t / "seq"))], "seq", "ground-truth"),
+    "evaluate --ceiling with a FIFO as ground truth": Case(_fifo_ground_truth, "covisibility.json", "is a FIFO"),
     "evaluate --noise without --ceiling": Case(lambda t: ["evaluate", str(tiny_map(t)), "--noise", "0.1"], "--noise",
                                                "only applies to --ceiling"),
     "evaluate MAP and --ceiling together": Case(lambda t: ["evaluate", str(tiny_map(t)), "--ceiling", str(t / "seq")],

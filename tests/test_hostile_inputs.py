@@ -21,6 +21,7 @@ from hostile import (
     Case,
     assert_refused,
     camera,
+    fifo,
     keyframe_entries,
     sequence,
     with_camera,
@@ -114,7 +115,22 @@ def _labels(tmp: Path, text: str) -> list[str]:
     return ["info", str(root)]
 
 
+def _fifo(tmp: Path, where: str) -> list[str]:
+    root = sequence(tmp / "seq")
+    fifo(root / where)
+    return ["info", str(root)]
+
+
 CASES = {
+    # files that are FIFOs: opening one would wait forever for a writer
+    "labels.txt a FIFO": Case(lambda t: _fifo(t, "labels.txt"), "labels.txt", "is a FIFO"),
+    "sequence.json a FIFO": Case(lambda t: _fifo(t, "sequence.json"), "sequence.json", "is a FIFO"),
+    "points.ply a FIFO": Case(lambda t: _fifo(t, "01/points.ply"), "points.ply", "is a FIFO"),
+    "keyframes.json a FIFO": Case(lambda t: _fifo(t, "01/keyframes.json"), "keyframes.json", "is a FIFO"),
+    "keyframe image a FIFO": Case(lambda t: _fifo(t, "01/KeyFrames/f_0009.png"), "f_0009.png",
+                                  "not a regular file"),
+    "labels.txt a folder": Case(lambda t: _symlink(t, lambda r: (r / "labels.txt").mkdir()), "labels.txt",
+                                "is a folder, not a labels file"),
     # images
     "PNG declaring 2^30+ pixels": Case(lambda t: _image(t, png_declaring(40000, 40000)), "f_0002.png", "megapixels"),
     "PNG declaring 16000x16000": Case(lambda t: _image(t, png_declaring(16000, 16000)), "f_0002.png", "megapixels"),

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, edited_map, other_map, sequence, tiny_map
+from hostile import Case, assert_refused, edited_map, fifo, other_map, sequence, tiny_map
 from test_colmap_import import _write_model
 
 from colonslam.cli import main
@@ -115,6 +115,8 @@ CASES = {
     "node ids out of order": Case(lambda t: edited_map(t, lambda d: d["nodes"][0].update(id=3)), "map.json",
                                   "node ids must be 0, 1, 2"),
     "version true": Case(lambda t: edited_map(t, lambda d: d.update(version=True)), "map.json", "not supported"),
+    "map.json a FIFO": Case(lambda t: (fifo(tiny_map(t) / "map.json"), ["evaluate", str(t / "map")])[-1], "map.json",
+                            "is a FIFO"),
     "map.json a list": Case(lambda t: edited_map(t, lambda d: "[1, 2]"), "map.json", "not a ColonSLAM map"),
     "candidates not objects": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(candidates=[3])),
                                    "map.json", "'candidates' must be"),
@@ -133,7 +135,7 @@ CASES = {
     "labels file missing": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "nope.txt")],
                                 "nope.txt", "does not exist"),
     # configuration
-    "--config a folder": Case(lambda t: _run(t, "--config", str(t)), "{tmp}", "config file is a folder"),
+    "--config a folder": Case(lambda t: _run(t, "--config", str(t)), "{tmp}", "is a folder, not a config file"),
     "--config nested 5000 deep": Case(lambda t: (_file(t).write_text("v = " + "[" * 5000 + "]" * 5000),
                                                  _run(t, "--config", str(t / "a_file")))[-1], "a_file",
                                       "nested too deeply"),

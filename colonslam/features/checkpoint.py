@@ -22,6 +22,7 @@ from colonslam.features.backbones import Backbone, BackboneConfig, build_backbon
 from colonslam.features.descriptors import DescriptorExtractor
 from colonslam.features.network import CosineScorer, NetworkScorer, PlaceMLP, head_dims, update_digest
 from colonslam.io.atomic import atomic_path
+from colonslam.io.paths import check_regular_file
 
 ASSETS = Path(__file__).resolve().parents[2] / "assets"
 DEFAULT_CHECKPOINT = ASSETS / "colonslam-L-efficientnet-lite0.pt"
@@ -65,6 +66,7 @@ def save_checkpoint(path: str | Path, network: PlaceNetwork, half: bool = True) 
 
 def read_checkpoint(path: str | Path) -> dict:
     path = Path(path)
+    check_regular_file(path, WeightsError, "checkpoint file")
     if not path.is_file():
         raise WeightsError(path, "checkpoint file does not exist")
     try:

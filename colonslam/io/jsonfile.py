@@ -6,11 +6,14 @@ import json
 from pathlib import Path
 
 from colonslam.errors import ColonSLAMError, SequenceError
+from colonslam.io.paths import check_regular_file
 
 
 def read_json(path: Path, error: type[ColonSLAMError] = SequenceError, kind: str = "JSON"):
     """The parsed document; ``error`` (naming ``path``) when it cannot be read or is not valid
-    ``kind`` (a document nested deeper than Python can parse is refused the same way)."""
+    ``kind`` (a document nested deeper than Python can parse is refused the same way). A FIFO or a
+    folder is refused before it is opened."""
+    check_regular_file(path, error, "JSON file")
     try:
         return json.loads(Path(path).read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:

@@ -7,6 +7,7 @@ from pathlib import Path
 from colonslam.errors import MapError, SequenceError, warn
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import CovisibilityLabels
+from colonslam.io.paths import check_regular_file
 
 
 def parse_labels(text: str, num_submaps: int | None = None, source: str | Path = "labels.txt"
@@ -36,6 +37,7 @@ def parse_labels(text: str, num_submaps: int | None = None, source: str | Path =
 
 def read_labels(path: str | Path, num_submaps: int | None = None) -> CovisibilityLabels:
     path = Path(path)
+    check_regular_file(path, SequenceError, "labels file")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:

@@ -1,19 +1,40 @@
-"""Output checks made before any long computation: where a result goes must be writable, and
-replacing something must be what the user asked for.
+"""Path checks made before anything is opened or computed.
 
-A run that computes for an hour and then cannot write (a read-only disk, a path under a file)
-loses the hour; one that replaces an unrelated folder, or the input itself, loses data.
+Inputs: a file about to be read must be a regular file (opening a FIFO blocks forever, a device
+may never end). Outputs: where a result goes must be writable, and replacing something must be
+what the user asked for. A run that computes for an hour and then cannot write (a read-only disk,
+a path under a file) loses the hour; one that replaces an unrelated folder, or the input itself,
+loses data.
 """
 
 from __future__ import annotations
 
 import errno
 import os
+import stat
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
 
-from colonslam.errors import OutputError
+from colonslam.errors import ColonSLAMError, OutputError, SequenceError
+
+
+def check_regular_file(path: str | Path, error: type[ColonSLAMError] = SequenceError, what: str = "file") -> None:
+    """Refuse, before it is opened, an existing ``path`` that is not a regular file.
+
+    Opening a FIFO waits for a writer that never comes (the command hangs without a word) and a
+    device can be read forever, so they are refused by their type. A path that does not exist or
+    cannot be looked at is left to the caller's own open, which names that problem better.
+    """
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return
+    if stat.S_ISDIR(mode):
+        raise error(path, f"is a folder, not a {what}")
+    if not stat.S_ISREG(mode):
+        kind = "a FIFO" if stat.S_ISFIFO(mode) else "a socket" if stat.S_ISSOCK(mode) else "a device"
+        raise error(path, f"is {kind}, not a regular {what}; refusing to open it")
 
 
 def _nearest_existing(path: Path) -> Path:

@@ -16,6 +16,7 @@ from plyfile import PlyData, PlyElement, PlyParseError
 
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_write_bytes
+from colonslam.io.paths import check_regular_file
 
 _SCALARS = {np.dtype(t) for t in ("float32", "float64", "uint8", "int8", "int16", "uint16", "int32", "uint32")}
 _COLOUR_NAMES = (("red", "green", "blue"), ("diffuse_red", "diffuse_green", "diffuse_blue"), ("r", "g", "b"))
@@ -102,6 +103,7 @@ def decode_points_ply(data: bytes, source: str | Path = "<bytes>"
 
 def read_points_ply(path: str | Path) -> tuple[np.ndarray, np.ndarray | None, dict[str, np.ndarray]]:
     path = Path(path)
+    check_regular_file(path, SequenceError, "PLY file")
     try:
         data = path.read_bytes()
     except OSError as exc:

@@ -33,6 +33,7 @@ import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.io.model import CovisibilityLabels
+from colonslam.io.paths import check_regular_file
 from colonslam.sim.config import GroundTruthConfig
 
 GROUND_TRUTH_DIR = "ground_truth"
@@ -77,6 +78,7 @@ class KeyframeCells:
 
     @classmethod
     def load(cls, path: Path) -> KeyframeCells:
+        check_regular_file(path, SequenceError, "ground-truth file")
         try:
             with np.load(path) as data:
                 return cls(data["offsets"], data["cells"], data["pixels"])
@@ -276,6 +278,7 @@ class GroundTruth:
 
 
 def _load_json(path: Path):
+    check_regular_file(path, SequenceError, "ground-truth file")
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -329,6 +332,8 @@ def read_ground_truth(sequence_root: str | Path) -> GroundTruth:
 def read_simulation_seed(sequence_root: str | Path) -> int | None:
     """The seed a simulated sequence was made with (None for other sequences): provenance for model cards."""
     path = Path(sequence_root) / GROUND_TRUTH_DIR / "simulation.json"
+    if not path.is_file():  # also a FIFO, which would block the read
+        return None
     try:
         return int(json.loads(path.read_text(encoding="utf-8"))["seed"])
     except (OSError, ValueError, KeyError, TypeError):

@@ -37,6 +37,7 @@ from colonslam.config import to_dict
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import write_image
+from colonslam.io.paths import check_regular_file
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.mesh import Deformation
@@ -314,6 +315,7 @@ def video_truth(config: SimulationConfig, seed: int, trajectory, losses, plans, 
 
 def read_video_truth(root: str | Path) -> dict:
     path = Path(root) / "ground_truth" / VIDEO_TRUTH
+    check_regular_file(path, SequenceError, "ground-truth file")
     try:
         truth = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:

@@ -25,6 +25,7 @@ from colonslam import __version__
 from colonslam.errors import MapError
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
+from colonslam.io.paths import check_regular_file
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap, corrected
 from colonslam.topo.rules import search_window
@@ -133,6 +134,7 @@ def save_localization(result: ReuseResult, out_dir: str | Path, map_dir: str | P
 def load_localization(path: str | Path) -> tuple[dict, list[Decision]]:
     path = Path(path)
     path = path / "localization.json" if path.is_dir() else path
+    check_regular_file(path, MapError, "localization file")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
