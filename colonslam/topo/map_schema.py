@@ -24,7 +24,12 @@ def _is_real(value) -> bool:
 
 
 def _is_number(value) -> bool:
-    return _is_real(value) and math.isfinite(value)
+    """A number a later float computation can use: not NaN or an infinity (JSON allows both), nor an
+    integer too large to become a float."""
+    try:
+        return _is_real(value) and math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def _ids(value, what: str, path: Path) -> list[int]:
@@ -104,7 +109,7 @@ def check_decision(entry, index: int, num_nodes: int, seen: dict[int, int], path
         raise MapError(path, f"{where}: creates node {node}, but the next new node is {num_nodes}")
     if node is not None and not entry["new_node"] and node >= num_nodes:
         raise MapError(path, f"{where}: joins node {node}, which does not exist (there are {num_nodes} so far)")
-    _optional(entry, "score_l", _is_real, "a number or null", where, path)
+    _optional(entry, "score_l", _is_number, "a finite number or null", where, path)
     _optional(entry, "lg_matches", lambda v: _is_int(v) and v >= 0, "a match count or null", where, path)
     _optional(entry, "previous_position", lambda v: _is_int(v) and v >= 0, "a node id or null", where, path)
     _optional(entry, "elapsed_ms", lambda v: _is_number(v) and v >= 0, "a duration in milliseconds", where, path)
@@ -112,8 +117,8 @@ def check_decision(entry, index: int, num_nodes: int, seen: dict[int, int], path
     _optional(entry, "window", lambda v: isinstance(v, list) and all(_is_int(n) for n in v),
               "a list of node ids", where, path)
     _optional(entry, "candidates", lambda v: isinstance(v, list) and all(
-        isinstance(c, dict) and _is_int(c.get("node")) and _is_real(c.get("score")) for c in v),
-        "a list of {\"node\": id, \"score\": number}", where, path)
+        isinstance(c, dict) and _is_int(c.get("node")) and _is_number(c.get("score")) for c in v),
+        "a list of {\"node\": id, \"score\": finite number}", where, path)
 
 
 def check_decisions(decisions, path: Path) -> None:
