@@ -173,6 +173,12 @@ CASES = {
                                                     "holds no map; refusing to replace it"),
     "run --out an existing map without --overwrite": Case(lambda t: (tiny_map(t), _run(t))[-1], "map",
                                                           "pass --overwrite"),
+    "run --out SEQ/03, named like a submap": Case(lambda t: _run(t, out=t / "seq" / "03"), "03",
+                                                  "03 is named like its submap folders"),
+    "run --out inside a submap folder": Case(lambda t: _run(t, out=t / "seq" / "01" / "map"), "map",
+                                             "01 is one of its submap folders"),
+    "run --out SEQ/notes/keyframes": Case(lambda t: _run(t, out=t / "seq" / "notes" / "keyframes"), "keyframes",
+                                          "would make notes look like a submap"),
     "run --out under a file": Case(lambda t: _run(t, out=_file(t) / "map"), "a_file", "is a file, not a folder"),
     "run --out a file": Case(lambda t: _run(t, out=_file(t)), "a_file", "exists and is not a folder"),
     # other outputs under a file
@@ -253,6 +259,18 @@ def test_run_out_empty_folder_is_accepted_before_the_work(tmp_path):
     (tmp_path / "empty").mkdir()
     check_new_output(tmp_path / "empty", inputs=[tmp_path / "seq"], is_ours=is_map_folder)
     check_new_output(tiny_map(tmp_path), overwrite=True, inputs=[tmp_path / "seq"], is_ours=is_map_folder)
+
+
+def test_map_folders_inside_a_sequence_that_it_ignores_are_accepted(tmp_path):
+    from colonslam.io.layout import submap_clash
+    from colonslam.io.sequence import read_sequence
+
+    root = sequence(tmp_path / "seq")
+    for out in (root / "maps" / "run1", root / "map", root / ".maps" / "03", root / "ground_truth" / "01",
+                tmp_path / "03"):
+        assert submap_clash(root, out) is None, out
+    save_map(other_map(), root / "maps" / "run1")
+    assert len(read_sequence(root)) == 3
 
 
 def test_save_map_replaces_a_map_whole_and_never_a_foreign_folder(tmp_path):

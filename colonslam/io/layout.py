@@ -41,6 +41,11 @@ def _skeleton(name: str) -> str:
     return _DIGITS.sub("#", name)
 
 
+def _looks_like_keyframes(name: str) -> bool:
+    """'keyframes', 'Key_Frames', 'key frame': a keyframes folder under a wrong name."""
+    return name.casefold().replace("_", "").replace(" ", "").replace("-", "") in ("keyframes", "keyframe")
+
+
 def _entries(folder: Path) -> list[Path]:
     try:
         return sorted(folder.iterdir())
@@ -67,8 +72,7 @@ def _not_a_submap(folder: Path) -> str | None:
         return f"{KEYFRAME_DIR} {problem}" if problem else f"{KEYFRAME_DIR} is not a folder"
     children = _entries(folder)
     for child in children:
-        squashed = child.name.casefold().replace("_", "").replace(" ", "").replace("-", "")
-        if squashed in ("keyframes", "keyframe") and child.is_dir():
+        if _looks_like_keyframes(child.name) and child.is_dir():
             return f"has {child.name}/ but the keyframes folder must be named exactly {KEYFRAME_DIR}/"
     for child in children:
         if child.name in SUBMAP_FILES:
@@ -104,6 +108,32 @@ def find_submap_dirs(root: Path) -> list[Path]:
     if not submaps:
         raise SequenceError(root, f"no submap folders found (expected <submap>/{KEYFRAME_DIR}/*.png)")
     return sorted(submaps, key=lambda d: natural_key(d.name))
+
+
+def submap_clash(root: Path, folder: Path) -> str | None:
+    """Why a new folder at ``folder`` would change what the sequence at ``root`` reads as its submaps, or None.
+
+    A map written to ``SEQ/002`` beside submaps ``000`` and ``001`` is a folder named like a
+    submap without ``KeyFrames/``: every later read of the sequence stops at it. One written inside
+    a submap folder is written into the input, and one named ``keyframes`` makes its parent look
+    like a submap. Folders that the sequence ignores (names starting with '.', ``ground_truth``)
+    and other names are fine. ``root`` must be a readable sequence.
+    """
+    root = Path(root).resolve()
+    try:
+        parts = Path(folder).resolve().relative_to(root).parts
+    except ValueError:
+        return None  # not inside the sequence
+    if not parts or parts[0].startswith(".") or parts[0] in RESERVED_DIRS:
+        return None
+    top = root / parts[0]
+    if (top / KEYFRAME_DIR).is_dir():
+        return f"{parts[0]} is one of its submap folders"
+    if _skeleton(parts[0]) in {_skeleton(d.name) for d in find_submap_dirs(root)}:
+        return f"{parts[0]} is named like its submap folders"
+    if any(_looks_like_keyframes(part) for part in parts[1:2]):
+        return f"a folder named {parts[1]} would make {parts[0]} look like a submap"
+    return None
 
 
 def keyframe_images(submap_dir: Path) -> dict[str, Path]:

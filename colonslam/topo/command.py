@@ -7,7 +7,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from colonslam.errors import MapError
+from colonslam.errors import MapError, OutputError
+from colonslam.io.layout import submap_clash
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
@@ -29,6 +30,10 @@ def run_command(args) -> int:
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
+    clash = submap_clash(sequence.root, out)
+    if clash:
+        raise OutputError(out, f"is inside the sequence {sequence.root}, where {clash}: the map would be read as a "
+                               f"submap and the sequence would no longer load (write the map elsewhere)")
     check_cache_dir(config)
     models = Models(config)
     print(models.describe(config), file=sys.stderr)
