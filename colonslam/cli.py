@@ -156,6 +156,8 @@ def _add_train(sub) -> None:
     p.add_argument("--val", nargs="+", required=True,
                    help="validation sequences (labelled; with --self-supervised labels are optional)")
     p.add_argument("--out", required=True, help="checkpoint file to write")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out even when it is not a checkpoint (an existing checkpoint is always replaced)")
     p.add_argument("--cache-dir", help="folder keeping the frozen trunk's activations across runs")
     _add_executor_flags(p, "the sequences' trunk activations", ray_by_default=False)
     p.add_argument("--config", help="TOML file overriding training defaults ([train] table)")

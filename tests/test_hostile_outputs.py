@@ -195,6 +195,8 @@ CASES = {
                                                         ["--overwrite"], "docs", "refusing to replace it"),
     "import-colmap under a file": Case(lambda t: _import(t, out=_file(t) / "seq"), "a_file", "is a file"),
     "train --out under a file": Case(lambda t: _train(t, _file(t) / "L.pt"), "a_file", "is a file"),
+    "train --out an existing text file": Case(lambda t: _train(t, _file(t)), "a_file",
+                                              "exists and is not a ColonSLAM checkpoint"),
     "train --cache-dir a file": Case(lambda t: _train(t, t / "L.pt", "--cache-dir", str(_file(t))), "a_file",
                                      "exists and is not a folder"),
     # COLMAP import
@@ -271,6 +273,22 @@ def test_map_folders_inside_a_sequence_that_it_ignores_are_accepted(tmp_path):
         assert submap_clash(root, out) is None, out
     save_map(other_map(), root / "maps" / "run1")
     assert len(read_sequence(root)) == 3
+
+
+def test_train_replaces_a_checkpoint_and_other_files_only_with_overwrite(tmp_path):
+    import torch
+
+    from colonslam.errors import OutputError
+    from colonslam.features.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+    from colonslam.training.command import check_checkpoint_output
+
+    torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION}, tmp_path / "L.pt")
+    check_checkpoint_output(tmp_path / "L.pt")  # an earlier checkpoint: replaced
+    check_checkpoint_output(tmp_path / "new.pt")  # nothing there yet
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(OutputError, match="not a ColonSLAM checkpoint"):
+        check_checkpoint_output(tmp_path / "other.pt")
+    check_checkpoint_output(tmp_path / "other.pt", overwrite=True)
 
 
 def test_save_map_replaces_a_map_whole_and_never_a_foreign_folder(tmp_path):

@@ -82,6 +82,15 @@ def read_checkpoint(path: str | Path) -> dict:
     return payload
 
 
+def is_checkpoint(path: str | Path) -> bool:
+    """True for a file ``read_checkpoint`` accepts: what ``train --out`` may replace without ``--overwrite``."""
+    try:
+        read_checkpoint(path)
+    except WeightsError:
+        return False
+    return True
+
+
 def weights_digest(payload: dict) -> str:
     """What a checkpoint's descriptors depend on: base weights, backbone settings and the stored
     tail. Thresholds, logs and the head do not change a descriptor, so a re-calibrated checkpoint

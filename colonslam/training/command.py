@@ -7,10 +7,12 @@ prints progress. The losses go to a JSON-lines log beside the checkpoint (``<out
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 from colonslam.config import load_config
-from colonslam.errors import ConfigError
+from colonslam.errors import ConfigError, OutputError
+from colonslam.features.checkpoint import is_checkpoint
 from colonslam.features.device import resolve_device
 from colonslam.io.paths import check_output_file, check_output_folder
 from colonslam.training.data import find_sequences
@@ -46,6 +48,15 @@ def describe_thresholds(network) -> list[str]:
     return lines
 
 
+def check_checkpoint_output(out: Path, overwrite: bool = False) -> None:
+    """``--out`` replaces an earlier checkpoint, but another file (notes, a dataset) only with ``overwrite``:
+    the training would run for hours and then destroy it."""
+    check_output_file(out)
+    if os.path.lexists(out) and not overwrite and not is_checkpoint(out):
+        raise OutputError(out, "exists and is not a ColonSLAM checkpoint; refusing to replace it "
+                               "(pass --overwrite to replace it anyway)")
+
+
 def train_command(args) -> int:
     from rich.console import Console
 
@@ -61,7 +72,7 @@ def train_command(args) -> int:
     val_paths = find_sequences(args.val)
     check_splits(train_paths, val_paths)
     out = Path(args.out)
-    check_output_file(out)
+    check_checkpoint_output(out, getattr(args, "overwrite", False))
     if getattr(args, "cache_dir", None):
         check_output_folder(args.cache_dir)
     console = Console(stderr=True)
