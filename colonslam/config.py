@@ -57,13 +57,12 @@ def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] =
 
 def load_toml(path: str | Path) -> dict:
     path = Path(path)
-    from colonslam.io.paths import check_regular_file  # here: importing colonslam.io loads the image readers
-
-    check_regular_file(path, ConfigError, "config file")
-    try:
+    try:  # a pipe is fine here: the user names it (--config <(...)), unlike the files found inside a sequence
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(path, "config file does not exist") from None
+    except IsADirectoryError:
+        raise ConfigError(path, "config file is a folder") from None
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
     except RecursionError:

@@ -61,7 +61,7 @@ CASES = {
     "video --out the input frames": Case(lambda t: _video(t, out=t / "frames"), "frames", "would replace the input"),
     "video --overwrite of an unrelated folder": Case(lambda t: _video(t, "--overwrite", out=_nonempty(t)), "notes",
                                                      "holds no sequence; refusing to replace it"),
-    "video --camera a folder": Case(lambda t: _video(t, "--camera", str(t)), "{tmp}", "is a folder, not a camera file"),
+    "video --camera a folder": Case(lambda t: _video(t, "--camera", str(t)), "{tmp}", "cannot read camera file"),
     # simulate-video, simulate
     "simulate-video --out under a file": Case(lambda t: _simulate_video(t, out=_file(t) / "o"), "a_file",
                                               "is a file, not a folder"),

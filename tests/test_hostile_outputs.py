@@ -143,7 +143,7 @@ CASES = {
     "labels file missing": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "nope.txt")],
                                 "nope.txt", "does not exist"),
     # configuration
-    "--config a folder": Case(lambda t: _run(t, "--config", str(t)), "{tmp}", "is a folder, not a config file"),
+    "--config a folder": Case(lambda t: _run(t, "--config", str(t)), "{tmp}", "config file is a folder"),
     "--config nested 5000 deep": Case(lambda t: (_file(t).write_text("v = " + "[" * 5000 + "]" * 5000),
                                                  _run(t, "--config", str(t / "a_file")))[-1], "a_file",
                                       "nested too deeply"),

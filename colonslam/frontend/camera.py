@@ -17,13 +17,11 @@ import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.io.model import CAMERA_MODELS, Camera
-from colonslam.io.paths import check_regular_file
 
 
 def read_camera(path: str | Path) -> Camera:
     """A camera JSON file: the ``camera`` object of sequence.json, alone or inside a sequence.json."""
     path = Path(path)
-    check_regular_file(path, SequenceError, "camera file")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
