@@ -12,7 +12,7 @@ import os
 import sys
 
 from colonslam import __version__
-from colonslam.errors import ColonSLAMError, ConfigError
+from colonslam.errors import ESCAPE_NAMES, ColonSLAMError, ConfigError, one_line
 
 
 def _add_simulate(sub) -> None:
@@ -255,10 +255,10 @@ def _resolve(entry: str):
 
 
 def _tolerate_any_path() -> None:
-    """Print file names that are not valid UTF-8 (an old Latin-1 disk) escaped, instead of crashing."""
+    """Print file names that are not valid UTF-8 (an old Latin-1 disk) escaped as ``\xfc``, instead of crashing."""
     for stream in (sys.stdout, sys.stderr):
         try:
-            stream.reconfigure(errors="backslashreplace")
+            stream.reconfigure(errors=ESCAPE_NAMES)
         except (AttributeError, ValueError, OSError):  # not a text file (a test's capture, a closed pipe)
             pass
 
@@ -288,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         handler = _resolve(args.entry)
         return int(handler(args) or 0)
     except ColonSLAMError as exc:
-        message = " ".join(str(exc).split())  # always one line
+        message = one_line(str(exc))  # always one line, safe for a terminal
         print(f"colonslam {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

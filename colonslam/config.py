@@ -45,7 +45,9 @@ def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] =
         config = apply_overrides(config, section, source=path)
     for text in sets:
         assignment = parse_assignment(text)
-        if table and set(assignment) == {table} and isinstance(assignment[table], dict):
+        if table and set(assignment) == {table}:  # --set slam.m=3 is the [slam] table's m
+            if not isinstance(assignment[table], dict):
+                raise ConfigError(f"--set {text}", f"{table!r} must be a table")
             assignment = assignment[table]
         config = apply_overrides(config, assignment, source=f"--set {text}")
     for flag, options in (flags or {}).items():

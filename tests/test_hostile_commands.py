@@ -67,6 +67,9 @@ CASES = {
                                               "is a file, not a folder"),
     "simulate-video --overwrite of an unrelated folder": Case(
         lambda t: _simulate_video(t, "--overwrite", out=_nonempty(t)), "notes", "refusing to replace it"),
+    "simulate-video --fps -1": Case(lambda t: _simulate_video(t, "--fps", "-1"), "--fps", "positive frame rate"),
+    "simulate-video --fps nan over an existing output": Case(
+        lambda t: _simulate_video(t, "--fps", "nan", out=_nonempty(t)), "--fps", "positive frame rate"),
     "simulate-video --seed -1": Case(lambda t: _simulate_video(t, "--seed", "-1"), "--seed", "non-negative integer"),
     "simulate --seed -1": Case(lambda t: ["simulate", "--profile", "tiny", "--seed", "-1", "--out", str(t / "s")],
                                "--seed", "non-negative integer"),
@@ -125,6 +128,16 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
     monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
                         lambda self, config: pytest.fail("a hostile case reached model loading"))
     assert_refused(CASES[name], tmp_path, capfd)
+
+
+def test_a_failed_batch_input_is_named_once(tmp_path, capfd):
+    from colonslam.cli import main
+
+    _file(tmp_path)
+    assert main(["batch", str(tmp_path / "a_file"), "--out", str(tmp_path / "b"), "--sequential"]) == 2
+    named = [line for line in capfd.readouterr().err.splitlines() if "a_file" in line]
+    assert named and all(line.count("a_file") == 1 for line in named), named  # the display's line and the last one
+    assert named[-1] == f"colonslam batch: {tmp_path / 'a_file'}: not a video OpenCV can read (expected mp4, avi, mov, ...)"
 
 
 def test_corrupt_keyframe_cells_are_a_sequence_error(tmp_path):

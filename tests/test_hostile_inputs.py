@@ -195,6 +195,19 @@ CASES = {
                                                       + keyframe_entries((2, 3))), "keyframes.json", "must be 4x4"),
     "pose with 10**400": Case(lambda t: with_keyframes(t, [keyframe_entries()[0] | {"T_submap_cam": [10**400] * 16}]
                                                        + keyframe_entries((2, 3))), "keyframes.json", "non-finite"),
+    "fps 10**400": Case(lambda t: with_sequence_json(t, fps=10**400), "sequence.json", "got 10000000000"),
+    "fps 10**400 is cut": Case(lambda t: with_sequence_json(t, fps=10**400), "sequence.json", "…(401 digits)"),
+    "camera fx 10**400": Case(lambda t: with_camera(t, fx=10**400), "sequence.json", "fx must be a finite number"),
+    "Kannala-Brandt k1 10**400": Case(lambda t: with_camera(t, model="kannala_brandt", k=[10**400, 0, 0, 0]),
+                                      "sequence.json", "k must be finite numbers"),
+    "t 10**400": Case(lambda t: with_keyframes(t, [e | {"t": 10**400} for e in keyframe_entries()]),
+                      "keyframes.json", "'t' must be a finite number, got 10000"),
+    "a 500-character image name is cut": Case(lambda t: with_keyframes(t, [{"image": "x" * 500}]), "keyframes.json",
+                                              "…(502 characters) is not in KeyFrames/"),
+    "400-digit submap id in labels is cut": Case(lambda t: _labels(t, "0-" + "9" * 400 + "\n"), "labels.txt",
+                                                 "submap 99999999999999999999…(400 digits) is not in the sequence"),
+    "escape sequence in a file name": Case(lambda t: _image(t, b"hello", "f_\x1b]0;pwned\x07_0002.png"),
+                                           "f_\\x1b]0;pwned\\x07_0002.png", "not a PNG or JPEG"),
     "200-digit frame in a file name": Case(lambda t: _image(t, _valid_png(), "f_" + "9" * 200 + ".png"),
                                            "f_999", "out of range"),
     # folders that look like submaps
@@ -299,6 +312,20 @@ def test_latin1_paths_do_not_crash(tmp_path):
     result = _run_cli("info", os.fsdecode(bytes(root)))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert b"f_0002.png" in result.stderr and b"Traceback" not in result.stderr
+    assert b"/M\\xfcller/" in result.stderr, result.stderr  # as docs/input-checks.md says, not \udcfc
+
+
+def test_messages_are_safe_to_show_on_a_terminal(capfd):
+    from colonslam.errors import SequenceError, one_line, short, warn
+
+    assert one_line("a\x1b]0;title\x07 b\x9b c\x7f") == "a\\x1b]0;title\\x07 b\\x9b c\\x7f"
+    assert one_line(os.fsdecode(b"M\xfcller")) == "M\\xfcller"
+    assert str(SequenceError("x\ny.png", "bad")) == "x\\x0ay.png: bad"  # a newline in a name stays visible
+    assert one_line("got " + "7" * 400) == "got " + "7" * 20 + "…(400 digits)"
+    assert one_line("frame 9007199254740992") == "frame 9007199254740992"  # ordinary numbers stay whole
+    assert short(10**400).endswith("…(401 digits)") and len(short(10**400)) < 60 and short("ok") == "'ok'"
+    warn("f_\x1b[2J.png", "odd")
+    assert capfd.readouterr().err == "warning: f_\\x1b[2J.png: odd\n"
 
 
 def test_latin1_depth_and_image_writes(tmp_path):

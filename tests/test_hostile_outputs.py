@@ -140,6 +140,8 @@ CASES = {
     "labels beyond the sequence": Case(lambda t: (tiny_map(t), (t / "l.txt").write_text("0-7\n"),
                                                   ["evaluate", str(t / "map"), "--labels", str(t / "l.txt")])[-1],
                                        "l.txt", "submap 7 is not in the sequence"),
+    "labels a folder": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "seq")], "seq",
+                            "is a folder, not a labels file"),
     "labels file missing": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "nope.txt")],
                                 "nope.txt", "does not exist"),
     # configuration
@@ -154,6 +156,7 @@ CASES = {
                                     "exists and is not a folder"),
     "--set matcher=bogus in retrieval mode": Case(lambda t: _run(t, "--set", "matcher=\"bogus\"", "--mode",
                                                                  "retrieval"), "--set matcher", "matcher must be one of"),
+    "--set slam=3": Case(lambda t: _run(t, "--set", "slam=3"), "--set slam=3", "'slam' must be a table"),
     "--set m=-1": Case(lambda t: _run(t, "--set", "m=-1"), "--set m=-1", "m must be >= 0"),
     "simulate render.width=-5": Case(lambda t: _simulate(t, "render.width=-5"), "--set render.width=-5",
                                      "width must be >= 16"),

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 import time
 from pathlib import Path
@@ -10,7 +11,7 @@ from pathlib import Path
 from colonslam.batch.executor import Resources, make_executor
 from colonslam.batch.runner import plan, run_batch
 from colonslam.batch.sequences import SequenceResult, VideoOptions
-from colonslam.errors import ConfigError
+from colonslam.errors import ConfigError, one_line
 from colonslam.io.paths import check_new_output
 
 # A GPU is shared by this many sequences when the cluster has GPUs (L and LightGlue need < 2 GB each).
@@ -68,9 +69,17 @@ def is_batch_folder(path: Path) -> bool:
             or any(is_map_folder(d) for d in path.iterdir() if d.is_dir()))
 
 
+def failure_line(r: SequenceResult) -> str:
+    """A failed sequence's error, prefixed with its name unless the error already starts with its path
+    (``afile: afile: not a video`` said the same thing twice)."""
+    if r.error.startswith((f"{r.sequence}:", f"{r.sequence}{os.sep}", f"{r.name}:")):
+        return one_line(r.error)
+    return one_line(f"{r.name}: {r.error}")
+
+
 def _row_line(r: SequenceResult) -> str:
     if r.status == "failed":
-        return f"[red]{r.name}: failed[/red]: {r.error}"
+        return f"[red]failed[/red]: {failure_line(r)}"
     def fmt(value: float) -> str:
         return "–" if math.isnan(value) else f"{value:.3f}"
 
@@ -159,5 +168,5 @@ def batch_command(args) -> int:
           f"and {out / 'summary.md'}, logs in {out / 'logs'}")
     failed = [r for r in batch.results if r.status == "failed"]
     for r in failed:
-        print(f"colonslam batch: {r.name}: {r.error}", file=sys.stderr)
+        print(f"colonslam batch: {failure_line(r)}", file=sys.stderr)
     return 2 if failed else 0

@@ -9,10 +9,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from colonslam.config import load_config
-from colonslam.errors import ConfigError
+from colonslam.errors import ConfigError, SequenceError
 from colonslam.evaluation.tables import format_value
 from colonslam.io.atomic import atomic_write_text
-from colonslam.io.paths import check_output_folder
+from colonslam.io.paths import check_output_folder, check_regular_file
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.config import SLAMConfig
 
@@ -34,6 +34,8 @@ def evaluate_maps(args) -> int:
 
     if args.out:
         check_output_folder(args.out)
+    if args.labels:  # a folder was reported as a labels file that "does not exist"
+        check_regular_file(args.labels, SequenceError, "labels file")
     scores = [score_map(map_dir, args.labels) for map_dir in args.maps]
     rows, notes = [], []
     for score in scores:

@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from pathlib import Path
 
 from colonslam.config import load_config
-from colonslam.errors import SequenceError
+from colonslam.errors import ConfigError, SequenceError
 from colonslam.frontend.camera import read_camera
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.report import format_report
@@ -68,6 +69,8 @@ def simulate_video_command(args) -> int:
     from colonslam.sim.video import VIDEO_TRUTH, VideoConfig, simulate_video
 
     check_seed(args.seed)
+    if not (math.isfinite(args.fps) and args.fps > 0):  # before the output check: the fault is --fps, not --out
+        raise ConfigError("--fps", f"must be a positive frame rate, got {args.fps:g}")
     check_new_output(args.out, overwrite=args.overwrite, what="simulated video",
                      is_ours=lambda p: (p / "ground_truth" / VIDEO_TRUTH).is_file())
     config = load_config(profile_config(args.profile), args.config, args.set, table="sim")

@@ -12,10 +12,22 @@ from pathlib import Path
 
 import numpy as np
 
+from colonslam.errors import short
 from colonslam.io.images import read_image
 
 CAMERA_MODELS = ("pinhole", "kannala_brandt")
 DISTORTION_COEFFICIENTS = {"pinhole": 0, "kannala_brandt": 4}
+
+
+def is_finite_number(value) -> bool:
+    """A JSON number a float computation can use: not true/false, NaN or an infinity, nor an integer
+    beyond float range (JSON allows 10**400, and ``math.isfinite`` raises on it)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return False
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 @dataclass
@@ -36,28 +48,28 @@ class Camera:
     def problem(self) -> str | None:
         """What makes these intrinsics unusable (every later stage divides by fx, fy), or None."""
         if self.model not in CAMERA_MODELS:
-            return f"camera model {self.model!r} unknown (use one of {', '.join(CAMERA_MODELS)})"
+            return f"camera model {short(self.model)} unknown (use one of {', '.join(CAMERA_MODELS)})"
         for name in ("width", "height"):
             value = getattr(self, name)
             if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                return f"camera {name} must be a positive whole number of pixels, got {value!r}"
+                return f"camera {name} must be a positive whole number of pixels, got {short(value)}"
         for name in ("fx", "fy", "cx", "cy"):
             value = getattr(self, name)
-            if not isinstance(value, (int, float)) or isinstance(value, bool) or not math.isfinite(value):
-                return f"camera {name} must be a finite number, got {value!r}"
+            if not is_finite_number(value):
+                return f"camera {name} must be a finite number, got {short(value)}"
         if self.fx <= 0 or self.fy <= 0:
-            return f"camera focal lengths must be positive, got fx {self.fx!r}, fy {self.fy!r}"
+            return f"camera focal lengths must be positive, got fx {short(self.fx)}, fy {short(self.fy)}"
         if not (0 <= self.cx <= self.width and 0 <= self.cy <= self.height):
-            return (f"camera principal point ({self.cx!r}, {self.cy!r}) lies outside the "
+            return (f"camera principal point ({short(self.cx)}, {short(self.cy)}) lies outside the "
                     f"{self.width}x{self.height} image")
         needed = DISTORTION_COEFFICIENTS[self.model]
         k = list(self.k)
-        if any(not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v) for v in k):
-            return f"camera distortion coefficients k must be finite numbers, got {k!r}"
+        if not all(is_finite_number(v) for v in k):
+            return f"camera distortion coefficients k must be finite numbers, got {short(k)}"
         if needed and len(k) != needed:
             return f"camera model {self.model} needs {needed} distortion coefficients k1..k{needed}, got {len(k)}"
         if not needed and any(k):
-            return (f"camera model {self.model} has no distortion, but k holds {k!r} "
+            return (f"camera model {self.model} has no distortion, but k holds {short(k)} "
                     f"(use kannala_brandt for fisheye distortion)")
         return None
 

@@ -7,13 +7,12 @@ other file is optional and adds poses, points, camera or labels.
 from __future__ import annotations
 
 import json
-import math
 import shutil
 from pathlib import Path
 
 import numpy as np
 
-from colonslam.errors import SequenceError
+from colonslam.errors import SequenceError, short
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import image_size, read_image
 from colonslam.io.jsonfile import read_json
@@ -27,7 +26,7 @@ from colonslam.io.layout import (
     keyframe_images,
     natural_key,
 )
-from colonslam.io.model import Camera, Keyframe, Sequence, Submap
+from colonslam.io.model import Camera, Keyframe, Sequence, Submap, is_finite_number
 from colonslam.io.ply import read_points_ply, write_points_ply
 
 SEQUENCE_FORMAT = "colonslam-sequence"
@@ -77,17 +76,17 @@ def _read_sequence_json(path: Path) -> dict:
     if not isinstance(meta, dict):
         raise SequenceError(path, "must hold a JSON object")
     if meta.get("format", SEQUENCE_FORMAT) != SEQUENCE_FORMAT:
-        raise SequenceError(path, f"format is {meta.get('format')!r}, expected {SEQUENCE_FORMAT!r}")
+        raise SequenceError(path, f"format is {short(meta.get('format'))}, expected {SEQUENCE_FORMAT!r}")
     version = meta.get("version", SEQUENCE_VERSION)
     if version != SEQUENCE_VERSION or isinstance(version, bool):
-        raise SequenceError(path, f"version {version!r} is not supported (this ColonSLAM reads version "
+        raise SequenceError(path, f"version {short(version)} is not supported (this ColonSLAM reads version "
                                   f"{SEQUENCE_VERSION})")
     fps = meta.get("fps")
-    if fps is not None and (not _is_number(fps) or not math.isfinite(fps) or not fps > 0):
-        raise SequenceError(path, f"fps must be a positive number, got {fps!r}")
+    if fps is not None and (not is_finite_number(fps) or not fps > 0):
+        raise SequenceError(path, f"fps must be a positive number, got {short(fps)}")
     for key in ("name", "source"):
         if meta.get(key) is not None and not isinstance(meta[key], str):
-            raise SequenceError(path, f"{key!r} must be text, got {meta[key]!r}")
+            raise SequenceError(path, f"{key!r} must be text, got {short(meta[key])}")
     return meta
 
 
@@ -100,13 +99,13 @@ def _parse_camera(data, path: Path) -> Camera | None:
     if data is None:
         return None
     if not isinstance(data, dict):
-        raise SequenceError(path, f"camera must be a JSON object, got {data!r}")
+        raise SequenceError(path, f"camera must be a JSON object, got {short(data)}")
     missing = [k for k in ("model", "width", "height", "fx", "fy", "cx", "cy") if k not in data]
     if missing:
         raise SequenceError(path, f"camera: missing field(s) {', '.join(missing)}")
     k = data.get("k", [])
     if not isinstance(k, list):
-        raise SequenceError(path, f"camera k must be a list of distortion coefficients, got {k!r}")
+        raise SequenceError(path, f"camera k must be a list of distortion coefficients, got {short(k)}")
     camera = Camera(model=data["model"], width=_whole(data["width"]), height=_whole(data["height"]),
                     fx=data["fx"], fy=data["fy"], cx=data["cx"], cy=data["cy"], k=list(k))
     problem = camera.problem()
@@ -120,9 +119,9 @@ def _parse_camera(data, path: Path) -> Camera | None:
 
 def _check_frame(frame, source: Path, where: str) -> int:
     if not isinstance(frame, int) or isinstance(frame, bool):
-        raise SequenceError(source, f"{where}: 'frame' must be an integer, got {frame!r}")
+        raise SequenceError(source, f"{where}: 'frame' must be an integer, got {short(frame)}")
     if not 0 <= frame <= MAX_FRAME:
-        raise SequenceError(source, f"{where}: frame number {frame} is out of range (0 to 2^53)")
+        raise SequenceError(source, f"{where}: frame number {short(frame)} is out of range (0 to 2^53)")
     return frame
 
 
@@ -165,17 +164,17 @@ def _parse_keyframes_json(path: Path, images: dict[str, Path], fps: float | None
             raise SequenceError(path, f"{where}: needs an 'image' field")
         name = entry["image"]
         if not isinstance(name, str):
-            raise SequenceError(path, f"{where}: 'image' must be a file name, got {name!r}")
+            raise SequenceError(path, f"{where}: 'image' must be a file name, got {short(name)}")
         if name not in images:
-            raise SequenceError(path, f"{where}: image {name!r} is not in {KEYFRAME_DIR}/")
+            raise SequenceError(path, f"{where}: image {short(name)} is not in {KEYFRAME_DIR}/")
         if name in listed:
-            raise SequenceError(path, f"{where}: image {name!r} is listed twice (also entry {listed[name]})")
+            raise SequenceError(path, f"{where}: image {short(name)} is listed twice (also entry {listed[name]})")
         listed[name] = i
         frame = entry.get("frame", frame_from_name(name))
         frame = _check_frame(frame, path, where)
         t = entry.get("t")
-        if t is not None and (not _is_number(t) or not math.isfinite(t)):
-            raise SequenceError(path, f"{where}: 't' must be a finite number, got {t!r}")
+        if t is not None and not is_finite_number(t):
+            raise SequenceError(path, f"{where}: 't' must be a finite number, got {short(t)}")
         if t is None and fps:
             t = frame / fps
         pose = entry.get("T_submap_cam")

@@ -34,7 +34,7 @@ import numpy as np
 
 from colonslam import __version__
 from colonslam.config import to_dict
-from colonslam.errors import SequenceError
+from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import write_image
 from colonslam.io.paths import check_regular_file
@@ -210,8 +210,8 @@ def simulate_video(out: str | Path, config: SimulationConfig, seed: int, video: 
     video = video or VideoConfig()
     log = log or (lambda _: None)
     out = Path(out)
-    if not video.fps > 0:
-        raise SequenceError(out, f"video fps must be positive, got {video.fps}")
+    if not 0 < video.fps < float("inf"):
+        raise ConfigError("fps", f"the video's frame rate must be a positive number, got {video.fps}")
     try:
         with atomic_directory(out, overwrite=overwrite) as tmp:
             world = procedural_world(config, seed)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from colonslam.errors import MapError
+from colonslam.errors import MapError, short
 
 TRIGGERS = ("first", "lightglue", "network", "none")
 
@@ -34,13 +34,8 @@ def _is_number(value) -> bool:
 
 def _ids(value, what: str, path: Path) -> list[int]:
     if not isinstance(value, list) or not all(_is_int(v) and v >= 0 for v in value):
-        raise MapError(path, f"{what} must be a list of non-negative integer ids, got {_short(value)}")
+        raise MapError(path, f"{what} must be a list of non-negative integer ids, got {short(value)}")
     return value
-
-
-def _short(value) -> str:
-    text = repr(value)
-    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def check_nodes(nodes, path: Path) -> list[list[int]]:
@@ -51,7 +46,7 @@ def check_nodes(nodes, path: Path) -> list[list[int]]:
         if not isinstance(node, dict) or "submaps" not in node:
             raise MapError(path, f"nodes[{i}] must be an object with 'id' and 'submaps'")
         if node.get("id", i) != i or isinstance(node.get("id"), bool):
-            raise MapError(path, f"nodes[{i}] has id {_short(node.get('id'))}; node ids must be 0, 1, 2, ... in order")
+            raise MapError(path, f"nodes[{i}] has id {short(node.get('id'))}; node ids must be 0, 1, 2, ... in order")
         submaps = _ids(node["submaps"], f"nodes[{i}].submaps", path)
         if not submaps:
             raise MapError(path, f"node {i} holds no submaps")
@@ -70,7 +65,7 @@ def check_edges(edges, num_nodes: int, path: Path) -> list[tuple[int, int]]:
     result = []
     for i, edge in enumerate(edges):
         if not (isinstance(edge, list) and len(edge) == 2 and all(_is_int(v) for v in edge)):
-            raise MapError(path, f"edges[{i}] must be a pair of node ids, got {_short(edge)}")
+            raise MapError(path, f"edges[{i}] must be a pair of node ids, got {short(edge)}")
         if not all(0 <= v < num_nodes for v in edge) or edge[0] == edge[1]:
             raise MapError(path, f"edges[{i}] = {edge} does not join two different existing nodes "
                                  f"(the map has {num_nodes})")
@@ -80,7 +75,7 @@ def check_edges(edges, num_nodes: int, path: Path) -> list[tuple[int, int]]:
 
 def _optional(entry: dict, key: str, check, expected: str, where: str, path: Path) -> None:
     if entry.get(key) is not None and not check(entry[key]):
-        raise MapError(path, f"{where}: '{key}' must be {expected}, got {_short(entry[key])}")
+        raise MapError(path, f"{where}: '{key}' must be {expected}, got {short(entry[key])}")
 
 
 def check_decision(entry, index: int, num_nodes: int, seen: dict[int, int], path: Path) -> None:
@@ -93,18 +88,18 @@ def check_decision(entry, index: int, num_nodes: int, seen: dict[int, int], path
             raise MapError(path, f"{where}: missing '{key}'")
     submap = entry["submap"]
     if not _is_int(submap) or submap < 0:
-        raise MapError(path, f"{where}: 'submap' must be a non-negative integer id, got {_short(submap)}")
+        raise MapError(path, f"{where}: 'submap' must be a non-negative integer id, got {short(submap)}")
     if submap in seen:
         raise MapError(path, f"{where}: submap {submap} was already placed by decisions[{seen[submap]}]")
     seen[submap] = index
     where = f"{where} (submap {submap})"
     if not isinstance(entry["new_node"], bool):
-        raise MapError(path, f"{where}: 'new_node' must be true or false, got {_short(entry['new_node'])}")
+        raise MapError(path, f"{where}: 'new_node' must be true or false, got {short(entry['new_node'])}")
     if entry["trigger"] not in TRIGGERS:
-        raise MapError(path, f"{where}: unknown trigger {_short(entry['trigger'])} (one of {', '.join(TRIGGERS)})")
+        raise MapError(path, f"{where}: unknown trigger {short(entry['trigger'])} (one of {', '.join(TRIGGERS)})")
     node = entry.get("node")
     if node is not None and (not _is_int(node) or node < 0):
-        raise MapError(path, f"{where}: 'node' must be a node id or null, got {_short(node)}")
+        raise MapError(path, f"{where}: 'node' must be a node id or null, got {short(node)}")
     if node is not None and entry["new_node"] and node != num_nodes:
         raise MapError(path, f"{where}: creates node {node}, but the next new node is {num_nodes}")
     if node is not None and not entry["new_node"] and node >= num_nodes:
@@ -135,22 +130,22 @@ def check_decisions(decisions, path: Path) -> None:
 def check_header(data, path: Path, map_format: str, map_version: int | tuple[int, ...]) -> None:
     if not isinstance(data, dict) or data.get("format") != map_format:
         found = data.get("format") if isinstance(data, dict) else None
-        raise MapError(path, f"not a ColonSLAM map (format {_short(found)}, expected {map_format!r})")
+        raise MapError(path, f"not a ColonSLAM map (format {short(found)}, expected {map_format!r})")
     versions = (map_version,) if isinstance(map_version, int) else tuple(map_version)
     version = data.get("version")
     if version not in versions or isinstance(version, bool):
-        raise MapError(path, f"map version {_short(version)} is not supported (this ColonSLAM reads "
+        raise MapError(path, f"map version {short(version)} is not supported (this ColonSLAM reads "
                              f"version {' and '.join(map(str, versions))})")
     for key in ("nodes", "edges", "decisions"):
         if key not in data:
             raise MapError(path, f"malformed map (no '{key}')")
     sequence = data.get("sequence")
     if sequence is not None and (not isinstance(sequence, str) or not sequence or "\0" in sequence):
-        raise MapError(path, f"'sequence' must be the path of the sequence folder (text), got {_short(sequence)}")
+        raise MapError(path, f"'sequence' must be the path of the sequence folder (text), got {short(sequence)}")
     if data.get("config") is not None and not isinstance(data["config"], dict):
-        raise MapError(path, f"'config' must be an object, got {_short(data['config'])}")
+        raise MapError(path, f"'config' must be an object, got {short(data['config'])}")
     if data.get("created") is not None and not isinstance(data["created"], str):
-        raise MapError(path, f"'created' must be a date (text), got {_short(data['created'])}")
+        raise MapError(path, f"'created' must be a date (text), got {short(data['created'])}")
 
 
 def check_map_document(data, path: Path, map_format: str, map_version: int | tuple[int, ...]
