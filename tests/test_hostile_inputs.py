@@ -308,6 +308,7 @@ def test_latin1_paths_do_not_crash(tmp_path):
     result = _run_cli("info", os.fsdecode(bytes(root)))
     assert result.returncode == 0, result.stderr
     assert b"submaps    2" in result.stdout and b"keyframes  7" in result.stdout
+    assert b"M\\xfcller" in result.stdout and b"\\udc" not in result.stdout
     Path(os.fsdecode(bytes(root) + b"/00/KeyFrames/f_0002.png")).write_bytes(b"\x89PNG\r\n\x1a\nbroken")
     result = _run_cli("info", os.fsdecode(bytes(root)))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
