@@ -250,6 +250,27 @@ def test_oversized_png_is_refused_before_decoding(tmp_path, monkeypatch):
     assert 16000 * 16000 > MAX_IMAGE_PIXELS
 
 
+@pytest.mark.parametrize("suffix", [".png", ".jpg"])
+def test_truncated_keyframes_are_found_when_the_sequence_is_opened(suffix, tmp_path, monkeypatch):
+    """Without decoding the whole ones: their end marker is read instead (a large file is truncated
+    beyond its first 64 KiB, where the header is)."""
+    import colonslam.io.images as images
+    from colonslam.io.images import check_keyframe, encode_image
+
+    data = encode_image(np.random.default_rng(0).integers(0, 255, (400, 400, 3), dtype=np.uint8), suffix)
+    assert len(data) > 120_000
+    whole, cut, padded = tmp_path / f"whole{suffix}", tmp_path / f"cut{suffix}", tmp_path / f"padded{suffix}"
+    whole.write_bytes(data)
+    cut.write_bytes(data[:100_000])
+    padded.write_bytes(data + b"\0" * 10_000)  # trailing data after the end marker: decoded to decide
+    decoded = []
+    monkeypatch.setattr(images, "read_image", lambda path: decoded.append(Path(path).name) or read_image(path))
+    assert check_keyframe(whole) == (400, 400) and decoded == []
+    assert check_keyframe(padded) == (400, 400) and decoded == [padded.name]
+    with pytest.raises(SequenceError, match="cannot be decoded"):
+        check_keyframe(cut)
+
+
 def test_sixteen_bit_and_grey_pngs_decode_like_opencv(tmp_path):
     import cv2
 

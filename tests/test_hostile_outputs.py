@@ -40,6 +40,10 @@ def _run(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
     return ["run", str(root), "--out", str(out or tmp / "map"), "--mode", "network", *extra]
 
 
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:-40])  # the header stays valid: only decoding finds it
+
+
 def _deep(data: dict) -> str:
     return json.dumps(data)[:-1] + ', "x": ' + "[" * 100000 + "]" * 100000 + "}"
 
@@ -182,6 +186,8 @@ CASES = {
                                              "01 is one of its submap folders"),
     "run --out SEQ/notes/keyframes": Case(lambda t: _run(t, out=t / "seq" / "notes" / "keyframes"), "keyframes",
                                           "would make notes look like a submap"),
+    "run with a truncated keyframe in its last submap": Case(lambda t: (sequence(t / "seq"), _truncate(
+        t / "seq" / "02" / "KeyFrames" / "f_0003.png"), _run(t))[-1], "f_0003.png", "cannot be decoded"),
     "run --out under a file": Case(lambda t: _run(t, out=_file(t) / "map"), "a_file", "is a file, not a folder"),
     "run --out a file": Case(lambda t: _run(t, out=_file(t)), "a_file", "exists and is not a folder"),
     # other outputs under a file

@@ -27,6 +27,10 @@ MAX_IMAGE_PIXELS = 40_000_000
 # Smaller keyframes carry no usable place information (and break local-feature extraction).
 MIN_IMAGE_SIDE = 16
 _FORMATS = ("PNG", "JPEG")
+_HEAD = 1 << 16  # the header sits in the first bytes for PNG; JPEG metadata (EXIF, ICC) may push it further
+_TAIL = 1 << 12  # where a whole file's end marker must be (room for a little trailing padding)
+_PNG_END = b"\0\0\0\0IEND\xaeB`\x82"  # the IEND chunk, CRC included: the last chunk of every PNG
+_JPEG_SCAN, _JPEG_END = b"\xff\xda", b"\xff\xd9"  # start of scan, end of image
 # Pillow's own, looser limit would print a warning line for images the check below refuses anyway.
 warnings.filterwarnings("ignore", category=Image.DecompressionBombWarning)
 
@@ -56,10 +60,15 @@ def _open(data: bytes, path: Path) -> Image.Image:
     return image
 
 
-def _read_bytes(path: Path, limit: int | None = None) -> bytes:
+def _read_bytes(path: Path, limit: int | None = None, from_end: bool = False) -> bytes:
+    """The file, or its first (``from_end``: last) ``limit`` bytes, with one-line errors."""
     try:
         with open(path, "rb") as handle:
-            return handle.read() if limit is None else handle.read(limit)
+            if limit is None:
+                return handle.read()
+            if from_end:
+                handle.seek(max(0, handle.seek(0, io.SEEK_END) - limit))
+            return handle.read(limit)
     except FileNotFoundError:
         raise SequenceError(path, "image file does not exist") from None
     except IsADirectoryError:
@@ -68,20 +77,50 @@ def _read_bytes(path: Path, limit: int | None = None) -> bytes:
         raise SequenceError(path, f"cannot read image ({exc.strerror or exc})") from None
 
 
+def _header(path: Path) -> tuple[Image.Image, bytes | None]:
+    """The opened (not decoded) image and, when it was read whole, the file's bytes."""
+    data = _read_bytes(path, _HEAD)
+    try:
+        return _open(data, path), data if len(data) < _HEAD else None
+    except SequenceError:
+        if len(data) < _HEAD:
+            raise
+        data = _read_bytes(path)  # the JPEG frame header lies beyond the first block
+        return _open(data, path), data
+
+
 def image_size(path: str | Path) -> tuple[int, int]:
     """(width, height) from the file's header, checked against the size limits, without decoding."""
-    path = Path(path)
-    # The header sits in the first bytes for PNG; JPEG metadata (EXIF, ICC) may push the frame
-    # header further, so read on when the first block was not enough.
-    data = _read_bytes(path, 1 << 16)
-    try:
-        image = _open(data, path)
-    except SequenceError:
-        if len(data) < 1 << 16:
-            raise
-        image = _open(_read_bytes(path), path)
+    image, _ = _header(Path(path))
     with image:
         return image.size
+
+
+def _ends_whole(tail: bytes, kind: str) -> bool:
+    """Whether the last bytes of a file end it as a complete PNG (its IEND chunk) or JPEG (an
+    end-of-image marker after the last start of scan; neither marker occurs inside scan data)."""
+    if kind == "PNG":
+        return _PNG_END in tail
+    return tail.rfind(_JPEG_END) > tail.rfind(_JPEG_SCAN)
+
+
+def check_keyframe(path: str | Path) -> tuple[int, int]:
+    """``image_size``, and the file must be whole: what a sequence checks of every keyframe on opening.
+
+    A truncated file has a valid header, so ``image_size`` alone passes it and the run fails at that
+    keyframe, hours in. Decoding every image up front would double a run's decoding; instead the
+    file's last few kilobytes must hold its end marker. A file that does not end as usual (trailing
+    data after the marker, say) is decoded whole, as ``colonslam info`` does, and refused only if
+    that fails.
+    """
+    path = Path(path)
+    image, whole = _header(path)
+    with image:
+        size, kind = image.size, image.format
+    tail = whole[-_TAIL:] if whole is not None else _read_bytes(path, _TAIL, from_end=True)
+    if not _ends_whole(tail, kind):
+        read_image(path)
+    return size
 
 
 def decode_image(data: bytes, path: str | Path = "<bytes>") -> np.ndarray:

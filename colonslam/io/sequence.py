@@ -14,7 +14,7 @@ import numpy as np
 
 from colonslam.errors import SequenceError, short
 from colonslam.io.atomic import atomic_directory, atomic_write_text
-from colonslam.io.images import image_size, read_image
+from colonslam.io.images import check_keyframe, read_image
 from colonslam.io.jsonfile import read_json
 from colonslam.io.labels import read_labels, write_labels
 from colonslam.io.layout import (
@@ -39,8 +39,9 @@ __all__ = ["KEYFRAME_DIR", "RESERVED_DIRS", "frame_from_name", "natural_key", "r
 def read_sequence(root: str | Path, check_images: bool = False) -> Sequence:
     """Load a sequence; ``check_images`` also decodes every keyframe image to catch corrupt files.
 
-    Every keyframe's header is always read (sizes within limits, a PNG or JPEG at all), so that a
-    bad image stops a run before it starts rather than halfway through.
+    Every keyframe's header and end are always read (sizes within limits, a PNG or JPEG at all, not
+    truncated: ``images.check_keyframe``), so that a bad image stops a run before it starts rather
+    than halfway through.
     """
     root = Path(root)
     if not root.is_dir():
@@ -129,7 +130,7 @@ def _read_submap(submap_id: int, folder: Path, fps: float | None) -> Submap:
     keyframe_dir = folder / KEYFRAME_DIR
     images = keyframe_images(folder)
     for path in images.values():
-        image_size(path)
+        check_keyframe(path)
     json_path = folder / "keyframes.json"
     if json_path.exists():
         keyframes = _parse_keyframes_json(json_path, images, fps)
