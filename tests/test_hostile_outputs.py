@@ -87,6 +87,14 @@ def _beyond_sequence(tmp: Path) -> list[str]:
     return ["evaluate", str(map_dir)]
 
 
+def _many_decisions(data: dict) -> None:
+    """A 2 MB map.json of 20,000 decisions for a 3-submap sequence, with a bad node id besides: the
+    decision count is refused first, before the entries are checked and replayed one by one."""
+    data["decisions"] = [{"submap": s, "node": s, "new_node": True, "trigger": "none", "score_l": 0.5,
+                          "window": [s - 1] if s else []} for s in range(20_000)]
+    data["nodes"][0]["id"] = 7
+
+
 def _simulate(tmp: Path, *sets: str, out: Path | None = None) -> list[str]:
     return ["simulate", "--profile", "tiny", "--quiet", "--out", str(out or tmp / "sim"),
             *[a for s in sets for a in ("--set", s)]]
@@ -132,6 +140,8 @@ CASES = {
         score=float("nan"))), "map.json", "'candidates' must be"),
     "candidates not objects": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(candidates=[3])),
                                    "map.json", "'candidates' must be"),
+    "20,000 decisions for 3 submaps": Case(lambda t: edited_map(t, _many_decisions), "map.json",
+                                           "holds 20000 decisions (one per submap), but its sequence"),
     "submap id beyond the sequence": Case(_beyond_sequence, "map.json", "has only 3 submaps"),
     "explore a map whose ids exceed the sequence": Case(lambda t: ["explore", *_beyond_sequence(t)[1:]], "seq",
                                                         "has only 3 submaps"),

@@ -16,11 +16,12 @@ from pathlib import Path
 import networkx as nx
 
 from colonslam import __version__
-from colonslam.errors import MapError
+from colonslam.errors import MapError, SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_path, atomic_write_text
 from colonslam.io.jsonfile import read_json
+from colonslam.io.layout import find_submap_dirs
 from colonslam.topo.corrections import Correction, apply_corrections
-from colonslam.topo.map_schema import TRIGGERS, check_map_document
+from colonslam.topo.map_schema import TRIGGERS, check_header, check_map_document
 
 MAP_FORMAT = "colonslam-map"
 MAP_VERSION = 1
@@ -213,6 +214,26 @@ def _read_document(path: Path):
     return read_json(path, MapError, "JSON for a map")
 
 
+def _check_size(data: dict, path: Path) -> None:
+    """A map holds one decision per submap, so no more decisions than its sequence has submaps.
+
+    Checked right after parsing, before the per-entry checks and the replay: on a map.json of
+    hundreds of megabytes (another sequence's map, a generated file) those take a minute, and this
+    answer is the same. A sequence that cannot be found or read is left to the later checks.
+    """
+    decisions, sequence = data.get("decisions"), data.get("sequence")
+    if not isinstance(decisions, list) or not isinstance(sequence, str) or not sequence:
+        return
+    root = (path.parent / sequence).resolve()
+    try:
+        count = len(find_submap_dirs(root)) if root.is_dir() else None
+    except (SequenceError, OSError):
+        count = None
+    if count is not None and len(decisions) > count:
+        raise MapError(path, f"holds {len(decisions)} decisions (one per submap), but its sequence {root} has only "
+                             f"{count} submaps: not a map of that sequence")
+
+
 def _list(value, key: str, path: Path) -> list:
     if value is None:
         return []
@@ -226,6 +247,8 @@ def load_map(map_dir: str | Path) -> TopologicalMap:
     map_dir = Path(map_dir)
     path = map_dir / "map.json" if map_dir.is_dir() or not map_dir.suffix else map_dir
     data = _read_document(path)
+    check_header(data, path, MAP_FORMAT, (MAP_VERSION, MAP_VERSION_CORRECTED))
+    _check_size(data, path)
     stored_nodes, stored_edges = check_map_document(data, path, MAP_FORMAT, (MAP_VERSION, MAP_VERSION_CORRECTED))
     decisions = [Decision.from_dict(d) for d in data["decisions"]]
     try:
