@@ -121,3 +121,50 @@ def test_save_through_a_link_writes_where_it_points(tmp_path):
     assert load_map(tmp_path / "disk" / "map").nodes == b.nodes
     assert sorted(p.name for p in tmp_path.iterdir()) == ["disk", "map"]
     assert sorted(p.name for p in (tmp_path / "disk").iterdir()) == ["map"]
+
+
+def _partials(map_dir: Path) -> list[Path]:
+    return sorted(p for p in map_dir.parent.iterdir() if p.name.startswith(f".{map_dir.name}.")
+                  and p.name.endswith(".partial"))
+
+
+def test_the_next_save_removes_what_killed_saves_left(tmp_path):
+    """Every kill point, including the one after the swap where the partial folder holds the whole old map."""
+    a, b = _maps()
+    held_old_map = False
+    for kill_at in range(1, 100):
+        map_dir = tmp_path / f"map_{kill_at}"
+        save_map(a, map_dir)
+        if not _killed_save(map_dir, b, kill_at, after=True, swap=True):
+            break
+        left = _partials(map_dir)
+        held_old_map = held_old_map or any((p / "map.json").is_file() for p in left)
+        save_map(b, map_dir)
+        assert _partials(map_dir) == [], kill_at
+        assert load_map(map_dir).nodes == b.nodes
+    else:
+        pytest.fail("the save never ended")
+    assert held_old_map
+
+
+@pytest.mark.skipif(atomic.fcntl is None, reason="no flock on this system: nothing is cleaned")
+def test_a_partial_folder_a_live_writer_holds_is_left_alone(tmp_path):
+    import fcntl
+
+    a, b = _maps()
+    map_dir = save_map(a, tmp_path / "map")
+    busy, stale = tmp_path / ".map.abcd1234.partial", tmp_path / ".map.efgh5678.partial"
+    others = [tmp_path / ".map2.abcd1234.partial", tmp_path / ".map.previous-123", tmp_path / ".map.x.partial"]
+    for folder in [busy, stale, *others]:
+        folder.mkdir()
+        (folder / "map.json").write_text("{}")
+    holder = os.open(busy, os.O_RDONLY)  # flock is per open file: this is what another process's writer holds
+    fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        save_map(b, map_dir)
+        assert busy.is_dir() and not stale.exists() and all(p.is_dir() for p in others)
+    finally:
+        os.close(holder)  # the writer ends (or dies): its folder is stale from now on
+    save_map(a, map_dir)
+    assert not busy.exists() and all(p.is_dir() for p in others)
+    assert load_map(map_dir).nodes == a.nodes

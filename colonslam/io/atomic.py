@@ -6,11 +6,17 @@ import contextlib
 import ctypes
 import functools
 import os
+import re
 import shutil
 import sys
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
+
+try:
+    import fcntl
+except ImportError:  # pragma: no cover - Windows: no flock, so no cleaning of stale folders
+    fcntl = None
 
 
 @contextlib.contextmanager
@@ -91,13 +97,93 @@ def _remove(path: Path) -> None:
         shutil.rmtree(path, ignore_errors=True)
 
 
+def _lock(folder: Path) -> tuple[int | None, str]:
+    """Try to lock ``folder`` (flock on the folder itself): ``(fd, "locked")``, or ``(None, why not)``:
+    "busy" (a live process holds it), "gone", or "unsupported" (this file system cannot tell)."""
+    if fcntl is None:
+        return None, "unsupported"
+    try:
+        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+    except FileNotFoundError:
+        return None, "gone"
+    except OSError:
+        return None, "unsupported"
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        return None, "busy"
+    except OSError:  # e.g. NFS, where flock on a folder is refused
+        os.close(fd)
+        return None, "unsupported"
+    return fd, "locked"
+
+
+def _still_there(folder: Path, fd: int) -> bool:
+    """``folder`` is still the folder ``fd`` was opened on (not removed, not replaced)."""
+    try:
+        return os.path.samestat(os.stat(folder, follow_symlinks=False), os.fstat(fd))
+    except OSError:
+        return False
+
+
+def _new_partial(path: Path) -> tuple[Path, int | None]:
+    """A new, empty ``.NAME.XXXXXXXX.partial`` folder beside ``path``, locked for as long as the
+    returned descriptor is open (None where the file system has no such locks)."""
+    for _ in range(100):
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+        fd, state = _lock(tmp)
+        if state == "unsupported":
+            return tmp, None
+        if state == "locked" and _still_there(tmp, fd):
+            return tmp, fd
+        if fd is not None:
+            os.close(fd)
+        # Another save took it for stale in the instant between mkdtemp and the lock, and removes it.
+    raise OSError(f"cannot create a temporary folder beside {path} that stays (removed 100 times)")
+
+
+def remove_stale_partials(path: Path) -> list[Path]:
+    """Remove the ``.NAME.XXXXXXXX.partial`` folders of ``path`` that no running process writes.
+
+    A save killed midway (or a power cut) leaves its partial folder, and one killed just after the
+    swap leaves the whole previous output under that name. A writer holds an flock on its partial
+    folder from its creation to its end; the kernel releases it when the process dies, however it
+    dies. So a partial folder whose lock can be taken belongs to no one alive and is removed, and
+    one whose lock is held is a concurrent save's and is left alone. This is sound where a pid or
+    an age is not: a pid is reused, a pid of another machine on a shared disk says nothing, and a
+    slow save (a sequence of thousands of images) can be older than any bound. Where the file
+    system cannot lock a folder (some network file systems), nothing is removed.
+    """
+    pattern = re.compile(re.escape(f".{path.name}.") + r"[a-z0-9_]{8}\.partial")
+    try:
+        candidates = [p for p in path.parent.iterdir() if pattern.fullmatch(p.name)]
+    except OSError:
+        return []
+    removed = []
+    for candidate in candidates:
+        if candidate.is_symlink() or not candidate.is_dir():
+            continue
+        fd, state = _lock(candidate)
+        if state != "locked":
+            continue
+        try:
+            if _still_there(candidate, fd):
+                shutil.rmtree(candidate, ignore_errors=True)
+                removed.append(candidate)
+        finally:
+            os.close(fd)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path]:
     """Build a whole folder under a temporary name and move it into place only when complete.
 
     An existing ``path`` is replaced only when ``overwrite`` is set, and only after the new one
     is finished (in one atomic swap where the system allows it), so a failed or killed run never
-    destroys the previous output nor leaves a mix of old and new files.
+    destroys the previous output nor leaves a mix of old and new files. The partial folders that
+    killed earlier writes of ``path`` left are removed first (``remove_stale_partials``).
     """
     path = Path(os.path.abspath(path))  # "." or "out/" must still have a name and a parent
     if path.is_symlink():  # a link to the output folder (e.g. on another disk): write where it points
@@ -106,10 +192,13 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     if path.exists() and not overwrite:
         raise FileExistsError(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+    remove_stale_partials(path)
+    tmp, lock = _new_partial(path)
     try:
         yield tmp
         _replace_folder(tmp, path)
     finally:
         if os.path.lexists(tmp):
             _remove(tmp)
+        if lock is not None:
+            os.close(lock)
