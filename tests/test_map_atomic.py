@@ -153,8 +153,10 @@ def test_a_partial_folder_a_live_writer_holds_is_left_alone(tmp_path):
 
     a, b = _maps()
     map_dir = save_map(a, tmp_path / "map")
-    busy, stale = tmp_path / ".map.abcd1234.partial", tmp_path / ".map.efgh5678.partial"
-    others = [tmp_path / ".map2.abcd1234.partial", tmp_path / ".map.previous-123", tmp_path / ".map.x.partial"]
+    host = atomic._host()
+    busy, stale = tmp_path / f".map.abcd1234.{host}.partial", tmp_path / ".map.efgh5678.partial"  # (an older name)
+    others = [tmp_path / ".map2.abcd1234.partial", tmp_path / ".map.previous-123", tmp_path / ".map.x.partial",
+              tmp_path / ".map.abcd1234.another-machine.partial"]  # its lock may only be held over there
     for folder in [busy, stale, *others]:
         folder.mkdir()
         (folder / "map.json").write_text("{}")

@@ -8,6 +8,7 @@ import functools
 import os
 import re
 import shutil
+import socket
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -127,11 +128,17 @@ def _still_there(folder: Path, fd: int) -> bool:
         return False
 
 
+@functools.cache
+def _host() -> str:
+    """This machine's name as it may appear in a file name."""
+    return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:64] or "host"
+
+
 def _new_partial(path: Path) -> tuple[Path, int | None]:
-    """A new, empty ``.NAME.XXXXXXXX.partial`` folder beside ``path``, locked for as long as the
+    """A new, empty ``.NAME.XXXXXXXX.HOST.partial`` folder beside ``path``, locked for as long as the
     returned descriptor is open (None where the file system has no such locks)."""
     for _ in range(100):
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".partial", dir=path.parent))
+        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=f".{_host()}.partial", dir=path.parent))
         fd, state = _lock(tmp)
         if state == "unsupported":
             return tmp, None
@@ -144,7 +151,7 @@ def _new_partial(path: Path) -> tuple[Path, int | None]:
 
 
 def remove_stale_partials(path: Path) -> list[Path]:
-    """Remove the ``.NAME.XXXXXXXX.partial`` folders of ``path`` that no running process writes.
+    """Remove the ``.NAME.XXXXXXXX.HOST.partial`` folders of ``path`` that no running process writes.
 
     A save killed midway (or a power cut) leaves its partial folder, and one killed just after the
     swap leaves the whole previous output under that name. A writer holds an flock on its partial
@@ -152,10 +159,12 @@ def remove_stale_partials(path: Path) -> list[Path]:
     dies. So a partial folder whose lock can be taken belongs to no one alive and is removed, and
     one whose lock is held is a concurrent save's and is left alone. This is sound where a pid or
     an age is not: a pid is reused, a pid of another machine on a shared disk says nothing, and a
-    slow save (a sequence of thousands of images) can be older than any bound. Where the file
-    system cannot lock a folder (some network file systems), nothing is removed.
+    slow save (a sequence of thousands of images) can be older than any bound. Some cluster file
+    systems keep locks per machine, so only this machine's folders (its name is in theirs) and
+    those of versions that wrote no machine name are judged; where the file system cannot lock a
+    folder at all (some network file systems), nothing is removed.
     """
-    pattern = re.compile(re.escape(f".{path.name}.") + r"[a-z0-9_]{8}\.partial")
+    pattern = re.compile(re.escape(f".{path.name}.") + r"[a-z0-9_]{8}(\." + re.escape(_host()) + r")?\.partial")
     try:
         candidates = [p for p in path.parent.iterdir() if pattern.fullmatch(p.name)]
     except OSError:
