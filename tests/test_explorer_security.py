@@ -224,7 +224,7 @@ def wait_until(predicate, what: str, timeout: float = 10.0) -> None:
 
 # viser warns that the 40-entry camera quaternion below does not match its annotation: the malformed message is the point
 @pytest.mark.filterwarnings("ignore:.*does not match annotation:UserWarning")
-def test_hostile_messages_leave_every_client_served(served):
+def test_hostile_messages_leave_every_client_served(served, capfd):
     ex, port = served
     total = len(ex.decisions)
     slider, picker, export = ex.panel.replay, ex.panel.node, ex.panel.export
@@ -273,11 +273,18 @@ def test_hostile_messages_leave_every_client_served(served):
             for _ in range(100):
                 attacker.recv(timeout=10)
 
-        with open_socket(port) as garbage:
-            garbage.send(b"\xc1 not msgpack")
-            with pytest.raises(ConnectionClosed):
-                for _ in range(100):
-                    garbage.recv(timeout=10)
+        for frame in (b"\xc1 not msgpack", "a text frame", msgspec.msgpack.encode({"type": "ViewerCameraMessage"})):
+            with open_socket(port) as garbage:
+                garbage.send(frame)
+                with pytest.raises(ConnectionClosed):
+                    for _ in range(100):
+                        garbage.recv(timeout=10)
+        # the server says so in one line per connection, without viser's traceback
+        err = capfd.readouterr().err
+        closed = [line for line in err.splitlines() if line.startswith("colonslam explore: closed the connection")]
+        assert len(closed) == 4 and "Traceback" not in err, err
+        assert "(unknown message type 'NoSuchMessage')" in closed[0] and "(not MessagePack)" in closed[1]
+        assert "(a text frame)" in closed[2] and "TypeError" in closed[3]
 
         # the bystander is still served: its valid choices still act
         send(bystander, {"type": "GuiUpdateMessage", "uuid": slider._impl.uuid, "updates": {"value": 3}})
