@@ -12,7 +12,7 @@ import os
 import sys
 
 from colonslam import __version__
-from colonslam.errors import ColonSLAMError, ConfigError
+from colonslam.errors import ESCAPE_NAMES, ColonSLAMError, ConfigError, one_line
 
 
 def _add_simulate(sub) -> None:
@@ -156,6 +156,8 @@ def _add_train(sub) -> None:
     p.add_argument("--val", nargs="+", required=True,
                    help="validation sequences (labelled; with --self-supervised labels are optional)")
     p.add_argument("--out", required=True, help="checkpoint file to write")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out even when it is not a checkpoint (an existing checkpoint is always replaced)")
     p.add_argument("--cache-dir", help="folder keeping the frozen trunk's activations across runs")
     _add_executor_flags(p, "the sequences' trunk activations", ray_by_default=False)
     p.add_argument("--config", help="TOML file overriding training defaults ([train] table)")
@@ -253,10 +255,10 @@ def _resolve(entry: str):
 
 
 def _tolerate_any_path() -> None:
-    """Print file names that are not valid UTF-8 (an old Latin-1 disk) escaped, instead of crashing."""
+    """Print file names that are not valid UTF-8 (an old Latin-1 disk) escaped as ``\xfc``, instead of crashing."""
     for stream in (sys.stdout, sys.stderr):
         try:
-            stream.reconfigure(errors="backslashreplace")
+            stream.reconfigure(errors=ESCAPE_NAMES)
         except (AttributeError, ValueError, OSError):  # not a text file (a test's capture, a closed pipe)
             pass
 
@@ -286,7 +288,7 @@ def main(argv: list[str] | None = None) -> int:
         handler = _resolve(args.entry)
         return int(handler(args) or 0)
     except ColonSLAMError as exc:
-        message = " ".join(str(exc).split())  # always one line
+        message = one_line(str(exc))  # always one line, safe for a terminal
         print(f"colonslam {args.command}: error: {message}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

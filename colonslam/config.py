@@ -45,7 +45,9 @@ def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] =
         config = apply_overrides(config, section, source=path)
     for text in sets:
         assignment = parse_assignment(text)
-        if table and set(assignment) == {table} and isinstance(assignment[table], dict):
+        if table and set(assignment) == {table}:  # --set slam.m=3 is the [slam] table's m
+            if not isinstance(assignment[table], dict):
+                raise ConfigError(f"--set {text}", f"{table!r} must be a table")
             assignment = assignment[table]
         config = apply_overrides(config, assignment, source=f"--set {text}")
     for flag, options in (flags or {}).items():
@@ -57,7 +59,7 @@ def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] =
 
 def load_toml(path: str | Path) -> dict:
     path = Path(path)
-    try:
+    try:  # a pipe is fine here: the user names it (--config <(...)), unlike the files found inside a sequence
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(path, "config file does not exist") from None

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, sequence, tiny_map
+from hostile import Case, assert_refused, fifo, sequence, tiny_map
 
 from colonslam.io.images import write_image
 
@@ -46,6 +46,13 @@ def _batch(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
     return ["batch", str(sequence(tmp / "seq")), "--out", str(out or tmp / "bout"), "--sequential", *extra]
 
 
+def _fifo_ground_truth(tmp: Path) -> list[str]:
+    root = sequence(tmp / "seq")
+    (root / "labels.txt").write_text("0\n1\n2\n")
+    fifo(root / "ground_truth" / "covisibility.json")
+    return ["evaluate", "--ceiling", str(root)]
+
+
 CASES = {
     # video
     "video input missing": Case(lambda t: ["video", str(t / "nope.mp4"), "--out", str(t / "o")], "nope.mp4",
@@ -60,6 +67,9 @@ CASES = {
                                               "is a file, not a folder"),
     "simulate-video --overwrite of an unrelated folder": Case(
         lambda t: _simulate_video(t, "--overwrite", out=_nonempty(t)), "notes", "refusing to replace it"),
+    "simulate-video --fps -1": Case(lambda t: _simulate_video(t, "--fps", "-1"), "--fps", "positive frame rate"),
+    "simulate-video --fps nan over an existing output": Case(
+        lambda t: _simulate_video(t, "--fps", "nan", out=_nonempty(t)), "--fps", "positive frame rate"),
     "simulate-video --seed -1": Case(lambda t: _simulate_video(t, "--seed", "-1"), "--seed", "non-negative integer"),
     "simulate --seed -1": Case(lambda t: ["simulate", "--profile", "tiny", "--seed", "-1", "--out", str(t / "s")],
                                "--seed", "non-negative integer"),
@@ -100,6 +110,7 @@ CASES = {
                                                              "--out", str(_file(t) / "o")], "a_file", "is a file"),
     "evaluate --ceiling of a sequence without ground truth": Case(
         lambda t: ["evaluate", "--ceiling", str(sequence(t / "seq"))], "seq", "ground-truth"),
+    "evaluate --ceiling with a FIFO as ground truth": Case(_fifo_ground_truth, "covisibility.json", "is a FIFO"),
     "evaluate --noise without --ceiling": Case(lambda t: ["evaluate", str(tiny_map(t)), "--noise", "0.1"], "--noise",
                                                "only applies to --ceiling"),
     "evaluate MAP and --ceiling together": Case(lambda t: ["evaluate", str(tiny_map(t)), "--ceiling", str(t / "seq")],
@@ -117,6 +128,16 @@ def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
     monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
                         lambda self, config: pytest.fail("a hostile case reached model loading"))
     assert_refused(CASES[name], tmp_path, capfd)
+
+
+def test_a_failed_batch_input_is_named_once(tmp_path, capfd):
+    from colonslam.cli import main
+
+    _file(tmp_path)
+    assert main(["batch", str(tmp_path / "a_file"), "--out", str(tmp_path / "b"), "--sequential"]) == 2
+    named = [line for line in capfd.readouterr().err.splitlines() if "a_file" in line]
+    assert named and all(line.count("a_file") == 1 for line in named), named  # the display's line and the last one
+    assert named[-1] == f"colonslam batch: {tmp_path / 'a_file'}: not a video OpenCV can read (expected mp4, avi, mov, ...)"
 
 
 def test_corrupt_keyframe_cells_are_a_sequence_error(tmp_path):

@@ -21,6 +21,7 @@ from hostile import (
     Case,
     assert_refused,
     camera,
+    fifo,
     keyframe_entries,
     sequence,
     with_camera,
@@ -114,7 +115,22 @@ def _labels(tmp: Path, text: str) -> list[str]:
     return ["info", str(root)]
 
 
+def _fifo(tmp: Path, where: str) -> list[str]:
+    root = sequence(tmp / "seq")
+    fifo(root / where)
+    return ["info", str(root)]
+
+
 CASES = {
+    # files that are FIFOs: opening one would wait forever for a writer
+    "labels.txt a FIFO": Case(lambda t: _fifo(t, "labels.txt"), "labels.txt", "is a FIFO"),
+    "sequence.json a FIFO": Case(lambda t: _fifo(t, "sequence.json"), "sequence.json", "is a FIFO"),
+    "points.ply a FIFO": Case(lambda t: _fifo(t, "01/points.ply"), "points.ply", "is a FIFO"),
+    "keyframes.json a FIFO": Case(lambda t: _fifo(t, "01/keyframes.json"), "keyframes.json", "is a FIFO"),
+    "keyframe image a FIFO": Case(lambda t: _fifo(t, "01/KeyFrames/f_0009.png"), "f_0009.png",
+                                  "not a regular file"),
+    "labels.txt a folder": Case(lambda t: _symlink(t, lambda r: (r / "labels.txt").mkdir()), "labels.txt",
+                                "is a folder, not a labels file"),
     # images
     "PNG declaring 2^30+ pixels": Case(lambda t: _image(t, png_declaring(40000, 40000)), "f_0002.png", "megapixels"),
     "PNG declaring 16000x16000": Case(lambda t: _image(t, png_declaring(16000, 16000)), "f_0002.png", "megapixels"),
@@ -179,6 +195,19 @@ CASES = {
                                                       + keyframe_entries((2, 3))), "keyframes.json", "must be 4x4"),
     "pose with 10**400": Case(lambda t: with_keyframes(t, [keyframe_entries()[0] | {"T_submap_cam": [10**400] * 16}]
                                                        + keyframe_entries((2, 3))), "keyframes.json", "non-finite"),
+    "fps 10**400": Case(lambda t: with_sequence_json(t, fps=10**400), "sequence.json", "got 10000000000"),
+    "fps 10**400 is cut": Case(lambda t: with_sequence_json(t, fps=10**400), "sequence.json", "…(401 digits)"),
+    "camera fx 10**400": Case(lambda t: with_camera(t, fx=10**400), "sequence.json", "fx must be a finite number"),
+    "Kannala-Brandt k1 10**400": Case(lambda t: with_camera(t, model="kannala_brandt", k=[10**400, 0, 0, 0]),
+                                      "sequence.json", "k must be finite numbers"),
+    "t 10**400": Case(lambda t: with_keyframes(t, [e | {"t": 10**400} for e in keyframe_entries()]),
+                      "keyframes.json", "'t' must be a finite number, got 10000"),
+    "a 500-character image name is cut": Case(lambda t: with_keyframes(t, [{"image": "x" * 500}]), "keyframes.json",
+                                              "…(502 characters) is not in KeyFrames/"),
+    "400-digit submap id in labels is cut": Case(lambda t: _labels(t, "0-" + "9" * 400 + "\n"), "labels.txt",
+                                                 "submap 99999999999999999999…(400 digits) is not in the sequence"),
+    "escape sequence in a file name": Case(lambda t: _image(t, b"hello", "f_\x1b]0;pwned\x07_0002.png"),
+                                           "f_\\x1b]0;pwned\\x07_0002.png", "not a PNG or JPEG"),
     "200-digit frame in a file name": Case(lambda t: _image(t, _valid_png(), "f_" + "9" * 200 + ".png"),
                                            "f_999", "out of range"),
     # folders that look like submaps
@@ -219,6 +248,27 @@ def test_oversized_png_is_refused_before_decoding(tmp_path, monkeypatch):
     with pytest.raises(SequenceError, match="9000x9000"):
         image_size(path)
     assert 16000 * 16000 > MAX_IMAGE_PIXELS
+
+
+@pytest.mark.parametrize("suffix", [".png", ".jpg"])
+def test_truncated_keyframes_are_found_when_the_sequence_is_opened(suffix, tmp_path, monkeypatch):
+    """Without decoding the whole ones: their end marker is read instead (a large file is truncated
+    beyond its first 64 KiB, where the header is)."""
+    import colonslam.io.images as images
+    from colonslam.io.images import check_keyframe, encode_image
+
+    data = encode_image(np.random.default_rng(0).integers(0, 255, (400, 400, 3), dtype=np.uint8), suffix)
+    assert len(data) > 120_000
+    whole, cut, padded = tmp_path / f"whole{suffix}", tmp_path / f"cut{suffix}", tmp_path / f"padded{suffix}"
+    whole.write_bytes(data)
+    cut.write_bytes(data[:100_000])
+    padded.write_bytes(data + b"\0" * 10_000)  # trailing data after the end marker: decoded to decide
+    decoded = []
+    monkeypatch.setattr(images, "read_image", lambda path: decoded.append(Path(path).name) or read_image(path))
+    assert check_keyframe(whole) == (400, 400) and decoded == []
+    assert check_keyframe(padded) == (400, 400) and decoded == [padded.name]
+    with pytest.raises(SequenceError, match="cannot be decoded"):
+        check_keyframe(cut)
 
 
 def test_sixteen_bit_and_grey_pngs_decode_like_opencv(tmp_path):
@@ -279,10 +329,25 @@ def test_latin1_paths_do_not_crash(tmp_path):
     result = _run_cli("info", os.fsdecode(bytes(root)))
     assert result.returncode == 0, result.stderr
     assert b"submaps    2" in result.stdout and b"keyframes  7" in result.stdout
+    assert b"M\\xfcller" in result.stdout and b"\\udc" not in result.stdout
     Path(os.fsdecode(bytes(root) + b"/00/KeyFrames/f_0002.png")).write_bytes(b"\x89PNG\r\n\x1a\nbroken")
     result = _run_cli("info", os.fsdecode(bytes(root)))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert b"f_0002.png" in result.stderr and b"Traceback" not in result.stderr
+    assert b"/M\\xfcller/" in result.stderr, result.stderr  # as docs/input-checks.md says, not \udcfc
+
+
+def test_messages_are_safe_to_show_on_a_terminal(capfd):
+    from colonslam.errors import SequenceError, one_line, short, warn
+
+    assert one_line("a\x1b]0;title\x07 b\x9b c\x7f") == "a\\x1b]0;title\\x07 b\\x9b c\\x7f"
+    assert one_line(os.fsdecode(b"M\xfcller")) == "M\\xfcller"
+    assert str(SequenceError("x\ny.png", "bad")) == "x\\x0ay.png: bad"  # a newline in a name stays visible
+    assert one_line("got " + "7" * 400) == "got " + "7" * 20 + "…(400 digits)"
+    assert one_line("frame 9007199254740992") == "frame 9007199254740992"  # ordinary numbers stay whole
+    assert short(10**400).endswith("…(401 digits)") and len(short(10**400)) < 60 and short("ok") == "'ok'"
+    warn("f_\x1b[2J.png", "odd")
+    assert capfd.readouterr().err == "warning: f_\\x1b[2J.png: odd\n"
 
 
 def test_latin1_depth_and_image_writes(tmp_path):

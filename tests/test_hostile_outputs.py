@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, edited_map, other_map, sequence, tiny_map
+from hostile import Case, assert_refused, edited_map, fifo, other_map, sequence, tiny_map
 from test_colmap_import import _write_model
 
 from colonslam.cli import main
@@ -38,6 +38,10 @@ def _nonempty(tmp: Path, name: str) -> Path:
 def _run(tmp: Path, *extra: str, out: Path | None = None) -> list[str]:
     root = sequence(tmp / "seq") if not (tmp / "seq").exists() else tmp / "seq"
     return ["run", str(root), "--out", str(out or tmp / "map"), "--mode", "network", *extra]
+
+
+def _truncate(path: Path) -> None:
+    path.write_bytes(path.read_bytes()[:-40])  # the header stays valid: only decoding finds it
 
 
 def _deep(data: dict) -> str:
@@ -83,6 +87,14 @@ def _beyond_sequence(tmp: Path) -> list[str]:
     return ["evaluate", str(map_dir)]
 
 
+def _many_decisions(data: dict) -> None:
+    """A 2 MB map.json of 20,000 decisions for a 3-submap sequence, with a bad node id besides: the
+    decision count is refused first, before the entries are checked and replayed one by one."""
+    data["decisions"] = [{"submap": s, "node": s, "new_node": True, "trigger": "none", "score_l": 0.5,
+                          "window": [s - 1] if s else []} for s in range(20_000)]
+    data["nodes"][0]["id"] = 7
+
+
 def _simulate(tmp: Path, *sets: str, out: Path | None = None) -> list[str]:
     return ["simulate", "--profile", "tiny", "--quiet", "--out", str(out or tmp / "sim"),
             *[a for s in sets for a in ("--set", s)]]
@@ -115,9 +127,21 @@ CASES = {
     "node ids out of order": Case(lambda t: edited_map(t, lambda d: d["nodes"][0].update(id=3)), "map.json",
                                   "node ids must be 0, 1, 2"),
     "version true": Case(lambda t: edited_map(t, lambda d: d.update(version=True)), "map.json", "not supported"),
+    "map.json a FIFO": Case(lambda t: (fifo(tiny_map(t) / "map.json"), ["evaluate", str(t / "map")])[-1], "map.json",
+                            "is a FIFO"),
     "map.json a list": Case(lambda t: edited_map(t, lambda d: "[1, 2]"), "map.json", "not a ColonSLAM map"),
+    "score_l NaN": Case(lambda t: edited_map(t, lambda d: d["decisions"][1].update(score_l=float("nan"))), "map.json",
+                        "'score_l' must be a finite number or null, got nan"),
+    "score_l -Infinity": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(score_l=-float("inf"))),
+                              "map.json", "'score_l' must be a finite number"),
+    "score_l 10**400": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(score_l=10**400)), "map.json",
+                            "'score_l' must be a finite number"),
+    "candidate score NaN": Case(lambda t: edited_map(t, lambda d: d["decisions"][2]["candidates"][0].update(
+        score=float("nan"))), "map.json", "'candidates' must be"),
     "candidates not objects": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(candidates=[3])),
                                    "map.json", "'candidates' must be"),
+    "20,000 decisions for 3 submaps": Case(lambda t: edited_map(t, _many_decisions), "map.json",
+                                           "holds 20000 decisions (one per submap), but its sequence"),
     "submap id beyond the sequence": Case(_beyond_sequence, "map.json", "has only 3 submaps"),
     "explore a map whose ids exceed the sequence": Case(lambda t: ["explore", *_beyond_sequence(t)[1:]], "seq",
                                                         "has only 3 submaps"),
@@ -130,6 +154,8 @@ CASES = {
     "labels beyond the sequence": Case(lambda t: (tiny_map(t), (t / "l.txt").write_text("0-7\n"),
                                                   ["evaluate", str(t / "map"), "--labels", str(t / "l.txt")])[-1],
                                        "l.txt", "submap 7 is not in the sequence"),
+    "labels a folder": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "seq")], "seq",
+                            "is a folder, not a labels file"),
     "labels file missing": Case(lambda t: ["evaluate", str(tiny_map(t)), "--labels", str(t / "nope.txt")],
                                 "nope.txt", "does not exist"),
     # configuration
@@ -144,6 +170,7 @@ CASES = {
                                     "exists and is not a folder"),
     "--set matcher=bogus in retrieval mode": Case(lambda t: _run(t, "--set", "matcher=\"bogus\"", "--mode",
                                                                  "retrieval"), "--set matcher", "matcher must be one of"),
+    "--set slam=3": Case(lambda t: _run(t, "--set", "slam=3"), "--set slam=3", "'slam' must be a table"),
     "--set m=-1": Case(lambda t: _run(t, "--set", "m=-1"), "--set m=-1", "m must be >= 0"),
     "simulate render.width=-5": Case(lambda t: _simulate(t, "render.width=-5"), "--set render.width=-5",
                                      "width must be >= 16"),
@@ -163,6 +190,14 @@ CASES = {
                                                     "holds no map; refusing to replace it"),
     "run --out an existing map without --overwrite": Case(lambda t: (tiny_map(t), _run(t))[-1], "map",
                                                           "pass --overwrite"),
+    "run --out SEQ/03, named like a submap": Case(lambda t: _run(t, out=t / "seq" / "03"), "03",
+                                                  "03 is named like its submap folders"),
+    "run --out inside a submap folder": Case(lambda t: _run(t, out=t / "seq" / "01" / "map"), "map",
+                                             "01 is one of its submap folders"),
+    "run --out SEQ/notes/keyframes": Case(lambda t: _run(t, out=t / "seq" / "notes" / "keyframes"), "keyframes",
+                                          "would make notes look like a submap"),
+    "run with a truncated keyframe in its last submap": Case(lambda t: (sequence(t / "seq"), _truncate(
+        t / "seq" / "02" / "KeyFrames" / "f_0003.png"), _run(t))[-1], "f_0003.png", "cannot be decoded"),
     "run --out under a file": Case(lambda t: _run(t, out=_file(t) / "map"), "a_file", "is a file, not a folder"),
     "run --out a file": Case(lambda t: _run(t, out=_file(t)), "a_file", "exists and is not a folder"),
     # other outputs under a file
@@ -179,6 +214,8 @@ CASES = {
                                                         ["--overwrite"], "docs", "refusing to replace it"),
     "import-colmap under a file": Case(lambda t: _import(t, out=_file(t) / "seq"), "a_file", "is a file"),
     "train --out under a file": Case(lambda t: _train(t, _file(t) / "L.pt"), "a_file", "is a file"),
+    "train --out an existing text file": Case(lambda t: _train(t, _file(t)), "a_file",
+                                              "exists and is not a ColonSLAM checkpoint"),
     "train --cache-dir a file": Case(lambda t: _train(t, t / "L.pt", "--cache-dir", str(_file(t))), "a_file",
                                      "exists and is not a folder"),
     # COLMAP import
@@ -243,6 +280,34 @@ def test_run_out_empty_folder_is_accepted_before_the_work(tmp_path):
     (tmp_path / "empty").mkdir()
     check_new_output(tmp_path / "empty", inputs=[tmp_path / "seq"], is_ours=is_map_folder)
     check_new_output(tiny_map(tmp_path), overwrite=True, inputs=[tmp_path / "seq"], is_ours=is_map_folder)
+
+
+def test_map_folders_inside_a_sequence_that_it_ignores_are_accepted(tmp_path):
+    from colonslam.io.layout import submap_clash
+    from colonslam.io.sequence import read_sequence
+
+    root = sequence(tmp_path / "seq")
+    for out in (root / "maps" / "run1", root / "map", root / ".maps" / "03", root / "ground_truth" / "01",
+                tmp_path / "03"):
+        assert submap_clash(root, out) is None, out
+    save_map(other_map(), root / "maps" / "run1")
+    assert len(read_sequence(root)) == 3
+
+
+def test_train_replaces_a_checkpoint_and_other_files_only_with_overwrite(tmp_path):
+    import torch
+
+    from colonslam.errors import OutputError
+    from colonslam.features.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
+    from colonslam.training.command import check_checkpoint_output
+
+    torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION}, tmp_path / "L.pt")
+    check_checkpoint_output(tmp_path / "L.pt")  # an earlier checkpoint: replaced
+    check_checkpoint_output(tmp_path / "new.pt")  # nothing there yet
+    torch.save({"format": "something else"}, tmp_path / "other.pt")
+    with pytest.raises(OutputError, match="not a ColonSLAM checkpoint"):
+        check_checkpoint_output(tmp_path / "other.pt")
+    check_checkpoint_output(tmp_path / "other.pt", overwrite=True)
 
 
 def test_save_map_replaces_a_map_whole_and_never_a_foreign_folder(tmp_path):

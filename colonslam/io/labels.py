@@ -17,6 +17,7 @@ from pathlib import Path
 from colonslam.errors import MapError, SequenceError, warn
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import CovisibilityLabels
+from colonslam.io.paths import check_regular_file
 
 LABELS_FILE = "labels.txt"
 PAIRS_FILE = "covisible_pairs.csv"
@@ -87,8 +88,7 @@ def parse_labels(text: str, num_submaps: int | None = None, source: str | Path =
 
 def read_labels(path: str | Path, num_submaps: int | None = None) -> CovisibilityLabels:
     path = Path(path)
-    if path.is_dir():
-        raise SequenceError(path, "is a folder, not a labels file (labels.txt or covisible_pairs.csv)")
+    check_regular_file(path, SequenceError, "labels file (labels.txt or covisible_pairs.csv)")
     try:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
@@ -159,8 +159,7 @@ def labels_for_map(map_file: Path, sequence_root: Path | None, used: list[int],
                                      f"{PAIRS_FILE} (pass --labels FILE)")
         return read_labels(own, num_submaps=count)
     labels_path = Path(labels_path)
-    if labels_path.is_dir():
-        raise SequenceError(labels_path, "is a folder, not a labels file (labels.txt or covisible_pairs.csv)")
+    check_regular_file(labels_path, SequenceError, "labels file (labels.txt or covisible_pairs.csv)")
     if not labels_path.is_file():
         raise SequenceError(labels_path, "labels file does not exist")
     owner = labels_path.resolve().parent

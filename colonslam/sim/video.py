@@ -34,9 +34,10 @@ import numpy as np
 
 from colonslam import __version__
 from colonslam.config import to_dict
-from colonslam.errors import SequenceError
+from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import write_image
+from colonslam.io.paths import check_regular_file
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.mesh import Deformation
@@ -209,8 +210,8 @@ def simulate_video(out: str | Path, config: SimulationConfig, seed: int, video: 
     video = video or VideoConfig()
     log = log or (lambda _: None)
     out = Path(out)
-    if not video.fps > 0:
-        raise SequenceError(out, f"video fps must be positive, got {video.fps}")
+    if not 0 < video.fps < float("inf"):
+        raise ConfigError("fps", f"the video's frame rate must be a positive number, got {video.fps}")
     try:
         with atomic_directory(out, overwrite=overwrite) as tmp:
             world = procedural_world(config, seed)
@@ -314,6 +315,7 @@ def video_truth(config: SimulationConfig, seed: int, trajectory, losses, plans, 
 
 def read_video_truth(root: str | Path) -> dict:
     path = Path(root) / "ground_truth" / VIDEO_TRUTH
+    check_regular_file(path, SequenceError, "ground-truth file")
     try:
         truth = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
