@@ -70,14 +70,22 @@ def l_scores(sequence, scorer) -> np.ndarray:
     return out
 
 
-def lightglue_passes(records: Path, name: str, th: int) -> dict[tuple[int, int], tuple[bool, bool]]:
+def lightglue_passes(records: Path, name: str, th: int, image_pairs: np.ndarray
+                     ) -> dict[tuple[int, int], tuple[bool, bool]]:
+    """Per submap pair, whether one / two grid image pairs passed th_LG; ``image_pairs`` (bins x 2)
+    accumulates image pairs matched and passing by the wall overlap of the two images."""
     path = records / f"place-{name}.jsonl"
     if not path.is_file():
         return {}
     out = {}
     for line in path.read_text().splitlines()[1:]:
         r = json.loads(line)
-        passing = sum(1 for g in r["grid"] if (g.get("lg") or 0) > th)
+        passing = 0
+        for g in r["grid"]:
+            ok = (g.get("lg") or 0) > th  # a pair the pre-filter dropped never reaches LightGlue: 0 matches
+            passing += ok
+            if g.get("kf_overlap") is not None:
+                image_pairs[bin_of(g["kf_overlap"])] += (1, ok)
         out[(r["a"], r["b"])] = (passing >= 1, passing >= 2)
     return out
 
@@ -105,12 +113,13 @@ def main() -> int:
     l_fired = np.zeros(len(BINS) - 1)
     l_total = np.zeros(len(BINS) - 1)
     lg = np.zeros((len(BINS) - 1, 3))  # pairs matched, passing one pair, passing two
+    image_pairs = np.zeros((len(BINS) - 1, 2))  # image pairs matched, passing th_LG
     label_rows = {c: np.zeros(5) for c in CANDIDATES}  # pairs, revisits, places, largest, widest
     for root in map(Path, args.sequences):
         sequence = read_sequence(root)
         over, jac, submaps = wall_measures(root)
         scores = l_scores(sequence, scorer)
-        passes = lightglue_passes(args.place_records, root.name, args.th_lg) if args.place_records else {}
+        passes = lightglue_passes(args.place_records, root.name, args.th_lg, image_pairs) if args.place_records else {}
         n = len(sequence)
         for j in range(n):
             for i in range(j):
@@ -141,7 +150,15 @@ def main() -> int:
         lg_cells = (f"{int(lg[k, 0])} | {lg[k, 1] / lg[k, 0]:.2f} | {lg[k, 2] / lg[k, 0]:.2f}" if lg[k, 0]
                     else "0 | – | –")
         print(f"| {bin_label(k)} | {int(l_total[k])} | {l_fired[k] / l_total[k]:.2f} | {lg_cells} |")
-    print(f"\nLabels per candidate relation (summed over the colons; largest place and widest spread: the maximum)")
+    if image_pairs[:, 0].any():
+        print("\nImage pairs of those grids: LightGlue passing th_LG by the overlap of the wall the two images saw "
+              "(the image-level oracle's PASS_RATE)")
+        print("| image overlap | image pairs | passes |")
+        print("|---|---:|---:|")
+        for k in range(len(BINS) - 1):
+            if image_pairs[k, 0]:
+                print(f"| {bin_label(k)} | {int(image_pairs[k, 0])} | {image_pairs[k, 1] / image_pairs[k, 0]:.3f} |")
+    print("\nLabels per candidate relation (summed over the colons; largest place and widest spread: the maximum)")
     print("| relation | covisible pairs | revisits to find | places | largest place | widest place (mm along the colon) |")
     print("|---|---:|---:|---:|---:|---:|")
     for (measure, t), row in label_rows.items():
