@@ -7,7 +7,7 @@ from pathlib import Path
 
 from colonslam.errors import MapError, SequenceError
 from colonslam.evaluation.metrics import Evaluation
-from colonslam.io.labels import read_labels
+from colonslam.io.labels import own_labels_path, read_labels
 from colonslam.io.model import CovisibilityLabels, Sequence
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import Decision, TopologicalMap, load_map
@@ -59,7 +59,7 @@ def load_explorer_data(map_dir: str | Path, labels: str | Path | None = None) ->
             raise SequenceError(labels_path, "labels file does not exist")
         chosen, source = read_labels(labels_path, num_submaps=len(sequence)), labels_path
     elif sequence.labels is not None:
-        chosen, source = sequence.labels, Path(root) / "labels.txt"
+        chosen, source = sequence.labels, own_labels_path(root)
     else:
         chosen, source = None, None
     return ExplorerData(tmap=tmap, sequence=sequence, labels=chosen, labels_source=source)

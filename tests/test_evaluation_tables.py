@@ -66,11 +66,11 @@ class FakeModels:
 def test_ablation_runs_seven_rows_and_agrees_with_direct_runs(tmp_path):
     sequences = [constructed_sequence("seqA"), constructed_sequence("seqB")]
     models = FakeModels(sequences[0].labels)
-    result = run_ablation(sequences, SLAMConfig(), models)
+    result = run_ablation(sequences, SLAMConfig(acceptance="best"), models)  # the paper's loop
     assert len(result.rows) == 14 and [v.key for v in result.variants] == [
         "retrieval", "retrieval+prior", "lightglue", "lightglue+prior", "network", "network+prior", "full+prior"]
     for row in result.rows:
-        config = SLAMConfig(mode=row.variant.mode, prior=row.variant.prior)
+        config = SLAMConfig(mode=row.variant.mode, prior=row.variant.prior, acceptance="best")
         slam = ColonSLAM(config, *models.for_config(config))
         slam.run(sequences[0].submaps)
         assert row.evaluation.summary() == evaluate_nodes(slam.map.nodes, sequences[0].labels).summary()
@@ -78,6 +78,9 @@ def test_ablation_runs_seven_rows_and_agrees_with_direct_runs(tmp_path):
     retrieval = result.cell(TABLE1[0], "seqA").evaluation
     network = result.cell(TABLE1[4], "seqA").evaluation
     assert retrieval.fp == 2 and network.fp == 0 and network.recall == 1.0  # the constructed confusions
+    # the place check refuses the confusion into a node of two submaps that only one of them resembles
+    checked = run_ablation(sequences[:1], SLAMConfig(acceptance="majority"), models)
+    assert checked.cell(TABLE1[0], "seqA").evaluation.fp == 1
     header, body = table_rows(result)
     assert header[:3] == ["Method", "seqA P", "seqA R"] and len(body) == 7
     assert body[0][header.index("seqA P")] == f"{retrieval.precision:.2f}"
@@ -139,7 +142,7 @@ def test_figures_are_png(tmp_path):
 
 def test_evaluate_command_on_a_saved_map(tmp_path, capsys):
     sequence = constructed_sequence()
-    slam = ColonSLAM(SLAMConfig(mode="retrieval"), FakeModels(sequence.labels).retrieval)
+    slam = ColonSLAM(SLAMConfig(mode="retrieval", acceptance="best"), FakeModels(sequence.labels).retrieval)
     slam.run(sequence.submaps)
     save_map(slam.map, tmp_path / "map")
     (tmp_path / "labels.txt").write_text(LABELS)

@@ -4,6 +4,7 @@ both label formats, and the loop's place-level acceptance on constructed scores.
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import pytest
 from topo_fakes import TableMatcher, TableScorer, make_submap
@@ -159,3 +160,26 @@ def test_paper_profile_keeps_the_papers_rule():
                      ).acceptance == "best"
     with pytest.raises(ConfigError):
         SLAMConfig(acceptance="sometimes")
+
+
+def test_the_image_level_lightglue_oracle_passes_at_the_measured_rates():
+    import numpy as np
+
+    from colonslam.evaluation.oracle import PASS_RATE, GroundTruthMatcher, Knowledge, pass_rate
+
+    assert pass_rate(0.0) == PASS_RATE[0][1] and pass_rate(0.95) == PASS_RATE[-1][1]
+    assert all(a[1] <= b[1] for a, b in zip(PASS_RATE, PASS_RATE[1:]))  # more shared wall, more passes
+    n = 400
+    overlap = np.zeros((n, n))
+    overlap[:, : n // 2] = 0.9  # half the pairs share most of their wall, half share none
+    knowledge = Knowledge({("s", f"{k}.png"): k for k in range(n)}, np.zeros(n, int), np.ones((1, 1)), overlap,
+                          0.5, 0.1)
+    matcher = GroundTruthMatcher(knowledge, "keyframe", seed=1)
+    frames = [make_submap(0, n).keyframes[k] for k in range(n)]
+    for k, kf in enumerate(frames):
+        kf.image_path = Path("s") / "KeyFrames" / f"{k}.png"
+    high = np.mean([matcher.same(frames[i], frames[j]) for i in range(0, n, 7) for j in range(0, n // 2, 5)])
+    low = np.mean([matcher.same(frames[i], frames[j]) for i in range(0, n, 7) for j in range(n // 2, n, 5)])
+    assert abs(high - pass_rate(0.9)) < 0.05 and low < 0.02
+    assert matcher.same(frames[3], frames[10]) == GroundTruthMatcher(knowledge, "keyframe", seed=1).same(
+        frames[3], frames[10])  # one draw per image pair, the same every time

@@ -56,9 +56,10 @@ def run_command(args) -> int:
           f"{triggers['lightglue']}, by the network {triggers['network']})")
     if sequence.labels is not None:
         from colonslam.evaluation.metrics import evaluate_nodes
+        from colonslam.io.labels import own_labels_path
 
         s = evaluate_nodes(tmap.nodes, sequence.labels).summary()
-        print(f"against labels.txt: P {s['precision']:.3f}  R {s['recall']:.3f}  F0.5 {s['f05']:.3f}  "
+        print(f"against {own_labels_path(sequence.root).name}: P {s['precision']:.3f}  R {s['recall']:.3f}  F0.5 {s['f05']:.3f}  "
               f"(TP {s['TP']}, FP {s['FP']}, TN {s['TN']}, FN {s['FN']})")
     print(f"map written to {out}")
     return 0
