@@ -1,4 +1,4 @@
-"""How often two settings of the loop decide differently on the same sequence (issue: CPU default vs paper).
+"""How often two settings of the loop decide differently on the same sequence (the CPU default against the paper's).
 
 Runs the full method on a sequence with two sets of options (by default the cpu profile and the
 paper profile) and prints, per setting, the wall time, the LightGlue pairs matched and P / R /

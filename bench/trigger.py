@@ -116,7 +116,7 @@ def collect(args) -> int:
     overlaps = json.loads(Path(args.overlap).read_text()) if args.overlap else {}
     top = np.quantile([c[0] for c in counts_of.values()], 1 - args.top) if counts_of else 0
     reuse = {}
-    if args.reuse:  # pairs an earlier run matched (a uniform sample): kept in whichever stratum they fall
+    if args.reuse:  # pairs already matched, read back (a uniform sample): kept in whichever stratum they fall
         reuse = {(r["i"], r["j"]): r for r in map(json.loads, Path(args.reuse).read_text().splitlines())
                  if r.get("lg") is not None}
     plan = []

@@ -149,7 +149,7 @@ class AblationJob:
     sequence: object  # io.model.Sequence
     base: object  # SLAMConfig
     variants: tuple
-    saved: dict  # variant key -> TopologicalMap reused from an earlier run
+    saved: dict  # variant key -> TopologicalMap already in the output folder, reused
     models: object | None = None  # None: the worker's own models, loaded once per process
 
 

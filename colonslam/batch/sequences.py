@@ -135,7 +135,7 @@ def _file_stamp(path: Path) -> tuple:
 
 
 def previous_result(job: SequenceJob) -> SequenceResult | None:
-    """The row of an earlier run of this job when its map is complete and its fingerprint matches."""
+    """The row this job already left in its map folder, when its map is complete and its fingerprint matches."""
     record = job.map_dir / RECORD
     if not (record.is_file() and (job.map_dir / "map.json").is_file()):
         return None

@@ -67,7 +67,7 @@ def run_ablation(sequences: list[Sequence], base: SLAMConfig, models, variants=T
                  reuse: Callable[[Variant, Sequence, SLAMConfig], TopologicalMap | None] | None = None,
                  warmup_known: dict[str, float] | None = None,
                  on_progress: Callable[[Variant, Sequence, int], None] | None = None) -> AblationResult:
-    """``reuse`` may hand back a row's map from an earlier run with the same configuration (the
+    """``reuse`` may hand back a row's map already computed with the same configuration (the
     row is then scored, not re-run); ``warmup_known`` gives those sequences' extraction times.
     ``on_progress(variant, sequence, submaps)`` is told of every submap decided (a reused row:
     all of its submaps at once), for a progress display."""
@@ -167,7 +167,7 @@ def _same_json(recorded, value) -> bool:
 
 
 def read_warmup(path: Path) -> dict:
-    """Warm-up times of earlier runs into the same folder; a damaged file only loses them."""
+    """Warm-up times already recorded in this folder; a damaged file only loses them."""
     try:
         known = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
     except (OSError, UnicodeDecodeError, ValueError, RecursionError):

@@ -45,7 +45,7 @@ class MatcherSpec:
     descriptor_dim: int
     n_layers: int
     num_heads: int
-    th_lg: int  # the same place when matches > th_lg (the paper's 100 for both; issue 12 item 2 open)
+    th_lg: int  # the same place when matches > th_lg (the paper's 100 for both; XFeat's own value is not calibrated)
     # The pre-filter's bound: mutual neighbours above this cosine must number >= ratio * th_lg.
     # XFeat's was measured at the cpu profile's settings (bench/trigger.py, docs/matching.md): on
     # simulated and real keyframes no LightGlue-accepted pair had fewer than 51 such neighbours

@@ -4,7 +4,7 @@ The labels depend only on geometry (which wall each keyframe saw), and the simul
 deterministic per seed, so replaying the trajectory and ray-casting each keyframe's view gives the
 same cells the simulator computed while rendering, at a fraction of the cost (no shading, no
 images written). This is how a sequence simulated with other ground-truth settings, or by an
-earlier version, gets today's labels: `colonslam relabel SEQUENCE`.
+earlier version, gets the current labels: `colonslam relabel SEQUENCE`.
 """
 
 from __future__ import annotations
