@@ -183,3 +183,23 @@ def test_the_image_level_lightglue_oracle_passes_at_the_measured_rates():
     assert abs(high - pass_rate(0.9)) < 0.05 and low < 0.02
     assert matcher.same(frames[3], frames[10]) == GroundTruthMatcher(knowledge, "keyframe", seed=1).same(
         frames[3], frames[10])  # one draw per image pair, the same every time
+
+
+def test_the_band_spends_more_lightglue_pairs_where_l_is_unsure():
+    # 1 scores 0.9 against 0 (below th_sim 0.95, inside a 0.1 band); LightGlue passes only on the
+    # pairs with keyframe 4 of submap 0, the least similar (pairs 21-25 of 25), which the first 6 never reach
+    def sim(q, r):
+        return (0.9 if r[1] < 4 else 0.85) if {q[0], r[0]} == {0, 1} else 0.1
+    matcher = TableMatcher(lambda q, r: 150 if q[0] == 1 and r == (0, 4) else 0, threshold=100)
+    config = SLAMConfig(mode="full", th_sim=0.95, lg_images="all", lg_max_pairs=6, lg_min_pairs=1,
+                        acceptance="majority", check_pairs=0)
+    assert _run(config, TableScorer(sim), matcher, n=2).map.nodes == [[0], [1]]
+    first = len(matcher.pairs)
+    banded = _run(dataclasses.replace(config, lg_band=0.1, band_pairs=19), TableScorer(sim), matcher, n=2)
+    assert banded.map.nodes == [[0, 1]] and banded.map.decisions[1].trigger == "lightglue"
+    asked = matcher.pairs[first:]
+    assert len(asked) == 6 + 15 and len(set(asked)) == len(asked)  # pairs 7-21 in the band, none twice
+    short = _run(dataclasses.replace(config, lg_band=0.1, band_pairs=6), TableScorer(sim), matcher, n=2)
+    assert short.map.nodes == [[0], [1]]  # pairs 7-12 do not reach keyframe 4
+    outside = _run(dataclasses.replace(config, lg_band=0.01), TableScorer(sim), matcher, n=2)
+    assert outside.map.nodes == [[0], [1]]  # 0.9 is not within 0.01 of th_sim: no extra pairs

@@ -63,6 +63,11 @@ class SLAMConfig:
     acceptance: str | None = None
     place_th: float | None = None  # a member agrees by L when its score_L exceeds this (None: th_sim)
     check_pairs: int = 2  # LightGlue image pairs tried per member that L does not confirm (0: L alone)
+    # LightGlue where L is uncertain (not the paper's): when neither trigger fired and score_L lies
+    # within lg_band below th_sim, the network's best nodes get band_pairs more LightGlue pairs, the
+    # most similar ones not tried yet (0: off). Full mode only.
+    lg_band: float = 0.0
+    band_pairs: int = 6
     # voting (the public code's default rule): a node's votes = mean over query keyframes of the
     # fraction of the node's keyframes whose similarity exceeds th_sim.
     vote_threshold: float = 0.5
@@ -115,10 +120,10 @@ def validate(config: SLAMConfig) -> None:
         one_of(config, matcher=MATCHERS)
     if config.acceptance is not None:  # None: the profile's
         one_of(config, acceptance=ACCEPTANCES)
-    at_least(config, m=0, top_k=1, th_lg=0, check_pairs=0, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1,
+    at_least(config, m=0, top_k=1, th_lg=0, check_pairs=0, band_pairs=1, lg_max_nodes=1, lg_max_pairs=0, lg_max_screened=0, lg_min_pairs=1,
              vote_candidates=1, max_keypoints=1,
              max_image_side=0, lost_after=0)
-    within(config, th_sim=(0.0, 1.0), coverage_fraction=(0.0, 1.0), place_th=(0.0, 1.0))
+    within(config, th_sim=(0.0, 1.0), coverage_fraction=(0.0, 1.0), place_th=(0.0, 1.0), lg_band=(0.0, 1.0))
     if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(config.device)):
         raise ConfigError(None, f"device must be auto, cpu, cuda or cuda:N, got {config.device!r}")
 

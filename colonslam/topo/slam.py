@@ -200,6 +200,13 @@ class ColonSLAM:
                 node, keyframes, {member}, scores, sim, columns))
             if found is not None:
                 return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
+        if mode == "full" and self.in_band(verdict.score_l):  # L unsure: more LightGlue pairs, best nodes first
+            order = [window.nodes[c.node] for c in verdict.ranking][: self.config.lg_max_nodes]
+            found = self.lightglue(keyframes, order, sim, columns, accept=lambda node, member: self.place_check(
+                node, keyframes, {member}, scores, sim, columns), skip=self.lg_max_pairs,
+                budget=self.config.band_pairs)
+            if found is not None:
+                return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
         if trigger_b(verdict.score_l, self.th_sim):
             if self.acceptance == "best":
                 return Localization(window.nodes[verdict.best], "network", verdict.score_l, None, candidates)
@@ -210,6 +217,11 @@ class ColonSLAM:
                 if self.place_check(node, keyframes, set(), scores, sim, columns):
                     return Localization(node, "network", verdict.score_l, None, candidates)
         return Localization(None, "none", verdict.score_l, None, candidates)
+
+    def in_band(self, score: float | None) -> bool:
+        """score_L just below th_sim, where the band's extra LightGlue pairs are spent."""
+        band = self.config.lg_band
+        return bool(band) and score is not None and self.th_sim is not None and self.th_sim - band < score <= self.th_sim
 
     def place_check(self, node: int, keyframes: list[Keyframe], confirmed: set[int],
                     scores: dict[int, float] | None = None, sim: np.ndarray | None = None,
@@ -269,8 +281,8 @@ class ColonSLAM:
         return Localization(None, "none", best, None, candidates)
 
     def lightglue(self, keyframes: list[Keyframe], nodes: list[int], sim: np.ndarray | None = None,
-                  columns: dict[int, int] | None = None, accept: Callable[[int, int], bool] | None = None
-                  ) -> tuple[int, int] | None:
+                  columns: dict[int, int] | None = None, accept: Callable[[int, int], bool] | None = None,
+                  skip: int | None = None, budget: int | None = None) -> tuple[int, int] | None:
         """Trigger a over candidate nodes in order: (node, match count) of the first success, or None.
 
         Each node contributes its image pairs (the sampled images of the submap against those of
@@ -307,10 +319,13 @@ class ColonSLAM:
             pairs, images = [pairs[n] for n in kept], [images[n] for n in kept]
         # one pair over th_LG (min_pairs 1, the paper's rule) reaches only the budget's pairs; more pairs
         # per node may reach beyond it, for a node that already has one
-        reach = images if self.lg_min_pairs > 1 else images[: self.lg_max_pairs]
+        if skip:
+            pairs, images = pairs[skip:], images[skip:]
+        limit = self.lg_max_pairs if budget is None else budget
+        reach = images if self.lg_min_pairs > 1 else images[:limit]
         check = None if accept is None else (lambda index: accept(pairs[index][0], pairs[index][2]))
         found = trigger_a_confirmed(images, [p[0] for p in pairs], self._pair_counter(reach), self.th_lg,
-                                    self.lg_min_pairs, self.lg_max_pairs, check)
+                                    self.lg_min_pairs, limit, check)
         return None if found is None else (pairs[found[0]][0], found[1])
 
     def _pair_counter(self, images: list[tuple[Keyframe, Keyframe]]) -> Callable[[Keyframe, Keyframe], int]:
