@@ -176,3 +176,19 @@ def test_an_unset_input_size_is_the_size_the_weights_were_trained_at(name, nativ
     assert build_backbone(BackboneConfig(name=name, input_size=96)).config.input_size == 96
     config = apply_overrides(TrainConfig(), {"backbone": {"name": name}})
     assert config.backbone.input_size is None and build_backbone(config.backbone).config.input_size == native
+
+
+def test_a_threshold_calibrated_for_the_papers_loop_is_used_by_it(tmp_path):
+    from colonslam.features.checkpoint import PlaceNetwork, save_checkpoint
+    from colonslam.topo.config import SLAMConfig
+    from colonslam.topo.models import Models
+
+    backbone = build_backbone(BackboneConfig(input_size=64))
+    path = tmp_path / "L.pt"
+    save_checkpoint(path, PlaceNetwork(backbone, PlaceMLP().eval(), {"network": 0.85, "network@best": 0.95}, {}),
+                    half=False)
+    assert load_scorer("network", checkpoint=path, device="cpu").threshold == pytest.approx(0.85)
+    assert load_scorer("network", checkpoint=path, device="cpu", acceptance="best").threshold == pytest.approx(0.95)
+    paper = Models(SLAMConfig(checkpoint=str(path), profile="paper", device="cpu")).scorer("network")
+    assert paper.threshold == pytest.approx(0.95)  # the paper's profile runs the paper's rule and its threshold
+    assert Models(SLAMConfig(checkpoint=str(path), device="cpu")).scorer("network").threshold == pytest.approx(0.85)

@@ -132,14 +132,17 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
 
 def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cache_dir: str | Path | None = None,
                 threshold: float | None = None, pretrained_backbone: bool = False,
-                endofm_weights: str | None = None, batch_size: int = 8, device: torch.device | str | None = "auto"):
+                endofm_weights: str | None = None, batch_size: int = 8, device: torch.device | str | None = "auto",
+                acceptance: str | None = None):
     """A ready PlaceScorer. With no ``checkpoint`` the shipped one in assets/ is used.
 
     ``mode="retrieval"`` scores by cosine with the checkpoint's fine-tuned backbone; with
     ``pretrained_backbone`` the untouched ImageNet (or Endo-FM) backbone is used instead: the
     untrained baseline. Each uses its own threshold calibrated on validation sequences and stored
-    in the checkpoint, unless ``threshold`` is given. ``device`` runs the backbone and the head
-    (``auto``: CUDA when present).
+    in the checkpoint, unless ``threshold`` is given. A threshold depends on the loop it was
+    calibrated in: ``acceptance`` (the loop's rule, topo.config) picks ``"<mode>@<acceptance>"``
+    when the checkpoint holds one (the paper's rule: ``network@best``), else the mode's own.
+    ``device`` runs the backbone and the head (``auto``: CUDA when present).
     """
     if mode not in ("network", "retrieval"):
         raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
@@ -156,7 +159,7 @@ def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cac
     if threshold is None:
         if key not in network.thresholds:
             raise WeightsError(path, f"checkpoint holds no calibrated threshold for {key!r}; pass one explicitly")
-        threshold = network.thresholds[key]
+        threshold = network.thresholds.get(f"{key}@{acceptance}", network.thresholds[key])
     backbone, model_id = network.backbone, network.model_id
     if pretrained_backbone:
         backbone, model_id = build_backbone(backbone.config), "pretrained"

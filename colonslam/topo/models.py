@@ -9,7 +9,7 @@ say which it used.
 
 from __future__ import annotations
 
-from colonslam.topo.config import SLAMConfig
+from colonslam.topo.config import SLAMConfig, resolved_acceptance
 
 
 class Models:
@@ -18,6 +18,7 @@ class Models:
         from colonslam.features.presets import matcher_settings
 
         self.checkpoint = config.checkpoint
+        self.acceptance = resolved_acceptance(config)
         self.cache_dir = config.cache_dir
         self.device = resolve_device(config.device)
         self.settings = matcher_settings(config.profile, self.device, config.matcher, config.max_keypoints,
@@ -32,7 +33,7 @@ class Models:
             from colonslam.features.checkpoint import load_scorer
 
             self._scorers[mode] = load_scorer(mode=mode, checkpoint=self.checkpoint, cache_dir=self.cache_dir,
-                                              device=self.device)
+                                              device=self.device, acceptance=self.acceptance)
         return self._scorers[mode]
 
     def matcher(self):

@@ -167,7 +167,9 @@ def recalibrate_network(network, val_paths, out, cache_dir=None, precision_floor
     pairs = PairSet.build([load_training_sequence(p, network.backbone, cache) for p in val_paths], config)
     result = calibrate_modes(network.head, network.backbone, build_backbone(network.backbone.config), pairs,
                              list(val_paths), config)
-    network.thresholds = {mode: c.threshold for mode, c in result.items()}
+    # thresholds of another loop rule ("network@best": the paper's) were calibrated apart: kept
+    network.thresholds = {**{k: v for k, v in network.thresholds.items() if "@" in k},
+                          **{mode: c.threshold for mode, c in result.items()}}
     info = dict(network.info)
     info["calibration_previous"] = info.get("calibration")
     info["calibration"] = {mode: {"threshold": c.threshold, "in_loop": c.as_dict()} for mode, c in result.items()}
