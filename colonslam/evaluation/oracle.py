@@ -8,8 +8,8 @@ loop variant with them, optionally with noise added to the scores, to show how c
 a localizer of a given quality can get.
 
 Two levels of knowledge:
-- ``submap``: every keyframe pair scores the wall overlap of the two submaps (the place relation
-  itself, what labels.txt is grouped from); the matcher fires when the two submaps image one place.
+- ``submap``: every keyframe pair scores the wall overlap of the two submaps (the pair relation
+  itself, what covisible_pairs.csv holds); the matcher fires when the two submaps are covisible.
 - ``keyframe``: a keyframe pair scores the overlap of the wall the two images saw (what an ideal
   image-level network could know); the matcher fires as the real matcher does for that overlap:
   with the pass rate of th_LG measured against keyframe overlap (``PASS_RATE``), drawn once per
