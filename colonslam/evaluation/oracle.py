@@ -47,10 +47,11 @@ LEVELS = ("submap", "keyframe")
 
 # How often XFeat + LighterGlue (the cpu profile: 1024 keypoints, 640 px, the pre-filter) gives more
 # than th_LG = 100 matches for an image pair, by the overlap coefficient of the wall the two images
-# saw: (lower bound of the overlap bin, pass rate). Measured by ``bench/covisibility.py`` on the
-# first/middle/last image pairs of every submap pair sharing wall in held-out simulated colons
-# (docs/evaluation.md); the image-level LightGlue oracle fires at these rates.
-PASS_RATE = ((0.0, 0.005), (0.5, 0.05), (0.6, 0.09), (0.7, 0.20), (0.8, 0.35))
+# saw: (lower bound of the overlap bin, pass rate). Measured by ``bench/covisibility.py`` on 5825
+# first/middle/last image pairs of the submap pairs sharing wall (and a 5 % sample of the others) in
+# three held-out simulated colons (docs/evaluation.md); the image-level LightGlue oracle fires at
+# these rates.
+PASS_RATE = ((0.0, 0.005), (0.5, 0.03), (0.6, 0.07), (0.7, 0.15), (0.8, 0.29))
 
 
 @dataclass

@@ -165,5 +165,9 @@ def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cac
         backbone, model_id = build_backbone(backbone.config), "pretrained"
     extractor = DescriptorExtractor(backbone, model_id, disk_dir=cache_dir, batch_size=batch_size, device=device)
     if mode == "network":
-        return NetworkScorer(extractor, network.head, threshold)
+        scorer = NetworkScorer(extractor, network.head, threshold)
+        # the full method (LightGlue first) may have its own th_sim, calibrated in its own loop
+        if "full" in network.thresholds:
+            scorer.loop_thresholds = {"full": network.thresholds.get(f"full@{acceptance}", network.thresholds["full"])}
+        return scorer
     return CosineScorer(extractor, threshold)

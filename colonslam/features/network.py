@@ -158,6 +158,7 @@ class NetworkScorer:
         self.device = getattr(extractor, "device", torch.device("cpu"))
         self.head = head.to(self.device).eval()
         self.threshold = float(threshold)
+        self.loop_thresholds: dict[str, float] = {}  # per loop mode calibrated apart (the checkpoint's "full")
         h = hashlib.blake2b(digest_size=8)
         update_digest(h, self.head.state_dict())
         self.identity = f"{getattr(extractor, 'key', None)}+head:{h.hexdigest()}"  # descriptors and head: what the scores depend on

@@ -79,7 +79,8 @@ class ColonSLAM:
         self.scorer = scorer if self.config.uses_network else None
         self.matcher = matcher if self.config.uses_lightglue else None
         self.th_sim = self.config.th_sim if self.config.th_sim is not None else (
-            float(scorer.threshold) if scorer is not None else None)
+            float(getattr(scorer, "loop_thresholds", {}).get(self.config.mode, scorer.threshold))
+            if scorer is not None else None)
         self.th_lg = self.config.th_lg if self.config.th_lg is not None else int(getattr(matcher, "threshold", 100))
         # the pair budget: the config's (0: none), else the matcher profile's (cpu: a few), else none
         budget = self.config.lg_max_pairs if self.config.lg_max_pairs is not None else getattr(
