@@ -3,8 +3,9 @@
 Each ``--run LABEL=DIR`` is the ``--out`` of ``colonslam evaluate --ablation`` (its maps under
 ``DIR/maps/<sequence>/<row>/``), each ``--ceiling LABEL=DIR`` the ``--out`` of ``colonslam
 evaluate --ceiling``. Every map is scored again against its sequence's own labels (pairs when the
-sequence has them), so runs made with other settings are compared on one protocol. Prints one
-markdown table: per row and run the pooled figures and the per-colon spread of F0.5.
+sequence has them), so runs made with other settings are compared on one protocol, on the colons
+that every run of a row has (a run stopped early compares on the colons it finished; the ceilings
+too). Prints one markdown table: per row and run the pooled figures and the per-colon spread of F0.5.
 
     colonslam evaluate --ablation runs/heldout/* --rows network+prior,lightglue+prior,full+prior \\
         --set acceptance=best --out runs/abl_best
@@ -81,8 +82,11 @@ def main() -> int:
     print("| row | run | colons | P | R | F0.5 | F0.5 per colon (mean ± sd, min-max) | TP / FP / FN |")
     print("|---|---|---:|---:|---:|---:|---|---:|")
     for row in ROWS:
-        for label, folder in labelled(args.run):
-            counts = run_counts(folder, row)
+        runs = [(label, run_counts(folder, row)) for label, folder in labelled(args.run)]
+        runs = [(label, counts) for label, counts in runs if counts]
+        common = set.intersection(*(set(c) for _, c in runs)) if runs else set()  # the same colons for every run
+        for label, counts in runs:
+            counts = {name: c for name, c in counts.items() if name in common}
             if not counts:
                 continue
             p, r, f = pooled(list(counts.values()))
@@ -93,7 +97,8 @@ def main() -> int:
                   f"{np.mean(per):.2f} ± {np.std(per):.2f} ({min(per):.2f}-{max(per):.2f}) | {tp} / {fp} / {fn} |")
         for label, folder in labelled(args.ceiling):
             for level, key in zip(("place", "per image"), CEILING_KEYS[row]):
-                counts = ceiling_counts(folder, key)
+                counts = {n: c for n, c in ceiling_counts(folder, key).items() if not common or n in common}
+                level += " (no prior)" if key.endswith("lightglue") else ""
                 if counts:
                     p, r, f = pooled(list(counts.values()))
                     tp, fp, fn = (sum(c[k] for c in counts.values()) for k in range(3))

@@ -192,7 +192,7 @@ def test_simulated_sequence(tiny_sequence, tmp_path):
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
         ex = Explorer(server, load_explorer_data(tmp_path / "map"))
-        assert ex.data.labels is not None and ex.data.labels_source == tiny_sequence.resolve() / "labels.txt"
+        assert ex.data.labels is not None and ex.data.labels_source == tiny_sequence.resolve() / "covisible_pairs.csv"
         for node, members in enumerate(ex.data.tmap.nodes):
             ex.select(node)
             assert sorted(ex.detail.clouds) == sorted(members)
