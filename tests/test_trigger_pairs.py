@@ -14,8 +14,11 @@ from colonslam.topo.slam import map_sequence
 
 
 def decisions(sequence, knowledge, level, min_pairs):
-    matcher = GroundTruthMatcher(knowledge, level)
-    tmap = map_sequence(sequence, SLAMConfig(mode="lightglue", lg_min_pairs=min_pairs), None, matcher)
+    # per image: a matcher that fires on any common wall (not at the measured rates), and the
+    # paper's acceptance, so that only the trigger's pair rule is under test
+    matcher = GroundTruthMatcher(knowledge, level, rates=((0.0, 0.0), (knowledge.keyframe_threshold, 1.0)))
+    config = SLAMConfig(mode="lightglue", lg_min_pairs=min_pairs, acceptance="best")
+    tmap = map_sequence(sequence, config, None, matcher)
     return tmap, [(d.node, d.new_node, d.trigger) for d in tmap.decisions]
 
 
