@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from colonslam.errors import MapError, SequenceError, warn
+from colonslam.errors import MapError, SequenceError, short, warn
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import CovisibilityLabels
 from colonslam.io.paths import check_regular_file
@@ -26,8 +26,7 @@ PAIRS_HEADER = "submap_a,submap_b"
 
 def _submap_id(token: str, line_no: int, num_submaps: int | None, source: str | Path) -> int:
     if not (token.isascii() and token.isdigit()):  # '¹' passes isdigit() but is no id
-        shown = token if len(token) <= 40 else token[:37] + "..."
-        raise SequenceError(source, f"line {line_no}: {shown!r} is not a submap id")
+        raise SequenceError(source, f"line {line_no}: {short(token)} is not a submap id")
     submap = int(token)
     if num_submaps is not None and submap >= num_submaps:
         raise SequenceError(source, f"line {line_no}: submap {submap} is not in the sequence "
@@ -58,9 +57,8 @@ def parse_pairs(text: str, num_submaps: int | None = None, source: str | Path = 
         a, b = (_submap_id(t, line_no, num_submaps, source) for t in tokens)
         if a == b:
             raise SequenceError(source, f"line {line_no}: submap {a} paired with itself")
-        pairs.add((min(a, b), max(a, b)))
-    count = num_submaps if num_submaps is not None else 1 + max((b for _, b in pairs), default=-1)
-    return CovisibilityLabels.from_pairs(pairs, count)
+        pairs.add((a, b))
+    return CovisibilityLabels.from_pairs(pairs, num_submaps)
 
 
 def parse_labels(text: str, num_submaps: int | None = None, source: str | Path = LABELS_FILE

@@ -194,20 +194,21 @@ class ColonSLAM:
         verdict = score_l(sim, lengths, [len(g) for g in members], self.config.top_k, self.config.score_rule,
                           self.config.coverage_fraction)
         candidates = [c.to_dict(window.nodes) for c in verdict.ranking[:NUM_CANDIDATES_RECORDED]]
-        scores = dict(zip(submaps, member_scores(sim, lengths, self.config.top_k).tolist())) if submaps else {}
+        # each submap's own score_L, for the place check only (the paper's rule never asks for it)
+        scores = (dict(zip(submaps, member_scores(sim, lengths, self.config.top_k).tolist()))
+                  if submaps and self.acceptance == "majority" else {})
         if mode == "full":  # trigger a first: preferred over trigger b when both fire
             order = [window.nodes[c.node] for c in verdict.ranking][: self.config.lg_max_nodes]
-            found = self.lightglue(keyframes, order, sim, columns, accept=lambda node, member: self.place_check(
-                node, keyframes, {member}, scores, sim, columns))
-            if found is not None:
-                return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
-        if mode == "full" and self.in_band(verdict.score_l):  # L unsure: more LightGlue pairs, best nodes first
-            order = [window.nodes[c.node] for c in verdict.ranking][: self.config.lg_max_nodes]
-            found = self.lightglue(keyframes, order, sim, columns, accept=lambda node, member: self.place_check(
-                node, keyframes, {member}, scores, sim, columns), skip=self.lg_max_pairs,
-                budget=self.config.band_pairs)
-            if found is not None:
-                return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
+
+            def accept(node: int, member: int) -> bool:
+                return self.place_check(node, keyframes, {member}, scores, sim, columns)
+            passes = [{}]
+            if self.in_band(verdict.score_l):  # L unsure: a second pass over the next most similar pairs
+                passes.append({"skip": self.lg_max_pairs, "budget": self.config.band_pairs})
+            for extra in passes:
+                found = self.lightglue(keyframes, order, sim, columns, accept=accept, **extra)
+                if found is not None:
+                    return Localization(found[0], "lightglue", verdict.score_l, found[1], candidates)
         if trigger_b(verdict.score_l, self.th_sim):
             if self.acceptance == "best":
                 return Localization(window.nodes[verdict.best], "network", verdict.score_l, None, candidates)
