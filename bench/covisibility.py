@@ -42,7 +42,7 @@ from colonslam.sim.groundtruth import (  # noqa: E402
 )
 from colonslam.topo.config import SLAMConfig  # noqa: E402
 from colonslam.topo.models import Models  # noqa: E402
-from colonslam.topo.scoring import max_per_node, topk_mean_per_submap, vote  # noqa: E402
+from colonslam.topo.rules import member_scores  # noqa: E402
 
 BINS = (0.0, 1e-9, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0 + 1e-9)
 CANDIDATES = (("overlap", 0.2), ("overlap", 0.3), ("overlap", 0.4), ("overlap", 0.5), ("overlap", 0.6),
@@ -65,8 +65,7 @@ def l_scores(sequence, scorer) -> np.ndarray:
     for j in range(n):
         for i in range(j):
             sim = np.asarray(scorer.similarity(descriptors[j], descriptors[i]), np.float32)
-            per = max_per_node(topk_mean_per_submap(sim, np.array([sim.shape[1]]), 3), np.array([1]))
-            out[j, i] = vote(per).score_l
+            out[j, i] = member_scores(sim, [sim.shape[1]], 3)[0]
     return out
 
 
