@@ -1,0 +1,214 @@
+"""One submap placed in another's frame: keyframe matches lifted to 3D on both sides, then a robust Sim(3).
+
+The keyframe pairs come from the loop's own matcher and feature cache: the images of both submaps
+are screened by mutual nearest neighbours of their cached descriptors (the loop's pre-filter, one
+matrix product per image), and LightGlue runs only on the most promising pairs. Each match whose
+keypoints both lift to 3D (``lift.py``) is a 3D-3D correspondence; the correspondences of all
+pairs are pooled, because one pair sees a strip of wall and several pairs spread the fit over the
+shared place.
+
+Why 3D-3D and not PnP: the scale between two monocular submaps is only observable from 3D on both
+sides, and a fisheye keypoint at the rim has no pinhole coordinates for ``solvePnP``. The Sim(3)
+is fitted by RANSAC on minimal samples with Umeyama's closed form, then refitted on its inliers.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Protocol
+
+import numpy as np
+
+from colonslam.features.prefilter import mutual_counts
+from colonslam.io.model import Camera, Submap
+from colonslam.register.geometry import extent, sim3_ransac
+from colonslam.register.lift import lift, sparse_depth
+
+
+@dataclass(frozen=True)
+class RegisterConfig:
+    """How a node is registered; every field is recorded in registration.json's settings."""
+
+    pairs: int = 6  # LightGlue keyframe pairs per submap pair, the most mutual neighbours first
+    per_keyframe: int = 2  # at most this many of those pairs share one keyframe (spread over the place)
+    enough: int = 400  # stop matching more pairs of a submap pair once this many correspondences are lifted
+    screen_keypoints: int = 256  # the screen compares each image's strongest keypoints only
+    min_pair_matches: int = 15  # a keyframe pair with fewer LightGlue matches adds nothing
+    radius: float = 0.04  # lifting: projected points within this fraction of the image diagonal
+    support: int = 2  # lifting: points that must agree on a keypoint's depth
+    tolerance: float = 0.06  # inlier: mapped point within this fraction of its distance from the camera
+    iterations: int = 400  # RANSAC samples
+    min_inliers: int = 20  # fewer inliers: not registered
+    min_inlier_ratio: float = 0.25  # inliers / lifted correspondences below this: not registered
+    max_tries: int = 3  # registered members a submap is matched against before it is given up
+    seed: int = 0
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class FeatureMatcher(Protocol):
+    """What registration asks of ``features.matching.LightGlueMatcher`` (tests pass fakes)."""
+
+    def features(self, keyframes) -> list: ...
+
+    def match_batch(self, pairs) -> list[np.ndarray]: ...
+
+
+@dataclass
+class PairEstimate:
+    """x_target = scale * rotation @ x_source + translation, or why there is none (``ok`` False)."""
+
+    source: int
+    target: int
+    ok: bool
+    scale: float = 1.0
+    rotation: np.ndarray | None = None
+    translation: np.ndarray | None = None
+    inliers: int = 0
+    correspondences: int = 0
+    residual: float = 0.0  # median inlier error / the target submap's extent
+    note: str = ""
+
+
+def usable(submap: Submap, camera: Camera | None) -> str | None:
+    """Why ``submap`` cannot be registered at all, or None."""
+    if camera is None:
+        return "the sequence has no camera (sequence.json), so keypoints cannot be lifted to 3D"
+    if not submap.has_points:
+        return "the submap has no 3D points (points.ply)"
+    if not submap.has_poses:
+        return "the submap has no keyframe poses (keyframes.json)"
+    return None
+
+
+def screen_similarity(matcher) -> float:
+    prefilter = getattr(matcher, "prefilter", None)
+    value = getattr(prefilter, "min_similarity", None)
+    return 0.8 if value is None else float(value)
+
+
+def strongest(features, count: int) -> np.ndarray:
+    """The descriptors of an image's ``count`` highest-scoring keypoints (what the screen compares)."""
+    if len(features) <= count:
+        return features.descriptors
+    return features.descriptors[np.argsort(-np.asarray(features.scores), kind="stable")[:count]]
+
+
+def screen_counts(features_a: list, features_b: list, similarity: float, keypoints: int, device="cpu") -> np.ndarray:
+    """(len a, len b) mutual-neighbour counts between the two submaps' keyframes, on their strongest keypoints."""
+    others = [strongest(f, keypoints) for f in features_b]
+    counts = np.zeros((len(features_a), len(features_b)), np.int64)
+    for i, fa in enumerate(features_a):
+        counts[i] = mutual_counts(strongest(fa, keypoints), others, similarity, device)
+    return counts
+
+
+def choose_pairs(counts: np.ndarray, count: int, per_keyframe: int) -> list[tuple[int, int, int]]:
+    """(index in a, index in b, mutual neighbours) of the keyframe pairs to match, most promising first,
+    no keyframe in more than ``per_keyframe`` of them."""
+    order = np.argsort(-counts, axis=None, kind="stable")
+    used_a: dict[int, int] = {}
+    used_b: dict[int, int] = {}
+    chosen = []
+    for flat in order:
+        i, j = np.unravel_index(flat, counts.shape)
+        c = int(counts[i, j])
+        if len(chosen) == count or c == 0:
+            break
+        if used_a.get(i, 0) >= per_keyframe or used_b.get(j, 0) >= per_keyframe:
+            continue
+        used_a[i] = used_a.get(i, 0) + 1
+        used_b[j] = used_b.get(j, 0) + 1
+        chosen.append((int(i), int(j), c))
+    return chosen
+
+
+class Screens:
+    """The features of each submap and the screen of each submap pair, computed once per node."""
+
+    def __init__(self, matcher, config):
+        self.matcher, self.config = matcher, config
+        self.features: dict[int, list] = {}
+        self.counts: dict[tuple[int, int], np.ndarray] = {}
+
+    def of(self, submap: Submap) -> list:
+        if submap.id not in self.features:
+            self.features[submap.id] = self.matcher.features(submap.keyframes)
+        return self.features[submap.id]
+
+    def screen(self, a: Submap, b: Submap) -> np.ndarray:
+        if (a.id, b.id) not in self.counts:
+            self.counts[(a.id, b.id)] = screen_counts(self.of(a), self.of(b), screen_similarity(self.matcher),
+                                                      self.config.screen_keypoints,
+                                                      getattr(self.matcher, "device", "cpu"))
+        return self.counts[(a.id, b.id)]
+
+
+def correspondences(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher,
+                    config: RegisterConfig, screens: Screens | None = None
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
+    """(source points, target points, target ranges, LightGlue matches) pooled over the chosen pairs.
+
+    Pairs are matched a few at a time, best first, until ``enough`` correspondences are lifted:
+    a submap pair that overlaps well is settled by its first pairs.
+    """
+    screens = screens or Screens(matcher, config)
+    fs, ft = screens.of(source), screens.of(target)
+    chosen = choose_pairs(screens.screen(source, target), config.pairs, config.per_keyframe)
+    radius = config.radius * float(np.hypot(camera.width, camera.height))
+    xs, xt, rt, total, lifted = [], [], [], 0, 0
+    step = max(1, (config.pairs + 1) // 2)
+    for start in range(0, len(chosen), step):
+        if lifted >= config.enough:
+            break
+        batch = chosen[start:start + step]
+        for (i, j, _), matches in zip(batch, matcher.match_batch([(fs[i], ft[j]) for i, j, _ in batch])):
+            matches = np.asarray(matches).reshape(-1, 2)
+            total += len(matches)
+            if len(matches) < config.min_pair_matches:
+                continue
+            ps, oks, _ = lift(fs[i].keypoints[matches[:, 0]], sparse_depth(source, source.keyframes[i], camera),
+                              camera, radius, config.support)
+            pt, okt, ranges = lift(ft[j].keypoints[matches[:, 1]], sparse_depth(target, target.keyframes[j], camera),
+                                   camera, radius, config.support)
+            keep = oks & okt
+            xs.append(ps[keep])
+            xt.append(pt[keep])
+            rt.append(ranges[keep])
+            lifted += int(keep.sum())
+    if not xs:
+        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), total
+    return np.concatenate(xs), np.concatenate(xt), np.concatenate(rt), total
+
+
+def estimate_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher, config: RegisterConfig,
+                  screens: Screens | None = None) -> PairEstimate:
+    """The Sim(3) taking ``source``'s frame to ``target``'s, with its inliers and residual, or why not."""
+    for submap in (source, target):
+        reason = usable(submap, camera)
+        if reason is not None:
+            who = "this submap" if submap is source else f"submap {target.id}"
+            return PairEstimate(source.id, target.id, False, note=reason.replace("the submap", who))
+    xs, xt, rt, matches = correspondences(source, target, camera, matcher, config, screens)
+    if len(xs) < config.min_inliers:
+        return PairEstimate(source.id, target.id, False, correspondences=len(xs),
+                            note=f"{matches} LightGlue matches with submap {target.id}, {len(xs)} lifted to 3D on "
+                                 f"both sides (needs {config.min_inliers})")
+    rng = np.random.default_rng([config.seed, source.id, target.id])
+    tolerance = config.tolerance * np.maximum(rt, 1e-9)
+    scale, rotation, translation, mask = sim3_ransac(xs, xt, tolerance, rng, config.iterations)
+    inliers = int(mask.sum())
+    size = extent(target.points)
+    residual = 0.0
+    if inliers:
+        error = np.linalg.norm(scale * xs[mask] @ rotation.T + translation - xt[mask], axis=1)
+        residual = float(np.median(error) / size) if size > 0 else 0.0
+    ratio = inliers / len(xs)
+    if inliers < config.min_inliers or ratio < config.min_inlier_ratio:
+        return PairEstimate(source.id, target.id, False, inliers=inliers, correspondences=len(xs), residual=residual,
+                            note=f"{inliers} of {len(xs)} correspondences with submap {target.id} agree on one "
+                                 f"similarity (needs {config.min_inliers} and {config.min_inlier_ratio:.0%})")
+    return PairEstimate(source.id, target.id, True, scale, rotation, translation, inliers, len(xs), residual,
+                        note=f"{inliers} of {len(xs)} 3D-3D correspondences from {matches} LightGlue matches "
+                             f"with submap {target.id}")
