@@ -64,7 +64,19 @@ def _add_run(sub) -> None:
     p.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one option")
+    p.add_argument("--no-register", action="store_true",
+                   help="do not place each node's submaps in one frame afterwards (registration.json)")
     p.set_defaults(entry="colonslam.topo.command:run_command")
+
+
+def _add_register(sub) -> None:
+    p = sub.add_parser("register", help="place each node's submaps of a map in one 3D frame (registration.json)")
+    p.add_argument("map")
+    p.add_argument("--sequence", help="the map's sequence, when it is not where map.json says")
+    p.add_argument("--recompute", action="store_true", help="register every node again, reusing nothing")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one of the map's matcher options, e.g. cache_dir=runs/cache")
+    p.set_defaults(entry="colonslam.register.command:register_command")
 
 
 def _add_batch(sub) -> None:
@@ -242,7 +254,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"colonslam {__version__}")
     parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    for add in (_add_simulate, _add_relabel, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore,
+    for add in (_add_simulate, _add_relabel, _add_run, _add_register, _add_batch, _add_localize, _add_evaluate, _add_explore,
                 _add_train, _add_import_colmap, _add_export, _add_snapshot, _add_video, _add_simulate_video,
                 _add_info):
         add(sub)

@@ -47,7 +47,7 @@ def project(camera: Camera, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndar
     if camera.model == "kannala_brandt":
         theta = np.arctan2(r, p[:, 2])
         scale = np.where(r > 1e-12, _theta_d(theta, _coefficients(camera)) / np.maximum(r, 1e-12), 0.0)
-        valid = theta < np.radians(100.0)
+        valid = theta < np.radians(150.0)  # within the range where the image radius still grows with the angle
     else:
         z = np.where(p[:, 2] > 1e-9, p[:, 2], 1e-9)
         scale = 1.0 / z

@@ -37,31 +37,44 @@ def sparse_depth(submap: Submap, keyframe: Keyframe, camera: Camera) -> SparseDe
 
 
 def lift(keypoints: np.ndarray, depth: SparseDepth, camera: Camera, radius: float, support: int = 2,
-         front: float = 0.15, nearest: int = 8) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+         front: float = 0.2) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(points in the submap frame (N, 3), lifted mask (N,), range from the camera (N,)).
 
-    Of the ``nearest`` points projecting within ``radius`` pixels of a keypoint, those within
-    ``front`` (relative) of the closest one form the visible surface; at least ``support`` of them
-    must agree, and their median range is the keypoint's.
+    Of the points projecting within ``radius`` pixels of a keypoint, those within ``front``
+    (relative) of the closest one form the visible surface; at least ``support`` of them must be
+    there. Their ranges are fitted by a plane in pixel offsets (weighted towards the nearest
+    projections) and read at the keypoint: on a wall seen at a slant the ranges around a
+    keypoint grow to one side, and their mean would sit off the keypoint's own. With too few
+    points for a plane, the weighted mean is used.
     """
     keypoints = np.asarray(keypoints, np.float64).reshape(-1, 2)
     n = len(keypoints)
-    out, ok, ranges = np.zeros((n, 3)), np.zeros(n, bool), np.zeros(n)
     if n == 0 or len(depth.uv) < support:
-        return out, ok, ranges
-    d2 = ((keypoints[:, None, :] - depth.uv[None, :, :]) ** 2).sum(axis=2)  # (N, P)
-    k = min(nearest, d2.shape[1])
-    order = np.argpartition(d2, k - 1, axis=1)[:, :k]
-    near_d2 = np.take_along_axis(d2, order, axis=1)
-    near_r = np.where(near_d2 <= radius * radius, depth.ranges[order], np.inf)
-    closest = near_r.min(axis=1)
-    surface = near_r <= closest[:, None] * (1 + front)
+        return np.zeros((n, 3)), np.zeros(n, bool), np.zeros(n)
+    kp, uv = keypoints.astype(np.float32), depth.uv.astype(np.float32)
+    d2 = (kp * kp).sum(1)[:, None] + (uv * uv).sum(1)[None, :] - 2 * kp @ uv.T  # (N, P)
+    near = d2 <= np.float32(radius * radius)
+    ranges = np.where(near, depth.ranges.astype(np.float32)[None, :], np.float32(np.inf))
+    closest = ranges.min(axis=1)
+    surface = near & (ranges <= closest[:, None] * (1 + front))
     count = surface.sum(axis=1)
     ok = np.isfinite(closest) & (count >= support)
-    masked = np.where(surface, near_r, np.nan)
-    with np.errstate(all="ignore"):
-        ranges = np.where(ok, np.nanmedian(np.where(ok[:, None], masked, 0.0), axis=1), 0.0)
-    rays = pixel_rays(camera, keypoints)
-    p_cam = rays * ranges[:, None]
-    out = p_cam @ depth.pose[:3, :3].T + depth.pose[:3, 3]
-    return out, ok, ranges
+    w = np.where(surface, 1.0 / (1.0 + np.maximum(d2, 0) / (0.25 * radius * radius)), 0.0)
+    r = np.where(surface, ranges, 0.0)
+    du = (uv[None, :, 0] - kp[:, None, 0]) / radius
+    dv = (uv[None, :, 1] - kp[:, None, 1]) / radius
+    sw = w.sum(1)
+    mean = np.where(ok, (w * r).sum(1) / np.maximum(sw, 1e-12), 0.0)
+    # weighted least squares r ~ a + b du + c dv; the keypoint's range is a
+    m = np.stack([np.stack([sw, (w * du).sum(1), (w * dv).sum(1)], -1),
+                  np.stack([(w * du).sum(1), (w * du * du).sum(1), (w * du * dv).sum(1)], -1),
+                  np.stack([(w * dv).sum(1), (w * du * dv).sum(1), (w * dv * dv).sum(1)], -1)], 1).astype(np.float64)
+    rhs = np.stack([(w * r).sum(1), (w * r * du).sum(1), (w * r * dv).sum(1)], -1).astype(np.float64)
+    plane = ok & (count >= 4) & (np.abs(np.linalg.det(m)) > 1e-6 * np.maximum(sw, 1e-12) ** 3)
+    estimate = mean.astype(np.float64)
+    if plane.any():
+        fitted = np.linalg.solve(m[plane], rhs[plane][..., None])[:, 0, 0]
+        lo, hi = closest[plane] / (1 + front), closest[plane] * (1 + front) ** 2
+        estimate[plane] = np.clip(fitted, lo, hi)  # a plane read outside its points' span is not trusted further
+    p_cam = pixel_rays(camera, keypoints) * estimate[:, None]
+    return p_cam @ depth.pose[:3, :3].T + depth.pose[:3, 3], ok, estimate

@@ -95,7 +95,7 @@ def _failure(submap: int, tried: dict[tuple[int, int], PairEstimate]) -> str:
 
 @dataclass
 class MapRegistration:
-    """The registrations of a map's nodes, and how many were reused or computed (and in what time)."""
+    """The registrations of a map's nodes; how many nodes of several submaps were reused or computed, and the time."""
 
     registrations: dict[int, NodeRegistration]
     reused: int
@@ -123,11 +123,11 @@ def register_nodes(nodes: list[list[int]], sequence: Sequence, matcher: FeatureM
         found = old.get(tuple(members))
         if found is not None:
             regs[node] = NodeRegistration(node, found.reference, list(found.members), dict(found.placements))
-            reused += 1
+            reused += len(members) > 1
             continue
         if len(members) > 1 and loaded is None:
             loaded = matcher() if callable(matcher) and not hasattr(matcher, "features") else matcher
         regs[node] = register_node(node, members, sequence, loaded, config)
-        computed += 1
+        computed += len(members) > 1
     return MapRegistration(regs, reused, computed, time.perf_counter() - start)
 

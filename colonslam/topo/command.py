@@ -7,11 +7,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from colonslam.errors import MapError, OutputError
+from colonslam.errors import ColonSLAMError, MapError, OutputError, warn
 from colonslam.io.layout import submap_clash
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
+from colonslam.register.maps import previous_registration, register_map, summary
 from colonslam.topo.config import SLAMConfig, config_for_reuse, slam_config
 from colonslam.topo.map import Decision, is_map_folder, load_map, save_map
 from colonslam.topo.models import Models
@@ -49,6 +50,8 @@ def run_command(args) -> int:
                                                     f"({d.trigger}, {d.elapsed_ms:.0f} ms)")
 
         tmap = map_sequence(sequence, config, scorer, matcher, on_decision=show)
+    register = not getattr(args, "no_register", False)
+    previous = previous_registration(out) if register and is_map_folder(out) else None
     save_map(tmap, out)
     triggers = Counter(d.trigger for d in tmap.decisions)
     print(f"{sequence.name}: {len(sequence)} submaps -> {len(tmap.nodes)} nodes, {len(tmap.edges)} edges in "
@@ -61,8 +64,21 @@ def run_command(args) -> int:
         s = evaluate_nodes(tmap.nodes, sequence.labels).summary()
         print(f"against {own_labels_path(sequence.root).name}: P {s['precision']:.3f}  R {s['recall']:.3f}  F0.5 {s['f05']:.3f}  "
               f"(TP {s['TP']}, FP {s['FP']}, TN {s['TN']}, FN {s['FN']})")
+    if register:
+        register_saved(out, tmap, sequence, models, previous)
     print(f"map written to {out}")
     return 0
+
+
+def register_saved(out: Path, tmap, sequence, models: Models, previous) -> None:
+    """Node registration after the map is saved: the map stands even when registration cannot run
+    (no LightGlue weights installed); ``colonslam register`` can add it later."""
+    try:
+        result = register_map(out, tmap.nodes, sequence, models.matcher, models.settings.to_dict(), previous=previous)
+    except ColonSLAMError as error:
+        warn(None, f"node registration skipped: {error} (run 'colonslam register {out}' once it is fixed)")
+        return
+    print(summary(result, out))
 
 
 def localize_command(args) -> int:
