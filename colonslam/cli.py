@@ -195,6 +195,9 @@ def _add_export(sub) -> None:
     p.add_argument("--out", help="PLY file for --node")
     p.add_argument("--all", metavar="DIR", help="write one PLY per node into DIR")
     p.add_argument("--colors", choices=["image", "submap"], default="image")
+    p.add_argument("--frame", choices=["node", "submap"], default="node",
+                   help="node (default): the registered submaps in the node's frame (registration.json), each "
+                        "submap's transform in the PLY header; submap: every submap in its own frame")
     p.set_defaults(entry="colonslam_explorer.command:export_command")
 
 

@@ -11,13 +11,15 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from colonslam.errors import ConfigError, MapError
+from colonslam.io.atomic import atomic_write_bytes
 from colonslam.io.paths import check_output_file, check_output_folder
-from colonslam.io.ply import write_points_ply
+from colonslam.io.ply import decode_points_ply
+from colonslam.register.store import read_registration
 from colonslam_explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
 from colonslam_explorer.annotate import LabelStore, check_writable
 from colonslam_explorer.corrector import check_output, default_output
 from colonslam_explorer.data import ExplorerData, load_explorer_data
-from colonslam_explorer.export import check_node, export_filename, node_cloud
+from colonslam_explorer.export import check_node, export_filename, export_registration, node_ply_bytes
 from colonslam_explorer.followup import FollowUp, load_followup
 
 
@@ -187,38 +189,74 @@ def export_command(args) -> int:
         raise ConfigError(None, "give either --node N --out FILE.ply or --all DIR")
     if args.node is not None and not args.out:
         raise ConfigError(None, "--node needs --out FILE.ply")
+    map_dir = Path(args.map) if Path(args.map).is_dir() else Path(args.map).parent
     if args.node is not None:
-        map_dir = Path(args.map) if Path(args.map).is_dir() else Path(args.map).parent
         check_output_file(args.out, not_inside=[map_dir], replaces=(".ply",))
     else:
         check_output_folder(args.all)
     data = load_explorer_data(args.map)
     tmap, sequence = data.tmap, data.sequence
+    frame = getattr(args, "frame", "node") or "node"
+    registrations = read_registration(map_dir) if frame == "node" else {}
     where = Path(args.map)
     if args.node is not None:
         members = check_node(tmap, args.node, where)
-        points, colors, ids = node_cloud(sequence, members, args.colors)
-        if not len(points):
-            raise MapError(where, f"node {args.node} has no 3D points (its submaps have no points.ply)")
-        write_points_ply(args.out, points, colors, {"submap": ids})
-        print(f"colonslam export: node {args.node}: {len(points)} points from {len(members)} submaps -> {args.out}")
+        registration, note = export_registration(registrations, members, frame)
+        data_bytes = node_ply_bytes(sequence, members, args.colors, registration)
+        count = _point_count(data_bytes)
+        if not count:
+            raise MapError(where, f"node {args.node} has no 3D points{_in_frame(registration)} "
+                                  f"(its submaps have no points.ply{_or_unregistered(registration)})")
+        atomic_write_bytes(args.out, data_bytes)
+        print(f"colonslam export: node {args.node}: {count} points from {_used(registration, members)} submaps"
+              f"{_in_frame(registration)} -> {args.out}")
+        if note:
+            print(f"colonslam export: node {args.node}: {note}")
         return 0
     folder = Path(args.all)
     if folder.exists() and not folder.is_dir():
         raise ConfigError(folder, "--all needs a folder, and this is a file")
-    written, empty = 0, []
+    written, empty, own_frame = 0, [], []
     for node, members in enumerate(tmap.nodes):
-        points, colors, ids = node_cloud(sequence, members, args.colors)
-        if not len(points):
+        registration, note = export_registration(registrations, members, frame)
+        if note:
+            own_frame.append(node)
+        data_bytes = node_ply_bytes(sequence, members, args.colors, registration)
+        if not _point_count(data_bytes):
             empty.append(node)
             continue
-        write_points_ply(folder / export_filename(node), points, colors, {"submap": ids})
+        atomic_write_bytes(folder / export_filename(node), data_bytes)
         written += 1
     print(f"colonslam export: {written} node PLY files -> {folder}")
     if empty:
-        print(f"colonslam export: skipped {len(empty)} node(s) without 3D points: "
-              f"{', '.join(map(str, empty[:20]))}{' ...' if len(empty) > 20 else ''}")
+        print(f"colonslam export: skipped {len(empty)} node(s) without 3D points: {_listed(empty)}")
+    if own_frame:
+        print(f"colonslam export: {len(own_frame)} node(s) of several submaps have no registration, written in each "
+              f"submap's own frame (run 'colonslam register MAP'): {_listed(own_frame)}")
     return 0
+
+
+def _point_count(data: bytes) -> int:
+    return len(decode_points_ply(data)[0])
+
+
+def _in_frame(registration) -> str:
+    return f" in the node frame (submap {registration.reference}'s)" if registration is not None else ""
+
+
+def _or_unregistered(registration) -> str:
+    return ", or none of them is registered" if registration is not None else ""
+
+
+def _used(registration, members: list[int]) -> str:
+    if registration is None:
+        return str(len(members))
+    return f"{len(registration.registered)} of {len(members)} (the others are not registered: --frame submap has them)" \
+        if len(registration.registered) < len(members) else str(len(members))
+
+
+def _listed(nodes: list[int]) -> str:
+    return f"{', '.join(map(str, nodes[:20]))}{' ...' if len(nodes) > 20 else ''}"
 
 
 def snapshot_command(args) -> int:

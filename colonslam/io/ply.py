@@ -24,7 +24,8 @@ _ELEMENT_LINE = re.compile(rb"^element\s+\S+\s+(\d+)\s*$", re.MULTILINE)
 
 
 def encode_points_ply(points: np.ndarray, colors: np.ndarray | None = None,
-                      attributes: dict[str, np.ndarray] | None = None) -> bytes:
+                      attributes: dict[str, np.ndarray] | None = None, comments: list[str] | None = None) -> bytes:
+    """Binary PLY bytes; ``comments`` (one line each, printable ASCII) follow the 'written by colonslam' line."""
     points = np.asarray(points, dtype=np.float32).reshape(-1, 3)
     fields = [("x", "<f4"), ("y", "<f4"), ("z", "<f4")]
     if colors is not None:
@@ -42,15 +43,20 @@ def encode_points_ply(points: np.ndarray, colors: np.ndarray | None = None,
     for name, values in attributes.items():
         data[name] = values
     ply = PlyData([PlyElement.describe(data, "vertex")], text=False, byte_order="<",
-                  comments=["written by colonslam"])
+                  comments=["written by colonslam", *(_comment_line(c) for c in comments or ())])
     buffer = io.BytesIO()
     ply.write(buffer)
     return buffer.getvalue()
 
 
 def write_points_ply(path: str | Path, points: np.ndarray, colors: np.ndarray | None = None,
-                     attributes: dict[str, np.ndarray] | None = None) -> None:
-    atomic_write_bytes(path, encode_points_ply(points, colors, attributes))
+                     attributes: dict[str, np.ndarray] | None = None, comments: list[str] | None = None) -> None:
+    atomic_write_bytes(path, encode_points_ply(points, colors, attributes, comments))
+
+
+def _comment_line(text: str) -> str:
+    """A PLY header comment must stay one line of ASCII: anything else would break the header."""
+    return re.sub(r"[^\x20-\x7e]", "?", " ".join(str(text).split()))
 
 
 def _check_counts(data: bytes, source: str | Path) -> None:

@@ -95,3 +95,12 @@ def compose(outer: SubmapPlacement, inner: SubmapPlacement) -> tuple[float, np.n
     rotation = outer.rotation @ inner.rotation
     translation = outer.scale * outer.rotation @ inner.translation + outer.translation
     return scale, rotation, translation
+
+
+def for_members(registrations: dict[int, NodeRegistration], members: list[int]) -> NodeRegistration | None:
+    """The registration computed for exactly these members (in this order), or None: a node whose
+    members changed since (a replay step, a correction) has none until it is registered again."""
+    for registration in registrations.values():
+        if list(registration.members) == list(members):
+            return registration
+    return None
