@@ -17,10 +17,11 @@ import numpy as np
 class SubmapPlacement:
     """x_node = scale * rotation @ x_submap + translation, with how well the estimate is supported.
 
-    ``inliers`` counts the correspondences the robust estimate kept; ``residual`` is their median
-    alignment error in the node frame divided by the reference submap's extent (so 0.02 means 2 %
-    of the place's size, comparable across submaps of any monocular scale). ``via`` is the member
-    whose frame the estimate was made against when it did not match the reference directly (the
+    ``inliers`` counts the 3D-3D correspondences the robust estimate kept; ``residual`` is their
+    median alignment error divided by the extent of the submap matched against (so 0.02 means 2 %
+    of the place's size, comparable across submaps of any monocular scale). Both stay 0 for the
+    reference and for a submap not registered, whose ``note`` says why. ``via`` is the member whose
+    frame the estimate was made against when it did not match the reference directly (the
     transform stored is always the composed one, into the reference's frame).
     """
 
