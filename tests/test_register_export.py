@@ -38,7 +38,7 @@ def _comments(data: bytes) -> list[str]:
     return [line[len("comment "):] for line in header.splitlines() if line.startswith("comment ")]
 
 
-def _today(sequence, members) -> bytes:
+def _own_frames(sequence, members) -> bytes:
     """What export wrote before registration: every submap's points as stored, tagged with its id."""
     points = np.concatenate([sequence[s].points for s in members])
     colors = np.concatenate([sequence[s].colors for s in members])
@@ -75,7 +75,7 @@ def test_node_frame_by_default_submap_frame_as_before(dataset, tmp_path, capsys)
 
     plain = tmp_path / "plain.ply"
     assert main(["export", str(map_dir), "--node", str(node), "--out", str(plain), "--frame", "submap"]) == 0
-    assert plain.read_bytes() == _today(sequence, members) == node_ply_bytes(sequence, members, "image")
+    assert plain.read_bytes() == _own_frames(sequence, members) == node_ply_bytes(sequence, members, "image")
 
 
 def test_without_a_matching_registration_each_submap_keeps_its_frame(dataset, tmp_path, capsys):
@@ -83,12 +83,12 @@ def test_without_a_matching_registration_each_submap_keeps_its_frame(dataset, tm
     out = tmp_path / "node.ply"
     assert main(["export", str(map_dir), "--node", str(node), "--out", str(out)]) == 0
     assert "has no registration.json" in capsys.readouterr().out
-    assert out.read_bytes() == _today(sequence, members)
+    assert out.read_bytes() == _own_frames(sequence, members)
     stale = _registration(node, members[:-1])  # made when the node had one submap fewer
     write_registration(map_dir, {node: stale})
     assert main(["export", str(map_dir), "--node", str(node), "--out", str(out)]) == 0
     assert "made for other members" in capsys.readouterr().out
-    assert out.read_bytes() == _today(sequence, members)
+    assert out.read_bytes() == _own_frames(sequence, members)
     folder = tmp_path / "all"
     write_registration(map_dir, {node: _registration(node, members)})
     assert main(["export", str(map_dir), "--all", str(folder)]) == 0
