@@ -60,7 +60,7 @@ def measure(folder: str, compute: bool, sets: list[str]) -> dict:
     row = {"map": Path(folder).name if Path(folder).name not in ("map", "") else Path(folder).parent.name,
            "sequence": sequence.name, "submaps": 0, "registered": 0, "covisible": 0, "covisible_registered": 0,
            "wrong_node": 0, "wrong_node_registered": 0, "via": 0, "rotation": [], "scale": [], "translation": [],
-           "seconds": seconds}
+           "seconds": seconds, "detail": []}
     for reg in regs.values():
         if len(reg.members) < 2 or list(reg.members) != tmap.nodes[reg.node]:
             continue
@@ -81,6 +81,11 @@ def measure(folder: str, compute: bool, sets: list[str]) -> dict:
                 row["rotation"].append(errors[s].rotation_deg)
                 row["scale"].append(errors[s].scale)
                 row["translation"].append(errors[s].translation)
+            e = errors.get(s)
+            figures = (f"rotation {e.rotation_deg:.2f} deg, scale {100 * e.scale:.1f} %, translation "
+                       f"{100 * e.translation:.1f} %" if e is not None else "not registered")
+            row["detail"].append(f"{sequence.name} node {reg.node} submap {s} -> {reg.reference}"
+                                 f"{'' if covisible else ' (shares no wall)'}: {figures}; {reg.placement(s).note}")
     return row
 
 
@@ -88,6 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("maps", nargs="+", help="map folders of simulated sequences")
     parser.add_argument("--compute", action="store_true", help="register maps that have no registration.json")
+    parser.add_argument("--detail", action="store_true", help="also one line per submap: its errors and note")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="with --compute: a matcher option over the map's, e.g. cache_dir=runs/cache")
     args = parser.parse_args(argv)
@@ -120,6 +126,8 @@ def main(argv: list[str] | None = None) -> int:
     timed = [r for r in rows if r["seconds"] is not None]
     for r in timed:
         print(f"{r['sequence']}: registered in {r['seconds']:.1f} s")
+    if args.detail:
+        print("\n".join(line for r in rows for line in r["detail"]))
     return 0
 
 

@@ -50,11 +50,12 @@ def camera_pose(z: float, tilt: float) -> np.ndarray:
 
 
 class FakeFeatures:
-    def __init__(self, keypoints: np.ndarray, ids: np.ndarray, descriptors: np.ndarray):
+    def __init__(self, keypoints: np.ndarray, ids: np.ndarray, descriptors: np.ndarray, turn: int = 0):
         self.keypoints = keypoints.astype(np.float32)
         self.ids = ids
         self.descriptors = descriptors.astype(np.float32)
         self.scores = np.ones(len(ids), np.float32)
+        self.turn = turn  # how the view is rolled, in quarter turns: only equally rolled views match
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -62,18 +63,23 @@ class FakeFeatures:
 
 class LandmarkMatcher:
     """Keypoints are the visible landmarks' projections (1 px noise); matches join equal landmarks,
-    plus ``wrong`` of random wrong pairs. Descriptors are one random unit vector per landmark."""
+    plus ``wrong`` of random wrong pairs. Descriptors are one random unit vector per landmark and
+    view roll (``roll``, quarter turns per image): like XFeat's, they match only equally rolled views."""
 
     def __init__(self, landmarks: np.ndarray, wrong: float = 0.3, seed: int = 0):
         self.landmarks = landmarks
         self.wrong = wrong
         self.rng = np.random.default_rng(seed)
-        d = self.rng.normal(size=(len(landmarks), 32))
-        self.codes = d / np.linalg.norm(d, axis=1, keepdims=True)
+        d = self.rng.normal(size=(4, len(landmarks), 32))
+        self.codes = d / np.linalg.norm(d, axis=2, keepdims=True)
         self.world_pose: dict[str, np.ndarray] = {}
+        self.roll: dict[str, int] = {}
         self.pairs_matched = 0
 
     def features(self, keyframes) -> list[FakeFeatures]:
+        return self.turned_features(keyframes, 0)
+
+    def turned_features(self, keyframes, turns: int) -> list[FakeFeatures]:
         out = []
         for kf in keyframes:
             pose = self.world_pose[str(kf.image_path)]
@@ -82,13 +88,17 @@ class LandmarkMatcher:
             inside &= (np.linalg.norm(p_cam, axis=1) < 25) & (p_cam[:, 2] > 0)
             ids = np.flatnonzero(inside)
             noise = np.random.default_rng(len(ids)).normal(0, 1.0, (len(ids), 2))
-            out.append(FakeFeatures(uv[ids] + noise, ids, self.codes[ids]))
+            turn = (self.roll.get(str(kf.image_path), 0) + turns) % 4
+            out.append(FakeFeatures(uv[ids] + noise, ids, self.codes[turn][ids], turn))
         return out
 
     def match_batch(self, pairs) -> list[np.ndarray]:
         out = []
         for a, b in pairs:
             self.pairs_matched += 1
+            if a.turn != b.turn:
+                out.append(np.zeros((0, 2), np.int64))
+                continue
             common, ia, ib = np.intersect1d(a.ids, b.ids, return_indices=True)
             matches = np.stack([ia, ib], axis=1)
             k = int(self.wrong * len(matches) / (1 - self.wrong)) if len(matches) else 0
@@ -100,7 +110,7 @@ class LandmarkMatcher:
 
 
 def make_submap(sid: int, z0: float, z1: float, truth: Truth, matcher: LandmarkMatcher, rng: np.random.Generator,
-                points: bool = True, keyframes: int = 8) -> Submap:
+                points: bool = True, keyframes: int = 8, roll: int = 0) -> Submap:
     """A submap whose cameras travel from z0 to z1, its cloud and poses in the frame ``truth`` gives."""
     kfs = []
     for k, z in enumerate(np.linspace(z0, z1, keyframes)):
@@ -110,6 +120,7 @@ def make_submap(sid: int, z0: float, z1: float, truth: Truth, matcher: LandmarkM
         local[:3, 3] = truth.to_submap(world[:3, 3][None])[0]
         path = Path(f"/synthetic/{sid:03d}/KeyFrames/f_{k:04d}.png")
         matcher.world_pose[str(path)] = world
+        matcher.roll[str(path)] = roll
         kfs.append(Keyframe(path, frame=1000 * sid + k, pose=local))
     cloud = None
     if points:
@@ -131,15 +142,16 @@ def random_truth(rng: np.random.Generator) -> Truth:
     return Truth(float(np.exp(rng.uniform(np.log(0.1), np.log(10)))), pose[:3, :3], 5 * pose[:3, 3])
 
 
-def tube(layout: list[tuple[float, float]], seed: int = 0, wrong: float = 0.3, without_points: tuple[int, ...] = ()
-         ) -> tuple[Sequence, LandmarkMatcher, dict[int, Truth]]:
-    """A sequence whose submap i covers z in layout[i], each in its own random frame."""
+def tube(layout: list[tuple[float, float]], seed: int = 0, wrong: float = 0.3, without_points: tuple[int, ...] = (),
+         rolls: dict[int, int] | None = None) -> tuple[Sequence, LandmarkMatcher, dict[int, Truth]]:
+    """A sequence whose submap i covers z in layout[i], each in its own random frame (its views
+    rolled by ``rolls[i]`` quarter turns)."""
     rng = np.random.default_rng(seed)
     top = max(z1 for _, z1 in layout) + 30
     matcher = LandmarkMatcher(wall(rng, 6000, -5, top), wrong, seed)
     truths = {i: random_truth(rng) for i in range(len(layout))}
-    submaps = [make_submap(i, z0, z1, truths[i], matcher, rng, points=i not in without_points)
-               for i, (z0, z1) in enumerate(layout)]
+    submaps = [make_submap(i, z0, z1, truths[i], matcher, rng, points=i not in without_points,
+                           roll=(rolls or {}).get(i, 0)) for i, (z0, z1) in enumerate(layout)]
     return Sequence("tube", Path("/synthetic"), submaps, camera=CAMERA), matcher, truths
 
 

@@ -7,7 +7,9 @@ from register_fakes import CAMERA, true_placement, tube
 from colonslam.register.geometry import extent, pixel_rays, project, rotation_angle_deg, sim3_ransac, umeyama
 from colonslam.register.maps import register_map
 from colonslam.register.node import register_node, register_nodes
+from colonslam.register.pair import RegisterConfig
 from colonslam.register.store import read_registration_file
+from colonslam.register.turns import upright
 
 
 def _errors(placement, truths, submap, reference, sequence):
@@ -109,3 +111,25 @@ def test_single_submap_nodes_need_no_matcher():
     sequence, _, _ = tube([(0, 10), (40, 50)], seed=6)
     result = register_nodes([[0], [1]], sequence, lambda: pytest.fail("loaded"))
     assert [r.registered for r in result.registrations.values()] == [[0], [1]]
+
+
+def test_a_rolled_revisit_is_registered_with_its_images_turned():
+    sequence, matcher, truths = tube([(0, 10), (4, 14)], seed=7, rolls={1: 1})
+    placed = register_node(0, [0, 1], sequence, matcher).placement(1)
+    assert placed.registered and "turned by 270 degrees" in placed.note, placed.note
+    rotation, scale, shift = _errors(placed, truths, 1, 0, sequence)
+    assert rotation < 1.0 and scale < 0.02 and shift < 0.02
+    upright_only = register_node(0, [0, 1], sequence, matcher, RegisterConfig(turns=False)).placement(1)
+    assert not upright_only.registered and "0 LightGlue matches" in upright_only.note
+
+
+def test_turned_keypoints_map_back_to_the_upright_image():
+    rng = np.random.default_rng(2)
+    width, height = 7, 5
+    image = rng.integers(0, 255, (height, width))
+    ys, xs = np.mgrid[0:height, 0:width]
+    for turns in range(4):
+        turned = np.rot90(image, turns)
+        ty, tx = np.mgrid[0:turned.shape[0], 0:turned.shape[1]]
+        back = upright(np.stack([tx.ravel(), ty.ravel()], 1).astype(float), turns, width, height).astype(int)
+        assert np.array_equal(image[back[:, 1], back[:, 0]], turned.ravel())

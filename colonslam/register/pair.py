@@ -23,6 +23,7 @@ from colonslam.features.prefilter import mutual_counts
 from colonslam.io.model import Camera, Submap
 from colonslam.register.geometry import extent, sim3_ransac
 from colonslam.register.lift import lift, sparse_depth
+from colonslam.register.turns import turned_features
 
 
 @dataclass(frozen=True)
@@ -38,9 +39,10 @@ class RegisterConfig:
     support: int = 2  # lifting: points that must agree on a keypoint's depth
     tolerance: float = 0.06  # inlier: mapped point within this fraction of its distance from the camera
     iterations: int = 400  # RANSAC samples
-    min_inliers: int = 20  # fewer inliers: not registered
-    min_inlier_ratio: float = 0.25  # inliers / lifted correspondences below this: not registered
+    min_inliers: int = 100  # fewer inliers: not registered (chosen on validation colons, registration.md)
+    min_inlier_ratio: float = 0.4  # inliers / lifted correspondences below this: not registered
     max_tries: int = 3  # registered members a submap is matched against before it is given up
+    turns: bool = True  # when upright images do not register a submap, try its images turned by quarter turns
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -69,6 +71,7 @@ class PairEstimate:
     correspondences: int = 0
     residual: float = 0.0  # median inlier error / the target submap's extent
     note: str = ""
+    pairs: int = 0  # keyframe pairs that hold at least a tenth of the inliers
 
 
 def usable(submap: Submap, camera: Camera | None) -> str | None:
@@ -125,45 +128,64 @@ def choose_pairs(counts: np.ndarray, count: int, per_keyframe: int) -> list[tupl
 
 
 class Screens:
-    """The features of each submap and the screen of each submap pair, computed once per node."""
+    """The features of each submap (upright or turned) and the screen of each submap pair, computed once per node."""
 
     def __init__(self, matcher, config):
         self.matcher, self.config = matcher, config
-        self.features: dict[int, list] = {}
-        self.counts: dict[tuple[int, int], np.ndarray] = {}
+        self.features: dict[tuple[int, int], list] = {}
+        self.counts: dict[tuple[int, int, int], np.ndarray] = {}
 
-    def of(self, submap: Submap) -> list:
-        if submap.id not in self.features:
-            self.features[submap.id] = self.matcher.features(submap.keyframes)
-        return self.features[submap.id]
+    def of(self, submap: Submap, turns: int = 0) -> list:
+        if (submap.id, turns) not in self.features:
+            self.features[(submap.id, turns)] = (self.matcher.features(submap.keyframes) if turns == 0 else
+                                                 turned_features(self.matcher, submap.keyframes, turns))
+        return self.features[(submap.id, turns)]
 
-    def screen(self, a: Submap, b: Submap) -> np.ndarray:
-        if (a.id, b.id) not in self.counts:
-            self.counts[(a.id, b.id)] = screen_counts(self.of(a), self.of(b), screen_similarity(self.matcher),
-                                                      self.config.screen_keypoints,
-                                                      getattr(self.matcher, "device", "cpu"))
-        return self.counts[(a.id, b.id)]
+    def screen(self, a: Submap, b: Submap, turns: int = 0) -> np.ndarray:
+        """Mutual neighbours of a's keyframes (turned by ``turns``) against b's upright ones."""
+        if (a.id, b.id, turns) not in self.counts:
+            self.counts[(a.id, b.id, turns)] = screen_counts(self.of(a, turns), self.of(b), screen_similarity(self.matcher),
+                                                             self.config.screen_keypoints,
+                                                             getattr(self.matcher, "device", "cpu"))
+        return self.counts[(a.id, b.id, turns)]
+
+    def can_turn(self) -> bool:
+        return hasattr(self.matcher, "turned_features") or hasattr(self.matcher, "extractor")
+
+
+@dataclass
+class Correspondences:
+    """3D-3D correspondences pooled over keyframe pairs; ``pair`` says which pair each came from."""
+
+    source: np.ndarray  # (N, 3) in the source submap's frame
+    target: np.ndarray  # (N, 3) in the target submap's frame
+    ranges: np.ndarray  # (N,) distance of each target point from its keyframe's camera
+    pair: np.ndarray  # (N,) index of the keyframe pair
+    matches: int  # LightGlue matches over all pairs matched
+
+    def __len__(self) -> int:
+        return len(self.source)
 
 
 def correspondences(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher,
-                    config: RegisterConfig, screens: Screens | None = None
-                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """(source points, target points, target ranges, LightGlue matches) pooled over the chosen pairs.
+                    config: RegisterConfig, screens: Screens | None = None, turns: int = 0) -> Correspondences:
+    """The correspondences of the chosen keyframe pairs, pooled (the source's images turned by ``turns``).
 
     Pairs are matched a few at a time, best first, until ``enough`` correspondences are lifted:
     a submap pair that overlaps well is settled by its first pairs.
     """
     screens = screens or Screens(matcher, config)
-    fs, ft = screens.of(source), screens.of(target)
-    chosen = choose_pairs(screens.screen(source, target), config.pairs, config.per_keyframe)
+    fs, ft = screens.of(source, turns), screens.of(target)
+    chosen = choose_pairs(screens.screen(source, target, turns), config.pairs, config.per_keyframe)
     radius = config.radius * float(np.hypot(camera.width, camera.height))
-    xs, xt, rt, total, lifted = [], [], [], 0, 0
+    xs, xt, rt, origin, total, lifted = [], [], [], [], 0, 0
     step = max(1, (config.pairs + 1) // 2)
     for start in range(0, len(chosen), step):
         if lifted >= config.enough:
             break
         batch = chosen[start:start + step]
-        for (i, j, _), matches in zip(batch, matcher.match_batch([(fs[i], ft[j]) for i, j, _ in batch])):
+        found = matcher.match_batch([(fs[i], ft[j]) for i, j, _ in batch])
+        for n, ((i, j, _), matches) in enumerate(zip(batch, found), start):
             matches = np.asarray(matches).reshape(-1, 2)
             total += len(matches)
             if len(matches) < config.min_pair_matches:
@@ -176,26 +198,55 @@ def correspondences(source: Submap, target: Submap, camera: Camera, matcher: Fea
             xs.append(ps[keep])
             xt.append(pt[keep])
             rt.append(ranges[keep])
+            origin.append(np.full(int(keep.sum()), n))
             lifted += int(keep.sum())
     if not xs:
-        return np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), total
-    return np.concatenate(xs), np.concatenate(xt), np.concatenate(rt), total
+        return Correspondences(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0, int), total)
+    return Correspondences(np.concatenate(xs), np.concatenate(xt), np.concatenate(rt), np.concatenate(origin), total)
 
 
 def estimate_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher, config: RegisterConfig,
                   screens: Screens | None = None) -> PairEstimate:
-    """The Sim(3) taking ``source``'s frame to ``target``'s, with its inliers and residual, or why not."""
+    """The Sim(3) taking ``source``'s frame to ``target``'s, with its inliers and residual, or why not.
+
+    Upright images first; when they do not register it (and ``config.turns``), the source's images
+    turned by the quarter turn whose screen finds most mutual neighbours (``turns.py``).
+    """
     for submap in (source, target):
         reason = usable(submap, camera)
         if reason is not None:
             who = "this submap" if submap is source else f"submap {target.id}"
             return PairEstimate(source.id, target.id, False, note=reason.replace("the submap", who))
-    xs, xt, rt, matches = correspondences(source, target, camera, matcher, config, screens)
+    screens = screens or Screens(matcher, config)
+    upright = fit_pair(source, target, camera, matcher, config, screens, 0)
+    if upright.ok or not config.turns or not screens.can_turn():
+        return upright
+    best = max((1, 2, 3), key=lambda k: _promise(screens.screen(source, target, k), config))
+    if _promise(screens.screen(source, target, best), config) <= _promise(screens.screen(source, target, 0), config):
+        return upright
+    turned = fit_pair(source, target, camera, matcher, config, screens, best)
+    if turned.ok:
+        turned.note = f"{turned.note}, its images turned by {90 * best} degrees"
+        return turned
+    upright.note = f"{upright.note}; turned by {90 * best} degrees: {turned.note}"
+    return upright
+
+
+def _promise(counts: np.ndarray, config: RegisterConfig) -> int:
+    """Mutual neighbours of the keyframe pairs LightGlue would be given: how promising a turn is."""
+    return sum(c for _, _, c in choose_pairs(counts, config.pairs, config.per_keyframe))
+
+
+def fit_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher, config: RegisterConfig,
+             screens: Screens, turns: int) -> PairEstimate:
+    """Correspondences (the source's images turned by ``turns``), RANSAC, and the acceptance test."""
+    found = correspondences(source, target, camera, matcher, config, screens, turns)
+    xs, xt, rt, matches = found.source, found.target, found.ranges, found.matches
     if len(xs) < config.min_inliers:
         return PairEstimate(source.id, target.id, False, correspondences=len(xs),
                             note=f"{matches} LightGlue matches with submap {target.id}, {len(xs)} lifted to 3D on "
                                  f"both sides (needs {config.min_inliers})")
-    rng = np.random.default_rng([config.seed, source.id, target.id])
+    rng = np.random.default_rng([config.seed, source.id, target.id, turns])
     tolerance = config.tolerance * np.maximum(rt, 1e-9)
     scale, rotation, translation, mask = sim3_ransac(xs, xt, tolerance, rng, config.iterations)
     inliers = int(mask.sum())
@@ -205,10 +256,13 @@ def estimate_pair(source: Submap, target: Submap, camera: Camera, matcher: Featu
         error = np.linalg.norm(scale * xs[mask] @ rotation.T + translation - xt[mask], axis=1)
         residual = float(np.median(error) / size) if size > 0 else 0.0
     ratio = inliers / len(xs)
+    per_pair = np.bincount(found.pair[mask], minlength=int(found.pair.max()) + 1) if inliers else np.zeros(1)
+    pairs = int(np.sum(per_pair >= max(1, 0.1 * inliers)))
     if inliers < config.min_inliers or ratio < config.min_inlier_ratio:
-        return PairEstimate(source.id, target.id, False, inliers=inliers, correspondences=len(xs), residual=residual,
+        return PairEstimate(source.id, target.id, False, scale, rotation, translation, inliers, len(xs), residual,
                             note=f"{inliers} of {len(xs)} correspondences with submap {target.id} agree on one "
-                                 f"similarity (needs {config.min_inliers} and {config.min_inlier_ratio:.0%})")
+                                 f"similarity (needs {config.min_inliers} and {config.min_inlier_ratio:.0%})",
+                            pairs=pairs)
     return PairEstimate(source.id, target.id, True, scale, rotation, translation, inliers, len(xs), residual,
                         note=f"{inliers} of {len(xs)} 3D-3D correspondences from {matches} LightGlue matches "
-                             f"with submap {target.id}")
+                             f"with submap {target.id}", pairs=pairs)
