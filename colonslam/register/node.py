@@ -20,6 +20,7 @@ from colonslam.register.pair import (
     PairEstimate,
     RegisterConfig,
     Screens,
+    best_turn,
     estimate_pair,
     usable,
 )
@@ -43,6 +44,8 @@ def register_node(node: int, members: list[int], sequence: Sequence, matcher: Fe
         return NodeRegistration(node, reference, list(members), placements)
     screens = Screens(matcher, config)
     tried: dict[tuple[int, int], PairEstimate] = {}
+    turned: dict[int, set[int]] = {}  # per submap, the members its turned images were fitted against
+    failed_turns: dict[int, list[str]] = {}
     pending = []
     for s in members[1:]:
         reason = usable(sequence[s], camera)
@@ -64,17 +67,38 @@ def register_node(node: int, members: list[int], sequence: Sequence, matcher: Fe
             first = [reference] if reference in untried else []
             rest = [m for m in untried if m != reference]
             rest.sort(key=lambda m: -int(screens.screen(sequence[s], sequence[m]).max(initial=0)))
+            estimate = None
             for target in (first + rest)[:budget]:
                 estimate = estimate_pair(sequence[s], sequence[target], camera, matcher, config, screens)
                 tried[(s, target)] = estimate
                 if estimate.ok:
-                    placements[s] = _placed(s, estimate, placements[target], target == reference)
-                    pending.remove(s)
-                    progress = True
                     break
+            if (estimate is None or not estimate.ok) and config.turns and screens.can_turn():
+                estimate = _turned(s, placed, sequence, camera, matcher, config, screens, turned)
+                if estimate is not None and not estimate.ok:
+                    failed_turns.setdefault(s, []).append(estimate.note)
+            if estimate is not None and estimate.ok:
+                placements[s] = _placed(s, estimate, placements[estimate.target], estimate.target == reference)
+                pending.remove(s)
+                progress = True
     for s in pending:
-        placements[s] = SubmapPlacement.identity(s, _failure(s, tried))
+        placements[s] = SubmapPlacement.identity(s, _failure(s, tried, failed_turns.get(s, [])))
     return NodeRegistration(node, reference, list(members), {s: placements[s] for s in members})
+
+
+def _turned(s: int, placed: list[int], sequence: Sequence, camera, matcher: FeatureMatcher, config: RegisterConfig,
+            screens: Screens, turned: dict[int, set[int]]) -> PairEstimate | None:
+    """One fit of the submap's turned images, against the placed member whose screen promises most
+    (the upright images having failed against those tried): a rolled revisit costs one more fit."""
+    targets = [sequence[m] for m in placed if m not in turned.setdefault(s, set())]
+    if not targets:
+        return None
+    choice = best_turn(sequence[s], targets, screens, config)
+    if choice is None:
+        return None
+    target, k = choice
+    turned[s].add(target.id)
+    return estimate_pair(sequence[s], target, camera, matcher, config, screens, turns=k)
 
 
 def _placed(submap: int, estimate: PairEstimate, via: SubmapPlacement, direct: bool) -> SubmapPlacement:
@@ -86,8 +110,8 @@ def _placed(submap: int, estimate: PairEstimate, via: SubmapPlacement, direct: b
                            via=None if direct else estimate.target)
 
 
-def _failure(submap: int, tried: dict[tuple[int, int], PairEstimate]) -> str:
-    notes = [e.note for (s, _), e in tried.items() if s == submap]
+def _failure(submap: int, tried: dict[tuple[int, int], PairEstimate], turned: list[str]) -> str:
+    notes = [e.note for (s, _), e in tried.items() if s == submap] + turned
     if not notes:
         return "no member of the node was placed that it could be matched against"
     return "not registered: " + "; ".join(notes)

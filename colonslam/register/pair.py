@@ -206,30 +206,32 @@ def correspondences(source: Submap, target: Submap, camera: Camera, matcher: Fea
 
 
 def estimate_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher, config: RegisterConfig,
-                  screens: Screens | None = None) -> PairEstimate:
-    """The Sim(3) taking ``source``'s frame to ``target``'s, with its inliers and residual, or why not.
-
-    Upright images first; when they do not register it (and ``config.turns``), the source's images
-    turned by the quarter turn whose screen finds most mutual neighbours (``turns.py``).
-    """
+                  screens: Screens | None = None, turns: int = 0) -> PairEstimate:
+    """The Sim(3) taking ``source``'s frame to ``target``'s, with its inliers and residual, or why not
+    (the source's images turned by ``turns`` quarter turns, ``turns.py``)."""
     for submap in (source, target):
         reason = usable(submap, camera)
         if reason is not None:
             who = "this submap" if submap is source else f"submap {target.id}"
             return PairEstimate(source.id, target.id, False, note=reason.replace("the submap", who))
-    screens = screens or Screens(matcher, config)
-    upright = fit_pair(source, target, camera, matcher, config, screens, 0)
-    if upright.ok or not config.turns or not screens.can_turn():
-        return upright
-    best = max((1, 2, 3), key=lambda k: _promise(screens.screen(source, target, k), config))
-    if _promise(screens.screen(source, target, best), config) <= _promise(screens.screen(source, target, 0), config):
-        return upright
-    turned = fit_pair(source, target, camera, matcher, config, screens, best)
-    if turned.ok:
-        turned.note = f"{turned.note}, its images turned by {90 * best} degrees"
-        return turned
-    upright.note = f"{upright.note}; turned by {90 * best} degrees: {turned.note}"
-    return upright
+    estimate = fit_pair(source, target, camera, matcher, config, screens or Screens(matcher, config), turns)
+    if turns:
+        estimate.note = f"{estimate.note}, its images turned by {90 * turns} degrees"
+    return estimate
+
+
+def best_turn(source: Submap, targets: list[Submap], screens: Screens, config: RegisterConfig
+              ) -> tuple[Submap, int] | None:
+    """The target and quarter turn of the source's images whose screen promises most, when it
+    promises more than the upright images do against that target; None otherwise."""
+    best, score = None, 0
+    for target in targets:
+        upright = _promise(screens.screen(source, target, 0), config)
+        for k in (1, 2, 3):
+            promise = _promise(screens.screen(source, target, k), config)
+            if promise > max(upright, score):
+                best, score = (target, k), promise
+    return best
 
 
 def _promise(counts: np.ndarray, config: RegisterConfig) -> int:
