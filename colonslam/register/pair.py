@@ -43,6 +43,7 @@ class RegisterConfig:
     min_inlier_ratio: float = 0.4  # inliers / lifted correspondences below this: not registered
     max_tries: int = 3  # registered members a submap is matched against before it is given up
     turns: bool = True  # when upright images do not register a submap, try its images turned by quarter turns
+    turn_keyframes: int = 6  # keyframes of a submap (evenly spread) whose turned images are tried
     seed: int = 0
 
     def to_dict(self) -> dict:
@@ -136,10 +137,20 @@ class Screens:
         self.counts: dict[tuple[int, int, int], np.ndarray] = {}
 
     def of(self, submap: Submap, turns: int = 0) -> list:
+        """Features of the submap's keyframes (``keyframes`` says which), upright or turned."""
         if (submap.id, turns) not in self.features:
-            self.features[(submap.id, turns)] = (self.matcher.features(submap.keyframes) if turns == 0 else
-                                                 turned_features(self.matcher, submap.keyframes, turns))
+            keyframes = [submap.keyframes[i] for i in self.keyframes(submap, turns)]
+            self.features[(submap.id, turns)] = (self.matcher.features(keyframes) if turns == 0 else
+                                                 turned_features(self.matcher, keyframes, turns))
         return self.features[(submap.id, turns)]
+
+    def keyframes(self, submap: Submap, turns: int = 0) -> list[int]:
+        """Every keyframe upright; turned, only ``turn_keyframes`` of them spread over the submap
+        (each turn costs an extraction per image, and a shared place is seen by many of them)."""
+        n = len(submap.keyframes)
+        if turns == 0 or n <= self.config.turn_keyframes:
+            return list(range(n))
+        return sorted({int(round(x)) for x in np.linspace(0, n - 1, self.config.turn_keyframes)})
 
     def screen(self, a: Submap, b: Submap, turns: int = 0) -> np.ndarray:
         """Mutual neighbours of a's keyframes (turned by ``turns``) against b's upright ones."""
@@ -190,7 +201,8 @@ def correspondences(source: Submap, target: Submap, camera: Camera, matcher: Fea
             total += len(matches)
             if len(matches) < config.min_pair_matches:
                 continue
-            ps, oks, _ = lift(fs[i].keypoints[matches[:, 0]], sparse_depth(source, source.keyframes[i], camera),
+            keyframe = source.keyframes[screens.keyframes(source, turns)[i]]
+            ps, oks, _ = lift(fs[i].keypoints[matches[:, 0]], sparse_depth(source, keyframe, camera),
                               camera, radius, config.support)
             pt, okt, ranges = lift(ft[j].keypoints[matches[:, 1]], sparse_depth(target, target.keyframes[j], camera),
                                    camera, radius, config.support)
