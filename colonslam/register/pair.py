@@ -72,7 +72,6 @@ class PairEstimate:
     correspondences: int = 0
     residual: float = 0.0  # median inlier error / the target submap's extent
     note: str = ""
-    pairs: int = 0  # keyframe pairs that hold at least a tenth of the inliers
 
 
 def usable(submap: Submap, camera: Camera | None) -> str | None:
@@ -270,13 +269,10 @@ def fit_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMat
         error = np.linalg.norm(scale * xs[mask] @ rotation.T + translation - xt[mask], axis=1)
         residual = float(np.median(error) / size) if size > 0 else 0.0
     ratio = inliers / len(xs)
-    per_pair = np.bincount(found.pair[mask], minlength=int(found.pair.max()) + 1) if inliers else np.zeros(1)
-    pairs = int(np.sum(per_pair >= max(1, 0.1 * inliers)))
     if inliers < config.min_inliers or ratio < config.min_inlier_ratio:
         return PairEstimate(source.id, target.id, False, scale, rotation, translation, inliers, len(xs), residual,
                             note=f"{inliers} of {len(xs)} correspondences with submap {target.id} agree on one "
-                                 f"similarity (needs {config.min_inliers} and {config.min_inlier_ratio:.0%})",
-                            pairs=pairs)
+                                 f"similarity (needs {config.min_inliers} and {config.min_inlier_ratio:.0%})")
     return PairEstimate(source.id, target.id, True, scale, rotation, translation, inliers, len(xs), residual,
                         note=f"{inliers} of {len(xs)} 3D-3D correspondences from {matches} LightGlue matches "
-                             f"with submap {target.id}", pairs=pairs)
+                             f"with submap {target.id}")
