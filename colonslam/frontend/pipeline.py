@@ -17,6 +17,7 @@ import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Protocol
 
 from colonslam import __version__
 from colonslam.config import to_dict
@@ -26,7 +27,7 @@ from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.reconstruct import Reconstruction, reconstruct_submap
 from colonslam.frontend.source import Crop, Frame, FrameSource
 from colonslam.frontend.tracking import SubmapTrack, Tracker, Verifier
-from colonslam.frontend.triage import REASONS, Triage
+from colonslam.frontend.triage import LATE, REASONS, Triage
 from colonslam.frontend.workdir import (
     REPORT,
     RunState,
@@ -109,14 +110,32 @@ def completed_frontend(input_path: str | Path, out: str | Path, config: Frontend
     return report if same else None
 
 
+class Pace(Protocol):
+    """Playing a video at its own speed (``colonslam live``): when a frame is due, and when it is too late."""
+
+    def wait(self, t: float) -> None:
+        """Block until video time ``t`` is due (the reader thread calls it before each frame)."""
+
+    def late(self, t: float) -> bool:
+        """Whether the frame of time ``t`` is too old to process now: it is skipped as ``late``."""
+
+
+SubmapDone = Callable[[dict, Path], None]  # (the submap's summary, its finished folder in the work folder)
+
+
 def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig | None = None,
                  camera: str | Path | None = None, crop: Crop | None = None, overwrite: bool = False,
                  restart: bool = False, progress: Progress | None = None, matcher=None,
-                 log: Callable[[str], None] | None = None, discard_other_runs: bool = False) -> FrontendResult:
+                 log: Callable[[str], None] | None = None, discard_other_runs: bool = False,
+                 pace: Pace | None = None, on_submap: SubmapDone | None = None) -> FrontendResult:
     """Turn a video (or frame folder) into a sequence folder at ``out``; resumes an interrupted run.
 
     ``discard_other_runs``: an unfinished run of another input or other settings in the work folder
     is discarded instead of refused (for callers that own the output, like ``colonslam batch``).
+    ``pace``: frames are read at the video's own speed and those the run is too late for are skipped
+    (triage reason ``late``) instead of waiting in a queue. ``on_submap`` sees each submap once it is
+    finished and saved in the work folder (and a resumed run's earlier ones first), so a caller can
+    use submaps while the video goes on.
     """
     import pycolmap
 
@@ -139,12 +158,20 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     counters = state.counters or {"read": 0, "usable": 0, "skipped": {r: 0 for r in REASONS}, "tracked": 0, "lost": 0}
     tracker.stats.tracked, tracker.stats.lost = counters["tracked"], counters["lost"]
     tracker.stats.log = [tuple(e) for e in state.log]
-    triage.counts, triage.usable = dict(counters["skipped"]), counters["usable"]
+    triage.counts, triage.usable = {r: 0 for r in REASONS} | counters["skipped"], counters["usable"]
     level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 2  # COLMAP's per-step INFO lines would drown the progress bar
     try:
-        for frame, reason in _prefetch(_triaged(source, triage, state.resume_at, clock)):
+        if on_submap is not None:
+            for summary in state.submaps:
+                on_submap(summary, work / "submaps" / summary["name"])
+        for frame, reason in _prefetch(_triaged(source, triage, state.resume_at, clock, pace)):
             before = _snapshot(triage, tracker)
+            if pace is not None and pace.late(frame.t):
+                triage.count(LATE)  # not handed to the tracker: as if the stride had skipped it
+                if progress:
+                    progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state, frame.t))
+                continue
             triage.count(reason)
             mark = time.perf_counter()
             features = matcher.extractor.extract([frame.rgb])[0] if reason is None else None
@@ -157,12 +184,16 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
                     else (frame.position, before)
                 _finish_submap(closed, state, work, cam, verify, config, clock, log)
                 _checkpoint(work, state, resume, snapshot, tracker)
+                if on_submap is not None:
+                    on_submap(state.submaps[-1], work / "submaps" / state.submaps[-1]["name"])
             if progress:
-                progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state))
+                progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state, frame.t))
         closed = tracker.finish()
         if closed is not None:
             _finish_submap(closed, state, work, cam, verify, config, clock, log)
         _checkpoint(work, state, source.num_frames, _snapshot(triage, tracker), tracker)
+        if closed is not None and on_submap is not None:
+            on_submap(state.submaps[-1], work / "submaps" / state.submaps[-1]["name"])
     except ColonSLAMError:
         if not state.submaps:  # nothing worth resuming
             shutil.rmtree(work, ignore_errors=True)
@@ -182,11 +213,15 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     return FrontendResult(out, report, resumed, time.perf_counter() - start, dict(clock.seconds))
 
 
-def _triaged(source: FrameSource, triage: Triage, resume_at: int, clock: _Clock) -> Iterator[tuple[Frame, str | None]]:
+def _triaged(source: FrameSource, triage: Triage, resume_at: int, clock: _Clock,
+             pace: Pace | None = None) -> Iterator[tuple[Frame, str | None]]:
     """Decoded, cropped frames with their triage verdict (runs in the reader thread)."""
     mark = time.perf_counter()
     for frame in source.frames(resume_at):
         mark = clock.add("decode", mark)
+        if pace is not None:
+            pace.wait(frame.t)
+            mark = time.perf_counter()
         reason, _ = triage(frame.rgb)
         clock.add("triage", mark)
         yield frame, reason
@@ -297,9 +332,9 @@ def _posed_keyframes(track: SubmapTrack, result: Reconstruction, config: Fronten
     return keep, info
 
 
-def _facts(triage: Triage, tracker: Tracker, state: RunState) -> dict:
+def _facts(triage: Triage, tracker: Tracker, state: RunState, t: float | None = None) -> dict:
     return {"submaps": len(state.submaps), "usable": triage.usable, "skipped": sum(triage.counts.values()),
-            "tracked": tracker.stats.tracked}
+            "tracked": tracker.stats.tracked, "reasons": dict(triage.counts), "t": t}
 
 
 def _skipped_text(counters: dict) -> str:

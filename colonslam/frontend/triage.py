@@ -18,7 +18,8 @@ from colonslam.features.local import resize_long_side
 from colonslam.features.masks import MaskConfig, border_mask, lumen_mask
 from colonslam.frontend.config import TriageConfig
 
-REASONS = ("under_exposed", "over_exposed", "lens_contact", "bubbles", "motion_blur", "lumen_only")
+LATE = "late"  # not an image measure: a live run (colonslam live) fell behind the video and skipped the frame
+REASONS = ("under_exposed", "over_exposed", "lens_contact", "bubbles", "motion_blur", "lumen_only", LATE)
 
 
 @dataclass

@@ -124,6 +124,12 @@ def _check_frame(frame, source: Path, where: str) -> int:
     return frame
 
 
+def read_submap(folder: str | Path, submap_id: int, fps: float | None = None) -> Submap:
+    """One submap folder, checked as ``read_sequence`` checks it: what a live run reads as each submap
+    arrives, instead of the whole growing sequence again."""
+    return _read_submap(submap_id, Path(folder), fps)
+
+
 def _read_submap(submap_id: int, folder: Path, fps: float | None) -> Submap:
     keyframe_dir = folder / KEYFRAME_DIR
     images = keyframe_images(folder)
