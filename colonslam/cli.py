@@ -205,6 +205,40 @@ def _add_video(sub) -> None:
     p.set_defaults(entry="colonslam.frontend.command:video_command")
 
 
+def _add_live(sub) -> None:
+    p = sub.add_parser("live", help="map a video while it plays and show the map in the browser as it grows")
+    p.add_argument("input", help="video file, folder of frames, or a sequence folder (replayed at its recorded times)")
+    p.add_argument("--out", required=True, help="folder of the live run: sequence/, map/ (saved after every "
+                                                "decision) and live.json")
+    p.add_argument("--resume", action="store_true", help="continue the interrupted live run in --out")
+    p.add_argument("--overwrite", action="store_true", help="start over, replacing the live run in --out")
+    p.add_argument("--as-fast-as-possible", action="store_true",
+                   help="do not wait for the video's own time (nothing is skipped for being late)")
+    p.add_argument("--speed", type=float, default=1.0, help="video seconds per second when played (default 1)")
+    v = p.add_argument_group("video", "for a video or frame folder: the front end's options, as for 'colonslam video'")
+    v.add_argument("--camera", help="camera JSON (sequence.json's camera object); default: a guessed fisheye")
+    v.add_argument("--crop", metavar="X,Y,W,H", help="use only this rectangle of each frame (pixels)")
+    v.add_argument("--fps", type=float, help="frame rate of a frame folder (default 25), or override the video's")
+    v.add_argument("--stride", type=int, help="process every n-th frame (default: about 12.5 frames per second)")
+    v.add_argument("--max-frames", type=int, help="stop after this many input frames")
+    v.add_argument("--video-config", help="TOML file of front-end options (a [video] table or top level)")
+    v.add_argument("--video-set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override one front-end option, e.g. tracking.max_keypoints=256")
+    m = p.add_argument_group("map", "the loop's options, as for 'colonslam run'")
+    m.add_argument("--mode", default=None, help="full | network | retrieval | lightglue | voting (default: full)")
+    m.add_argument("--no-prior", action="store_true", help="search all nodes, not only m hops around")
+    m.add_argument("--config", help="TOML file overriding the loop's defaults (a [slam] table or top level)")
+    m.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one loop option")
+    e = p.add_argument_group("explorer", "the browser view, as for 'colonslam explore'")
+    e.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: this machine only)")
+    e.add_argument("--port", type=int, default=8080, help="port (default 8080; the next free one if taken)")
+    e.add_argument("--token", help="access token for the URL (default: $COLONSLAM_EXPLORER_TOKEN, else random)")
+    e.add_argument("--allow-host", action="append", metavar="NAME", help="another name the browser may use")
+    e.add_argument("--no-explorer", action="store_true", help="map only, no browser view (one line per decision)")
+    p.add_argument("--quiet", action="store_true", help="no line per decision")
+    p.set_defaults(entry="colonslam_explorer.command:live_command")
+
+
 def _add_simulate_video(sub) -> None:
     p = sub.add_parser("simulate-video", help="simulate a continuous colonoscopy video with tracking ground truth")
     p.add_argument("--out", required=True, help="output folder (video, ground truth, the simulated SLAM's sequence)")
@@ -244,7 +278,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_simulate, _add_relabel, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore,
                 _add_train, _add_import_colmap, _add_export, _add_snapshot, _add_video, _add_simulate_video,
-                _add_info):
+                _add_live, _add_info):
         add(sub)
     return parser
 
