@@ -292,6 +292,30 @@ class Explorer:
             if self.selected is not None:
                 self._move_camera(self.selected, None)  # the node may have moved: follow it
 
+    # --------------------------------------------- live: a grown map swapped in (colonslam live)
+    def reload(self, data: ExplorerData, follow: bool = True) -> None:
+        """Show ``data``, the same map with more decisions: layout and chain follow the new map (as
+        ``explore`` would lay it out), the selection stays, the replay slider extends; with
+        ``follow`` the view moves to the last decision, else it stays at its step."""
+        with self._lock:
+            self.data, self.labels = data, data.labels
+            self.decisions, self.corrections = list(data.tmap.decisions), list(data.tmap.corrections)
+            base = replay(self.decisions)
+            base_positions = node_layout(len(base.nodes), base.edges)
+            self.layout = AnchoredLayout.of(base.nodes, base_positions)
+            order = [d.submap for d in self.decisions]
+            self.chain_positions = chain_positions(len(order), base_positions)
+            visible = self.chain.visible
+            self.chain.link([], None)
+            for handle in self.chain.handles:
+                handle.remove()
+            self.chain = ChainScene(self.server.scene, self.chain_positions, order, self.nodes_by_submap(), visible)
+            self.panel.replay.max = self.total_steps
+            k = self.total_steps if follow else state.clamp_step(self.panel.replay.value, self.total_steps)
+            if self.panel.replay.value != k:
+                self.panel.replay.value = k
+            self._show_step(k, keep_submap=None)
+
     def set_only_false(self, only_false: bool) -> None:
         with self._lock:
             self.only_false = bool(only_false)

@@ -5,8 +5,10 @@ from __future__ import annotations
 import getpass
 import signal
 import socket
+import subprocess
 import sys
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -238,3 +240,76 @@ def snapshot_command(args) -> int:
     print(f"colonslam snapshot: {report.line()}")
     print("colonslam snapshot: the file holds patient images: share it only as you would share them")
     return 0
+
+
+# ------------------------------------------------------------------------------ colonslam live
+def live_command(args) -> int:
+    """Map the input in a mapping process (``colonslam live ... --no-explorer``) and follow it here.
+
+    The mapping side runs in a process of its own: a crash of either side leaves the other's work
+    intact (the map on disk is whole after every decision; the explorer keeps serving the last one).
+    """
+    from colonslam.live.console import headless_command, live_settings, worker_argv
+    from colonslam.live.run import check_live
+
+    if args.no_explorer:
+        return headless_command(args)
+    _stoppable_by_interrupt()
+    config, options = live_settings(args)
+    check_live(args.input, args.out, config, options)  # refusals now, before a process or a port
+    check_bindable(args.host, args.port)
+    token = choose_token(getattr(args, "token", None))
+    policy = AccessPolicy(token=token, bind_host=args.host, extra_hosts=tuple(args.allow_host or ()),
+                          machine_names=machine_names())
+
+    from colonslam_explorer.live import serve_live
+    from colonslam_explorer.server import open_server
+
+    server = open_server(args.host, args.port, policy)
+    worker = subprocess.Popen([sys.executable, "-m", "colonslam.cli", *worker_argv(args)], start_new_session=True)
+    follower = None
+    try:
+        follower = serve_live(server, Path(args.out), worker.poll)
+        port = server.get_port()
+        notice, warning = safety_notice(args.host, port)
+        print(f"colonslam live: {notice}", file=sys.stderr if warning else sys.stdout)
+        print(f"colonslam live: open {server_url(args.host, port, token)}  (the map appears with the first "
+              f"submap; Ctrl+C to stop)", flush=True)
+        return _serve_until_interrupted(worker, follower)
+    except KeyboardInterrupt:
+        _stop_worker(worker)
+        print(f"colonslam live: stopped; {args.out} holds a valid sequence and the map of every decided submap "
+              f"(rerun with --resume to continue)", file=sys.stderr)
+        return 130
+    finally:
+        if follower is not None:
+            follower.stop()
+        if worker.poll() is None:
+            _stop_worker(worker)
+        server.stop()
+
+
+def _serve_until_interrupted(worker: subprocess.Popen, follower) -> int:
+    announced = False
+    while True:
+        code = worker.poll()
+        if code is not None and not announced:
+            announced = True
+            follower.poll()
+            if code != 0 and follower.explorer is None:
+                return code  # refused before the first map: the mapping process said why
+            print(f"colonslam live: {follower.notice or 'the whole input is mapped'}; still serving the map "
+                  f"(Ctrl+C to stop)", flush=True)
+        time.sleep(0.5)
+
+
+def _stop_worker(worker: subprocess.Popen, grace_s: float = 60.0) -> None:
+    """Ask the mapping process to stop after the decision in progress; kill it only if it hangs."""
+    if worker.poll() is not None:
+        return
+    worker.send_signal(signal.SIGINT)
+    try:
+        worker.wait(grace_s)
+    except subprocess.TimeoutExpired:
+        worker.kill()
+        worker.wait()

@@ -104,7 +104,7 @@ class MappingWorker:
 
     def _work(self) -> None:
         try:
-            while not self.stop.is_set():
+            while not (self.stop.is_set() or self.clock.stop.is_set()):  # stopped: no further decision
                 try:
                     arrival = self.queue.get(timeout=0.2)
                 except queue.Empty:
