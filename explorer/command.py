@@ -278,8 +278,10 @@ def live_command(args) -> int:
         return _serve_until_interrupted(worker, follower)
     except KeyboardInterrupt:
         _stop_worker(worker)
-        print(f"colonslam live: stopped; {args.out} holds a valid sequence and the map of every decided submap "
-              f"(rerun with --resume to continue)", file=sys.stderr)
+        done = follower is not None and (follower.poll() or True) and follower.state == "finished"
+        print(f"colonslam live: stopped; {args.out} holds " + ("the map of the whole input" if done else
+              "a valid sequence and the map of every decided submap (rerun with --resume to continue)"),
+              file=sys.stderr)
         return 130
     finally:
         if follower is not None:
