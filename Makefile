@@ -14,7 +14,7 @@ DEMO_SLAM ?=
 DEMO_VIDEO_DIR  ?= demo_video
 DEMO_VIDEO_SEED ?= 7
 
-.PHONY: install test demo demo-video bench clean-demo
+.PHONY: install test demo demo-video demo-live bench clean-demo
 
 install: $(STAMP)
 
@@ -62,6 +62,14 @@ demo-video: install
 	@test $(DEMO_VIDEO_DIR)/map/map.json -nt $(DEMO_VIDEO_DIR)/sequence/sequence.json || \
 	  $(VENV)/bin/colonslam run $(DEMO_VIDEO_DIR)/sequence --out $(DEMO_VIDEO_DIR)/map --mode full $(DEMO_SLAM) --overwrite
 	$(VENV)/bin/colonslam explore $(DEMO_VIDEO_DIR)/map --port $(PORT)
+
+# The same simulated video (cached in $(DEMO_VIDEO_DIR)/video) played at its own speed into the explorer: the
+# map grows in the browser while the video plays (colonslam live). A rerun plays it again from the start.
+demo-live: install
+	@test -f $(DEMO_VIDEO_DIR)/video/camera.json || $(VENV)/bin/colonslam simulate-video --profile demo \
+	  --seed $(DEMO_VIDEO_SEED) --submaps 6 --fps 25 --format mp4 --out $(DEMO_VIDEO_DIR)/video --overwrite
+	$(VENV)/bin/colonslam live $(DEMO_VIDEO_DIR)/video/video.mp4 --camera $(DEMO_VIDEO_DIR)/video/camera.json \
+	  --out $(DEMO_VIDEO_DIR)/live --overwrite --port $(PORT) $(DEMO_SLAM)
 
 clean-demo:
 	rm -rf $(DEMO_DIR) $(DEMO_VIDEO_DIR)

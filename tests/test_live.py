@@ -172,3 +172,18 @@ def test_lag_figures():
     assert lag_summary(timings) == {"decisions": 4, "median_s": 2.5, "p95_s": quantile([1, 2, 3, 10], 0.95),
                                     "max_s": 10.0}
     assert quantile([1, 2, 3, 10], 0.95) == pytest.approx(8.95)
+
+
+def test_a_live_run_keeps_its_caches_bounded():
+    from types import SimpleNamespace
+
+    from colonslam.features.cache import ArrayCache
+    from colonslam.live.run import LIVE_CACHE_ITEMS, bound_caches
+
+    matcher = SimpleNamespace(cache=ArrayCache("local", 4096))
+    scorer = SimpleNamespace(extractor=SimpleNamespace(cache=ArrayCache("descriptors", 20_000)))
+    bound_caches(scorer, matcher, None)
+    assert matcher.cache.max_items == scorer.extractor.cache.max_items == LIVE_CACHE_ITEMS
+    for i in range(LIVE_CACHE_ITEMS + 10):
+        matcher.cache.put(str(i), {})
+    assert len(matcher.cache) == LIVE_CACHE_ITEMS

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from colonslam.config import to_dict
 from colonslam.errors import ColonSLAMError, MapError, one_line
+from colonslam.features.cache import ArrayCache
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.source import Crop
 from colonslam.io.sequence import read_submap
@@ -58,6 +59,20 @@ def live_identity(input_path: Path, kind: str, config: SLAMConfig, options: Live
         identity.update(frontend=to_dict(options.frontend), crop=list(options.crop) if options.crop else None,
                         camera=str(Path(options.camera).resolve()) if options.camera else None)
     return json.loads(json.dumps(identity))
+
+
+LIVE_CACHE_ITEMS = 256  # images whose descriptors / local features a live run keeps in memory
+
+
+def bound_caches(*models, items: int = LIVE_CACHE_ITEMS) -> None:
+    """Smaller in-memory caches for a run that may last an hour: the map keeps every keyframe's
+    descriptor itself, and local features are needed again only near the current position (an
+    evicted one is extracted again, the same). What stays in memory then grows with the map only."""
+    for model in models:
+        for holder in (model, getattr(model, "extractor", None)):
+            cache = getattr(holder, "cache", None)
+            if isinstance(cache, ArrayCache):
+                cache.max_items = min(cache.max_items, items)
 
 
 def check_live(input_path: str | Path, out: str | Path, config: SLAMConfig, options: LiveOptions) -> str:
@@ -103,6 +118,7 @@ def run_live(input_path: str | Path, out: str | Path, config: SLAMConfig | None 
     source = SequenceReplay(input_path) if kind == SEQUENCE else VideoFeed(
         input_path, options.frontend, options.camera, options.crop, frontend_matcher)
     slam = ColonSLAM(config, scorer, matcher)
+    bound_caches(slam.scorer, slam.matcher)
     decided = restore_from_disk(slam, folder)
     status = LiveStatus.from_json(previous) if previous else LiveStatus(
         identity=identity, input=str(input_path), kind=kind, paced=options.paced, speed=options.speed)
