@@ -17,6 +17,7 @@ end it reads the run's ``live.json`` and prints
     .venv/bin/python bench/live.py --input runs/live-bench/video-905/video.mp4 \\
         --camera runs/live-bench/video-905/camera.json --work runs/live-bench --compare
     .venv/bin/python bench/live.py --input SEQUENCE --as-fast-as-possible --work runs/live-bench   # replay
+    .venv/bin/python bench/live.py --concat SEQ1 SEQ2 ... --as-fast-as-possible   # a long exploration: memory
 
 Seeds 900-999 are kept for measurement and never used to tune the front end or the loop.
 """
@@ -27,6 +28,7 @@ import argparse
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -52,6 +54,36 @@ def render(spec: str, fps: float, work: Path) -> tuple[Path, Path]:
                         "--submaps", submaps, "--fps", str(fps), "--format", "mp4", "--out", str(out), "--overwrite"],
                        check=True, cwd=REPO)
     return out / "video.mp4", out / "camera.json"
+
+
+def concatenate(sequences: list[Path], out: Path) -> Path:
+    """One long sequence of several, back to back (hard links; keyframe times shifted to follow on):
+    a long exploration for the memory figures where no such sequence exists."""
+    if (out / "sequence.json").is_file():
+        return out
+    from colonslam.io.sequence import read_sequence
+
+    tmp = out.with_name(out.name + ".partial")
+    shutil.rmtree(tmp, ignore_errors=True)
+    offset, index, first = 0.0, 0, None
+    for root in sequences:
+        sequence = read_sequence(root)
+        first = first or sequence
+        for submap in sequence.submaps:
+            folder = tmp / f"{index:04d}"
+            (folder / "KeyFrames").mkdir(parents=True)
+            for kf in submap.keyframes:
+                os.link(kf.image_path, folder / "KeyFrames" / kf.image_path.name)
+            entries = [{"image": kf.image_path.name, "frame": kf.frame, "t": round(offset + (kf.timestamp or 0), 3)}
+                       for kf in submap.keyframes]
+            (folder / "keyframes.json").write_text(json.dumps(entries))
+            index += 1
+        offset += max(kf.timestamp or 0 for s in sequence.submaps for kf in s.keyframes) + 1.0
+    meta = json.loads((Path(sequences[0]) / "sequence.json").read_text())
+    meta.update(name=out.name, source=f"{len(sequences)} sequences back to back")
+    (tmp / "sequence.json").write_text(json.dumps(meta))
+    tmp.rename(out)
+    return out
 
 
 def sample(pid: int) -> tuple[float, float] | None:
@@ -160,6 +192,8 @@ def main() -> None:
     parser.add_argument("--input", type=Path, help="video, frame folder or sequence")
     parser.add_argument("--camera", type=Path)
     parser.add_argument("--simulate", metavar="PROFILE:SEED:SUBMAPS", help="render this simulated video first")
+    parser.add_argument("--concat", nargs="+", type=Path, metavar="SEQUENCE",
+                        help="replay these sequences back to back as one long exploration")
     parser.add_argument("--fps", type=float, default=25.0)
     parser.add_argument("--work", type=Path, default=REPO / "runs" / "live-bench")
     parser.add_argument("--threads", type=int, help="torch threads per process (default: the command's)")
@@ -171,6 +205,8 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     if args.simulate:
         args.input, args.camera = render(args.simulate, args.fps, args.work)
+    if args.concat:
+        args.input = concatenate(args.concat, args.work / f"long-{len(args.concat)}")
     if args.input is None:
         parser.error("give --input or --simulate")
     out = args.work / f"live-{args.input.parent.name if args.input.is_file() else args.input.name}"

@@ -147,7 +147,7 @@ def test_when_the_mapping_side_dies_the_last_map_stays_with_a_notice(sequence, s
 
 
 def test_health_and_panel_texts():
-    running = {"state": "running", "video_t": 75.0, "duration_s": 100.0, "decided": 7, "published": 8}
+    running = {"state": "running", "video_t": 1500.0, "duration_s": 1800.0, "decided": 7, "published": 8}
     assert health(running, None) == ("running", None)
     assert health({**running, "state": "finished"}, 0) == ("finished", None)
     assert health({**running, "state": "interrupted"}, 130) == ("interrupted", None)
@@ -156,7 +156,7 @@ def test_health_and_panel_texts():
     assert health({**running, "state": "failed", "error": "x.png: cannot be read"}, None) == \
         ("failed", "the mapping stopped: x.png: cannot be read")
     text = status_markdown(running, "running", None, 7)
-    assert "live" in text and "video 1:15.0 of 1:40.0" in text and "7 submaps decided (8 cut)" in text
+    assert "live" in text and "video 25:00.0 of 30:00.0" in text and "7 submaps decided (8 cut)" in text
     assert "showing the last saved map (6 submaps)" in status_markdown(running, "failed", "it broke", 6)
     frames = {"frames": {"read": 900, "usable": 400, "skipped": {"motion_blur": 20, "late": 120}}}
     assert skipped_markdown(frames) == ("frames: 900 read, 400 usable; skipped: 120 late, 20 motion blur "
