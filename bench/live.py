@@ -111,6 +111,7 @@ def run(args, out: Path) -> tuple[list[dict], float, int]:
                *(["--camera", str(args.camera)] if args.camera else []),
                *(["--as-fast-as-possible"] if args.as_fast_as_possible else []),
                *[x for s in args.set for x in ("--set", s)], *[x for s in args.video_set for x in ("--video-set", s)]]
+    shutil.rmtree(out, ignore_errors=True)  # the bench's own folder: never read an earlier run's status
     start = time.monotonic()
     log_path = out.parent / f"{out.name}.log"
     with open(log_path, "w") as log:
@@ -147,8 +148,8 @@ def _status(out: Path) -> dict | None:
 
 def report(samples: list[dict], status: dict, wall: float) -> dict:
     lags = [d["lag_s"] for d in status["decisions"]]
-    mapping = [s for s in samples if s["mapping"]]
-    explorer = [s for s in samples if s["explorer"]]
+    mapping = [s for s in samples if s["mapping"] and s["mapping"][1] > 0]  # 0: a process that has exited
+    explorer = [s for s in samples if s["explorer"] and s["explorer"][1] > 0]
     first = next((s for s in mapping if s["decided"] >= 1), mapping[0] if mapping else None)
     last = mapping[-1] if mapping else None
     waiting = max((s["published"] - s["decided"] for s in samples), default=0)

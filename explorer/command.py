@@ -273,6 +273,8 @@ def live_command(args) -> int:
         port = server.get_port()
         notice, warning = safety_notice(args.host, port)
         print(f"colonslam live: {notice}", file=sys.stderr if warning else sys.stdout)
+        if port != args.port and args.port != 0:
+            print(f"colonslam live: port {args.port} was busy, using {port}")
         print(f"colonslam live: open {server_url(args.host, port, token)}  (the map appears with the first "
               f"submap; Ctrl+C to stop)", flush=True)
         return _serve_until_interrupted(worker, follower)

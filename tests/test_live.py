@@ -187,3 +187,11 @@ def test_a_live_run_keeps_its_caches_bounded():
     for i in range(LIVE_CACHE_ITEMS + 10):
         matcher.cache.put(str(i), {})
     assert len(matcher.cache) == LIVE_CACHE_ITEMS
+
+
+def test_resuming_a_finished_run_does_nothing(sequence, offline, tmp_path):
+    live(sequence, tmp_path / "live")
+    before = (tmp_path / "live" / "map" / "map.json").stat().st_mtime_ns
+    again = live(sequence, tmp_path / "live", LiveOptions(paced=False, resume=True))
+    assert again.finished and decisions_of(again.tmap) == decisions_of(offline)
+    assert (tmp_path / "live" / "map" / "map.json").stat().st_mtime_ns == before
