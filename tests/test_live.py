@@ -195,3 +195,19 @@ def test_resuming_a_finished_run_does_nothing(sequence, offline, tmp_path):
     again = live(sequence, tmp_path / "live", LiveOptions(paced=False, resume=True))
     assert again.finished and decisions_of(again.tmap) == decisions_of(offline)
     assert (tmp_path / "live" / "map" / "map.json").stat().st_mtime_ns == before
+
+
+def test_the_mapping_process_gets_the_same_options():
+    from colonslam.cli import build_parser
+    from colonslam.live.console import worker_argv
+
+    argv = ["--threads", "3", "live", "in.mp4", "--out", "o", "--camera", "c.json", "--crop", "0,0,192,192",
+            "--fps", "30", "--stride", "3", "--max-frames", "500", "--speed", "2", "--resume",
+            "--as-fast-as-possible", "--video-set", "tracking.max_keypoints=256", "--video-config", "v.toml",
+            "--mode", "network", "--no-prior", "--config", "s.toml", "--set", "m=3", "--set", "th_sim=0.9",
+            "--port", "9000", "--quiet"]
+    args = build_parser().parse_args(argv)
+    again = build_parser().parse_args(worker_argv(args))
+    assert again.no_explorer and not args.no_explorer
+    mapping_side = {k: v for k, v in vars(args).items() if k not in ("no_explorer", "port")}
+    assert {k: v for k, v in vars(again).items() if k in mapping_side} == mapping_side

@@ -19,7 +19,7 @@ from colonslam.frontend.source import Crop, FrameSource
 from colonslam.io.model import Submap
 from colonslam.io.sequence import read_sequence, read_submap
 from colonslam.live.clock import VideoClock
-from colonslam.live.folder import LiveFolder, publish_submap, write_sequence_meta
+from colonslam.live.folder import LiveFolder, publish_submap, published, write_sequence_meta
 from colonslam.live.mapper import Arrival
 
 NOMINAL_SUBMAP_S = 5.0  # a submap without keyframe times is replayed as this much video (a typical submap)
@@ -56,7 +56,7 @@ class SequenceReplay:
         if not (folder.sequence / "sequence.json").is_file():
             write_sequence_meta(folder, s.name, s.camera, s.fps, f"colonslam live replay of {s.root.name}"
                                 + ("" if self.timed else f"; no keyframe times: {NOMINAL_SUBMAP_S:g} s per submap"))
-        done = sum(1 for d in folder.sequence.iterdir() if not d.name.startswith(".") and (d / "KeyFrames").is_dir())
+        done = len(published(folder))
         clock.start(self.end_of(done - 1))
         for index in range(decided, len(s)):
             t_end = self.end_of(index)
