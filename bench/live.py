@@ -168,7 +168,26 @@ def report(samples: list[dict], status: dict, wall: float) -> dict:
     r = result["rss_mb"]
     if r["mapping_after_first_decision"]:
         r["growth"] = round(r["mapping_end"] / r["mapping_after_first_decision"] - 1, 3)
+    r.update(quarters(mapping, status["decided"]))
     return result
+
+
+def quarters(mapping: list[dict], decided: int) -> dict:
+    """Resident memory of the mapping process in the first and the last quarter of the decisions
+    (medians: it swings by tens of MiB between samples), and its trend over the second half."""
+    if decided < 8:
+        return {}
+    first = [s["mapping"][1] for s in mapping if 1 <= s["decided"] <= decided // 4]
+    last = [s["mapping"][1] for s in mapping if s["decided"] > decided - decided // 4]
+    half = [(s["decided"], s["mapping"][1]) for s in mapping if s["decided"] > decided // 2]
+    if not first or not last or len(half) < 2:
+        return {}
+    x, y = zip(*half)
+    mx, my = sum(x) / len(x), sum(y) / len(y)
+    slope = sum((a - mx) * (b - my) for a, b in half) / max(sum((a - mx) ** 2 for a in x), 1e-9)
+    q1, q4 = quantile(first, 0.5), quantile(last, 0.5)
+    return {"first_quarter_median": round(q1, 1), "last_quarter_median": round(q4, 1),
+            "quarter_growth": round(q4 / q1 - 1, 3), "second_half_mb_per_100_submaps": round(100 * slope, 1)}
 
 
 def compare(out: Path, args) -> dict:
