@@ -238,8 +238,10 @@ def main() -> None:
         result["compare"] = compare(out, args)
     (args.work / f"{out.name}.json").write_text(json.dumps(result, indent=1))
     lag, r = result["lag_s"], result["rss_mb"]
-    print(f"  {result['submaps']} submaps in {result['video_s']:.0f} s of video, {result['wall_s']:.0f} s wall; lag "
-          f"median {lag['median']:.1f} s, p95 {lag['p95']:.1f} s, max {lag['max']:.1f} s")
+    fmt = lambda v: "–" if v is None or v != v else f"{v:.1f}"  # noqa: E731
+    print(f"  {result['submaps']} submaps in {result['video_s']:.0f} s of video, {result['wall_s']:.0f} s wall "
+          f"({status['state']}{': ' + status['error'] if status.get('error') else ''}); lag median "
+          f"{fmt(lag['median'])} s, p95 {fmt(lag['p95'])} s, max {fmt(lag['max'])} s")
     print(f"  frames: {result['frames']}; most submaps waiting for the loop: {result['most_waiting']}")
     print(f"  CPU cores used: {result['cpu_cores']}; RSS MiB: {r}; load average {result['load_average']}")
     if args.compare:
