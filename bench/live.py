@@ -40,6 +40,7 @@ sys.path.insert(0, str(REPO))
 
 from colonslam.evaluation.tables import machine_description
 from colonslam.live.console import default_threads
+from colonslam.live.folder import input_kind
 from colonslam.live.status import quantile
 from colonslam.topo.map import load_map
 
@@ -109,6 +110,7 @@ def run(args, out: Path) -> tuple[list[dict], float, int]:
     command = [sys.executable, "-m", "colonslam.cli", *(["--threads", str(args.threads)] if args.threads else []),
                "live", str(args.input), "--out", str(out), "--overwrite", "--port", "0", "--quiet",
                *(["--camera", str(args.camera)] if args.camera else []),
+               *(["--crop", args.crop] if args.crop else []),
                *(["--as-fast-as-possible"] if args.as_fast_as_possible else []),
                *[x for s in args.set for x in ("--set", s)], *[x for s in args.video_set for x in ("--video-set", s)]]
     shutil.rmtree(out, ignore_errors=True)  # the bench's own folder: never read an earlier run's status
@@ -193,7 +195,7 @@ def quarters(mapping: list[dict], decided: int) -> dict:
 def compare(out: Path, args) -> dict:
     """``colonslam run`` on the live run's submaps with its settings: are the decisions the same?"""
     offline = out.parent / f"{out.name}-offline-map"
-    threads = args.threads or default_threads()  # the live run's: other thread counts round floats otherwise
+    threads = args.threads or default_threads(input_kind(args.input))  # the live run's: other counts round floats
     command = [sys.executable, "-m", "colonslam.cli", "--threads", str(threads), "run", str(out / "sequence"),
                "--out", str(offline), "--overwrite", *[x for s in args.set for x in ("--set", s)]]
     subprocess.run(command, cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -211,6 +213,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--input", type=Path, help="video, frame folder or sequence")
     parser.add_argument("--camera", type=Path)
+    parser.add_argument("--crop", metavar="X,Y,W,H", help="the front end's --crop (a side-by-side clip)")
     parser.add_argument("--simulate", metavar="PROFILE:SEED:SUBMAPS", help="render this simulated video first")
     parser.add_argument("--concat", nargs="+", type=Path, metavar="SEQUENCE",
                         help="replay these sequences back to back as one long exploration")

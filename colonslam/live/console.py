@@ -61,9 +61,11 @@ def worker_argv(args) -> list[str]:
     return [*argv, "--no-explorer"]
 
 
-def default_threads() -> int:
-    """Torch threads per side: the front end and the loop each work at once, so half the cores each."""
-    return max(1, (os.cpu_count() or 2) // 2)
+def default_threads(kind: str) -> int:
+    """Torch threads: a video's front end and the loop work at once, so half the cores each (more
+    threads than cores is far slower); a replayed sequence has only the loop, which gets them all."""
+    cores = os.cpu_count() or 2
+    return cores if kind == SEQUENCE else max(1, cores // 2)
 
 
 def decision_line(d: Decision, t: DecisionTiming) -> str:
@@ -79,7 +81,7 @@ def headless_command(args) -> int:
     if getattr(args, "threads", None) is None:
         import torch
 
-        torch.set_num_threads(default_threads())
+        torch.set_num_threads(default_threads(input_kind(args.input)))
     say = (lambda line: None) if args.quiet else (lambda line: print(f"colonslam live: {line}", flush=True))
     log = None if args.quiet else (lambda line: print(f"colonslam live: {line}", file=sys.stderr, flush=True))
     try:
