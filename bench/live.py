@@ -113,7 +113,7 @@ def run(args, out: Path) -> tuple[list[dict], float, int]:
                *(["--crop", args.crop] if args.crop else []),
                *(["--as-fast-as-possible"] if args.as_fast_as_possible else []),
                *[x for s in args.set for x in ("--set", s)], *[x for s in args.video_set for x in ("--video-set", s)]]
-    shutil.rmtree(out, ignore_errors=True)  # the bench's own folder: never read an earlier run's status
+    shutil.rmtree(out, ignore_errors=True)  # the bench's own folder: never read the status left there before
     start = time.monotonic()
     log_path = out.parent / f"{out.name}.log"
     with open(log_path, "w") as log:
