@@ -12,7 +12,8 @@ import os
 import sys
 
 from colonslam import __version__
-from colonslam.errors import ESCAPE_NAMES, ColonSLAMError, ConfigError, one_line
+from colonslam.errors import ESCAPE_NAMES, ColonSLAMError, ConfigError, one_line, short
+from colonslam.threads import configure_threads, default_threads, usable_cores
 
 
 def _add_simulate(sub) -> None:
@@ -240,7 +241,8 @@ def _add_info(sub) -> None:
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="colonslam", description="Topological SLAM for colonoscopy.")
     parser.add_argument("--version", action="version", version=f"colonslam {__version__}")
-    parser.add_argument("--threads", type=int, help="CPU threads for torch (default: all cores)")
+    parser.add_argument("--threads", type=int,
+                        help=f"CPU threads for torch and OpenCV (default: half the cores, here {default_threads()})")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_simulate, _add_relabel, _add_run, _add_batch, _add_localize, _add_evaluate, _add_explore,
                 _add_train, _add_import_colmap, _add_export, _add_snapshot, _add_video, _add_simulate_video,
@@ -275,16 +277,22 @@ def _silence_stdout() -> None:
         pass
 
 
+def check_threads(threads: int | None) -> None:
+    """A count torch accepts: at least 1, at most 4 threads per usable core (more only thrashes)."""
+    if threads is None:
+        return
+    limit = 4 * usable_cores()
+    if not 1 <= threads <= limit:
+        raise ConfigError("--threads", f"must be between 1 and {limit} CPU threads ({usable_cores()} cores here), "
+                                       f"got {short(threads)}")
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     _tolerate_any_path()
     try:
-        if args.threads is not None and args.threads < 1:
-            raise ConfigError("--threads", f"must be a positive number of CPU threads, got {args.threads}")
-        if args.threads:
-            import torch
-
-            torch.set_num_threads(args.threads)
+        check_threads(args.threads)
+        configure_threads(args.threads)
         handler = _resolve(args.entry)
         return int(handler(args) or 0)
     except ColonSLAMError as exc:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from colonslam.errors import ConfigError
+from colonslam.threads import usable_cores
 
 INSTALL_HINT = "pip install 'colonslam[distributed]'"
 DEFAULT_RETRIES = 2
@@ -215,7 +216,7 @@ def start_ray(address: str | None, num_cpus: int | None = None, num_gpus: int | 
                                    configure_logging=True)
     if address is None:
         # "local": always a new instance, never a cluster that RAY_ADDRESS or an earlier `ray start` names.
-        options.update(address="local", num_cpus=num_cpus or available_cpus(),
+        options.update(address="local", num_cpus=num_cpus or usable_cores(),
                        object_store_memory=EMBEDDED_OBJECT_STORE_BYTES)
         if num_gpus is not None:
             options["num_gpus"] = num_gpus
@@ -240,10 +241,6 @@ def _loopback(address: str) -> bool:
         return ipaddress.ip_address(address).is_loopback
     except ValueError:
         return address == "localhost"
-
-
-def available_cpus() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def make_executor(address: str | None = None, workers: int | None = None, sequential: bool = False,

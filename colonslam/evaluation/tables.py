@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 import io
 import math
-import os
 import platform
 from dataclasses import dataclass
 
@@ -13,6 +12,7 @@ import numpy as np
 
 from colonslam.errors import ConfigError
 from colonslam.evaluation.metrics import Evaluation
+from colonslam.threads import usable_cores
 
 
 @dataclass(frozen=True)
@@ -81,7 +81,7 @@ class AblationResult:
 
 
 def machine_description() -> str:
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    cores = usable_cores()
     try:
         import torch
 
