@@ -5,7 +5,8 @@ bench runs the loop with the defaults on one sequence, cold (a fresh process, no
 idle and beside 1 / 2 busy processes that it starts and stops itself (each a plain Python loop
 that keeps one core busy), for each thread setting asked for. It prints, per run, the wall time,
 the loop's CPU time (user + system of the child process), the per-submap latency median / p95
-(the decisions' own ``elapsed_ms``), and ratios to the idle run of the same setting; the
+(the decisions' own ``elapsed_ms``; their ``cpu_ms`` p95 too, which other programs barely move
+when the loop runs one thread), and ratios to the idle run of the same setting; the
 decisions of every run are compared with the first run's (thread counts must not change them).
 
     python bench/contention.py --sequence SEQ                     # the defaults, idle / 1 / 2 busy
@@ -43,10 +44,13 @@ from colonslam.threads import default_threads, usable_cores  # noqa: E402
 AS_USER = "user"  # no --threads flag / no variable: what `colonslam run` does by itself
 
 
-def burn(stop_at: float) -> None:
-    """Keep one core busy (a plain Python loop, as a competing program would) until ``stop_at``."""
+def burn(stop_at: float, parent: int) -> None:
+    """Keep one core busy (a plain Python loop, as a competing program would) until ``stop_at``.
+
+    Bounded twice: by the time, and by the bench itself (it stops when the bench is killed).
+    """
     x = 0
-    while time.time() < stop_at:
+    while time.time() < stop_at and os.getppid() == parent:
         for _ in range(100_000):
             x = (x * 31 + 7) % 1_000_003
 
@@ -60,6 +64,7 @@ class Run:
     cpu_s: float
     median_s: float
     p95_s: float
+    cpu_p95_s: float
     nodes: list[list[int]]
 
 
@@ -92,8 +97,8 @@ def run_once(sequence: Path, threads: str, policy: str, busy: int, extra: list[s
     burners = []
     context = multiprocessing.get_context("spawn")
     if busy:
-        stop_at = time.time() + 7200
-        burners = [context.Process(target=burn, args=(stop_at,), daemon=True) for _ in range(busy)]
+        stop_at = time.time() + 3600
+        burners = [context.Process(target=burn, args=(stop_at, os.getpid()), daemon=True) for _ in range(busy)]
         for b in burners:
             b.start()
         time.sleep(1.0)
@@ -111,15 +116,16 @@ def run_once(sequence: Path, threads: str, policy: str, busy: int, extra: list[s
             b.join()
     decisions = json.loads((out / "map.json").read_text())
     latencies = [d["elapsed_ms"] / 1000 for d in decisions["decisions"]]
+    cpu = [d.get("cpu_ms", 0.0) / 1000 for d in decisions["decisions"]]
     nodes = [sorted(n["submaps"]) for n in decisions["nodes"]]
     return Run(threads, policy, busy, wall, usage.ru_utime + usage.ru_stime, statistics.median(latencies),
-               percentile(latencies, 0.95), nodes)
+               percentile(latencies, 0.95), percentile(cpu, 0.95), nodes)
 
 
 def table(runs: list[Run]) -> str:
     rows = ["| threads | OpenMP wait | busy processes | wall s | CPU s | median s/submap | p95 s/submap "
-            "| wall / idle | CPU / idle | p95 / idle | same decisions |",
-            "|---|---|---|---|---|---|---|---|---|---|---|"]
+            "| CPU p95 s/submap | wall / idle | CPU / idle | p95 / idle | same decisions |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     first = runs[0]
     for run in runs:
         idle = next((r for r in runs if (r.threads, r.policy, r.busy) == (run.threads, run.policy, 0)), None)
@@ -128,7 +134,7 @@ def table(runs: list[Run]) -> str:
             return f"{a / b:.2f}" if b else "-"
 
         rows.append(f"| {run.threads} | {run.policy} | {run.busy} | {run.wall_s:.0f} | {run.cpu_s:.0f} "
-                    f"| {run.median_s:.2f} | {run.p95_s:.2f} | {ratio(run.wall_s, idle and idle.wall_s)} "
+                    f"| {run.median_s:.2f} | {run.p95_s:.2f} | {run.cpu_p95_s:.2f} | {ratio(run.wall_s, idle and idle.wall_s)} "
                     f"| {ratio(run.cpu_s, idle and idle.cpu_s)} | {ratio(run.p95_s, idle and idle.p95_s)} "
                     f"| {'yes' if run.nodes == first.nodes else 'NO'} |")
     return "\n".join(rows)
@@ -161,7 +167,8 @@ def main() -> None:
                     run = run_once(sequence, threads, policy, busy, extra, work)
                     runs.append(run)
                     print(f"  threads {threads}, wait {policy}, busy {busy}: wall {run.wall_s:.0f} s, "
-                          f"CPU {run.cpu_s:.0f} s, p95 {run.p95_s:.2f} s", flush=True)
+                          f"CPU {run.cpu_s:.0f} s, p95 {run.p95_s:.2f} s (CPU p95 {run.cpu_p95_s:.2f} s), "
+                          f"load {os.getloadavg()[0]:.1f}", flush=True)
         print()
         print(table(runs))
 

@@ -67,7 +67,7 @@ def reference(sequences, tmp_path_factory) -> dict[str, Path]:
 def decisions(map_dir: Path) -> list[dict]:
     """The recorded decisions without their timings (the only part that differs run to run)."""
     data = json.loads((map_dir / "map.json").read_text())
-    return [{k: v for k, v in d.items() if k != "elapsed_ms"} for d in data["decisions"]]
+    return [{k: v for k, v in d.items() if k not in ("elapsed_ms", "cpu_ms")} for d in data["decisions"]]
 
 
 def assert_same_map(batch_map: Path, run_map: Path) -> None:

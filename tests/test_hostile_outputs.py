@@ -118,6 +118,8 @@ CASES = {
                                 "submap 0 is listed in node 0 and in node 1"),
     "elapsed_ms fast": Case(lambda t: edited_map(t, lambda d: d["decisions"][0].update(elapsed_ms="fast")),
                             "map.json", "'elapsed_ms' must be a duration"),
+    "cpu_ms negative": Case(lambda t: edited_map(t, lambda d: d["decisions"][0].update(cpu_ms=-3)),
+                            "map.json", "'cpu_ms' must be a duration"),
     "new_node 1": Case(lambda t: edited_map(t, lambda d: d["decisions"][1].update(new_node=1)), "map.json",
                        "'new_node' must be true or false"),
     "submap placed twice": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(submap=1)), "map.json",

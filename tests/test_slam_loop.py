@@ -131,7 +131,7 @@ def test_first_submap_creates_node_zero_and_new_places_chain_with_edges():
     first = slam.map.decisions[0]
     assert first.trigger == "first" and first.new_node and first.previous_position is None
     assert [d.trigger for d in slam.map.decisions[1:]] == ["none"] * 3
-    assert all(d.elapsed_ms > 0 for d in slam.map.decisions)
+    assert all(d.elapsed_ms > 0 and d.cpu_ms > 0 for d in slam.map.decisions)
 
 
 def test_window_limits_search_to_m_hops_and_no_prior_searches_everything():

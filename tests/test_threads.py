@@ -18,9 +18,8 @@ def test_default_leaves_half_the_cores_free(cores, threads):
 
 def _threads_in_fresh_process(env: dict[str, str], argv: list[str]) -> list[str]:
     """(threads chosen, torch's pool size, wait policy) in a process where torch starts after the CLI."""
-    code = ("import os; from colonslam.cli import main; main(%r); import torch; "
-            "print('THREADS', os.environ['OMP_NUM_THREADS'], torch.get_num_threads(), os.environ['OMP_WAIT_POLICY'])"
-            % argv)
+    code = (f"import os; from colonslam.cli import main; main({argv!r}); import torch; "
+            "print('THREADS', os.environ['OMP_NUM_THREADS'], torch.get_num_threads(), os.environ['OMP_WAIT_POLICY'])")
     run = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
     out = run.stdout.split()
     return out[out.index("THREADS") + 1:]

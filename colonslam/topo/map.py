@@ -44,6 +44,7 @@ class Decision:
     candidates: list[dict] = field(default_factory=list)  # [{"node": int, "score": float}], best first
     previous_position: int | None = None
     elapsed_ms: float = 0.0
+    cpu_ms: float = 0.0  # CPU time of the process meanwhile: unlike wall time, barely moved by other programs
     adds_edge: bool = True  # False only in map reuse, for the first success after being lost
 
     def to_dict(self) -> dict:

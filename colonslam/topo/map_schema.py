@@ -108,6 +108,7 @@ def check_decision(entry, index: int, num_nodes: int, seen: dict[int, int], path
     _optional(entry, "lg_matches", lambda v: _is_int(v) and v >= 0, "a match count or null", where, path)
     _optional(entry, "previous_position", lambda v: _is_int(v) and v >= 0, "a node id or null", where, path)
     _optional(entry, "elapsed_ms", lambda v: _is_number(v) and v >= 0, "a duration in milliseconds", where, path)
+    _optional(entry, "cpu_ms", lambda v: _is_number(v) and v >= 0, "a duration in milliseconds", where, path)
     _optional(entry, "adds_edge", lambda v: isinstance(v, bool), "true or false", where, path)
     _optional(entry, "window", lambda v: isinstance(v, list) and all(_is_int(n) for n in v),
               "a list of node ids", where, path)

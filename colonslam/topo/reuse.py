@@ -82,7 +82,7 @@ def localize(tmap: TopologicalMap, map_sequence: Sequence, query: Sequence, scor
     failures = 0
     lost = start_node is None
     for submap in query.submaps:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         key = query_key(submap.id)
         keyframes, descriptors = engine.admit(submap)
         position = working.position
@@ -104,7 +104,8 @@ def localize(tmap: TopologicalMap, map_sequence: Sequence, query: Sequence, scor
         if new_edge:
             result.edges_added.append((min(position, found.node), max(position, found.node)))
         decision = dataclasses.replace(decision, submap=submap.id,
-                                       elapsed_ms=(time.perf_counter() - start) * 1000.0)
+                                       elapsed_ms=(time.perf_counter() - start) * 1000.0,
+                                       cpu_ms=(time.process_time() - start_cpu) * 1000.0)
         result.decisions.append(decision)
         if on_decision is not None:
             on_decision(decision)

@@ -123,7 +123,7 @@ class ColonSLAM:
 
     # --- the online API
     def process(self, submap: Submap) -> Decision:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         keyframes, descriptors = self.admit(submap)
         previous = self.map.position
         if previous is None:
@@ -135,6 +135,7 @@ class ColonSLAM:
         self.map.apply(decision)
         self.remember(submap.id, keyframes, descriptors)
         decision.elapsed_ms = (time.perf_counter() - start) * 1000.0
+        decision.cpu_ms = (time.process_time() - start_cpu) * 1000.0
         return decision
 
     def run(self, submaps: Iterable[Submap], on_decision: Callable[[Decision], None] | None = None
