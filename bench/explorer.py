@@ -9,8 +9,14 @@ Prints, per map, on this machine:
    initial scene has arrived, and until a screenshot first shows the node spheres.
 Ratios against the 40-submap map show how each figure scales.
 
+With ``--map DIR`` it measures a real map instead, the way a person uses it: in headless Chromium,
+pick a node in the *Node* list and time until its facts table ("Node N —") is on the page, for
+each of the largest nodes in turn (switching from one to the next), and count the console
+warnings the page logs about scene nodes that do not exist.
+
     .venv/bin/python bench/explorer.py            # 40, 120, 400 submaps
     .venv/bin/python bench/explorer.py --sizes 40 --no-browser
+    .venv/bin/python bench/explorer.py --map demo_data/map --selections 8
 """
 
 from __future__ import annotations
@@ -182,9 +188,57 @@ def measure(map_dir: Path, counter: WireCounter, browser) -> dict:
     return row
 
 
+def measure_selection(map_dir: Path, browser, selections: int) -> dict:
+    """Seconds from picking a node in the list until its table shows, for the largest nodes."""
+    data = load_explorer_data(map_dir)
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    warnings: list[str] = []
+    try:
+        Explorer(server, data)
+        page = browser.new_page(viewport=VIEWPORT)
+        page.on("console", lambda m: warnings.append(m.text) if "non-existent" in m.text else None)
+        page.goto(f"http://127.0.0.1:{server.get_port()}/")
+        page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=120000)
+        wait_client(server)
+        close = page.locator(".mantine-Notification-closeButton")
+        if close.count():
+            close.first.click()
+        sizes = [len(m) for m in data.tmap.nodes]
+        order = sorted(range(len(sizes)), key=lambda n: (-sizes[n], n))[:selections]
+        times, per_switch = [], []
+        for node in order:
+            before = len(warnings)
+            page.get_by_role("combobox", name="Node", exact=True).click()
+            option = page.get_by_role("option", name=f"Node {node} ·").first
+            option.wait_for()
+            t = time.monotonic()
+            option.click()
+            page.wait_for_function("(t) => document.body.innerText.includes(t)", arg=f"Node {node} —",
+                                   timeout=120000, polling=50)
+            times.append(time.monotonic() - t)
+            page.wait_for_timeout(1500)  # the clouds and frustums arrive; their warnings with them
+            per_switch.append(len(warnings) - before)
+        page.close()
+    finally:
+        server.stop()
+    return {"nodes": len(sizes), "submaps": sum(sizes), "selected": order, "sizes": [sizes[n] for n in order],
+            "times": times, "warnings": per_switch}
+
+
+def report_selection(map_dir: Path, r: dict) -> None:
+    print(f"\n{map_dir}: {r['nodes']} nodes, {r['submaps']} submaps; picking a node in the list until its table shows")
+    print("| node | submaps | to table | 'non-existent' warnings |\n|---|---|---|---|")
+    for node, size, t, w in zip(r["selected"], r["sizes"], r["times"], r["warnings"]):
+        print(f"| {node} | {size} | {t:.2f} s | {w} |")
+    print(f"median {statistics.median(r['times']):.2f} s, max {max(r['times']):.2f} s; "
+          f"warnings in all: {sum(r['warnings'])}")
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--sizes", type=int, nargs="+", default=[40, 120, 400])
+    parser.add_argument("--map", type=Path, help="a map folder: time node selection in Chromium instead")
+    parser.add_argument("--selections", type=int, default=8, help="with --map: how many nodes to pick in turn")
     parser.add_argument("--keyframes", type=int, default=10)
     parser.add_argument("--points", type=int, default=1500, help="points per submap")
     parser.add_argument("--no-browser", action="store_true")
@@ -192,6 +246,19 @@ def main() -> int:
     print(f"explorer bench on {platform.machine()}, {__import__('os').cpu_count()} CPU cores, "
           f"Python {platform.python_version()}, viser {viser.__version__}; synthetic maps with "
           f"{args.keyframes} keyframes (128x96) and {args.points} points per submap")
+    if args.map is not None:
+        if not Path(CHROMIUM).exists():
+            print(f"  {CHROMIUM} missing: nothing to measure")
+            return 1
+        from playwright.sync_api import sync_playwright
+
+        with sync_playwright() as playwright:
+            browser = playwright.chromium.launch(executable_path=CHROMIUM, headless=True, args=FLAGS)
+            try:
+                report_selection(args.map, measure_selection(args.map, browser, args.selections))
+            finally:
+                browser.close()
+        return 0
     counter = WireCounter()
     rows = []
     with tempfile.TemporaryDirectory(prefix="colonslam-bench-explorer-") as tmp:
