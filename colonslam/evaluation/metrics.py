@@ -92,15 +92,69 @@ class Evaluation:
                 "recall": self.recall, "f05": self.f05}
 
 
+def _judge(members: list[int], position: int, labels: CovisibilityLabels) -> tuple[str, list[int]]:
+    """The rule for one submap of a node: its outcome and the earlier members covisible with it."""
+    submap = members[position]
+    if position == 0:
+        return ("TN" if labels.is_place_start(submap) else "FN"), []
+    earlier = members[:position]
+    covisible = [s for s in earlier if labels.covisible(submap, s)]
+    return ("TP" if len(covisible) > len(earlier) - len(covisible) else "FP"), covisible
+
+
 def evaluate_nodes(nodes: list[list[int]], labels: CovisibilityLabels) -> Evaluation:
     """Score estimated nodes (each a list of submap ids in join order) against the labels."""
     evaluation = Evaluation()
     for members in nodes:
         for position, submap in enumerate(members):
-            if position == 0:
-                evaluation.outcome[submap] = "TN" if labels.is_place_start(submap) else "FN"
-                continue
-            earlier = members[:position]
-            covisible = sum(1 for s in earlier if labels.covisible(submap, s))
-            evaluation.outcome[submap] = "TP" if covisible > len(earlier) - covisible else "FP"
+            evaluation.outcome[submap] = _judge(members, position, labels)[0]
     return evaluation
+
+
+@dataclass(frozen=True)
+class OutcomeReason:
+    """Why one submap of a node got its outcome, in the terms of the labels it was scored with."""
+
+    submap: int
+    outcome: str
+    earlier: tuple[int, ...]  # the node's submaps that joined before it
+    covisible: tuple[int, ...]  # those of them labelled covisible with it
+    place_start: int | None  # first submap of its place in the partition (FN: where it belonged)
+    text: str
+
+
+def _ids(submaps: list[int] | tuple[int, ...]) -> str:
+    return ", ".join(map(str, submaps[:6])) + (", ..." if len(submaps) > 6 else "")
+
+
+def explain_outcome(members: list[int], submap: int, labels: CovisibilityLabels) -> OutcomeReason:
+    """The outcome ``evaluate_nodes`` gives ``submap`` in the node ``members``, and a sentence saying why.
+
+    Pair labels say "covisible"; a partition (labels.txt) says "the same place" (one line), since
+    that is all it can say. A tie is not a majority: the rule needs more covisible earlier submaps
+    than not.
+    """
+    position = members.index(submap)
+    outcome, covisible = _judge(members, position, labels)
+    earlier = members[:position]
+    place = labels.place_of(submap)
+    start = None if place is None else labels.places[place][0]
+    relation = "labelled covisible with it" if labels.pairwise else "labelled the same place (one line of labels.txt)"
+    if position == 0:
+        if outcome == "TN":
+            text = ("first of its node, and no earlier submap is labelled with it" if start in (None, submap)
+                    and not any(labels.covisible(submap, s) for s in range(submap)) else
+                    "first of its node; no earlier place takes it by the majority rule")
+        elif labels.pairwise:
+            text = (f"first of its node, but the places the pair labels form put it with submap {start}: "
+                    f"it should have been localized there")
+        else:
+            text = f"first of its node, but its labelled place starts at submap {start}: it should have joined it"
+    else:
+        c, n = len(covisible), len(earlier)
+        which = f" ({_ids(covisible)}; not {_ids([s for s in earlier if s not in covisible])})" if 0 < c < n else ""
+        noun = "earlier submap" if n == 1 else "earlier submaps"
+        verdict = "a majority" if outcome == "TP" else ("a tie is not a majority" if 2 * c == n else "not a majority")
+        text = f"{c} of {n} {noun} of this node {relation}{which}: {verdict}"
+    return OutcomeReason(submap=submap, outcome=outcome, earlier=tuple(earlier), covisible=tuple(covisible),
+                         place_start=start, text=text)
