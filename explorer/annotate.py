@@ -21,7 +21,7 @@ from pathlib import Path
 
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_write_text
-from colonslam.io.labels import format_labels, read_labels
+from colonslam.io.labels import format_labels, is_pairs_text, read_labels
 from colonslam.io.model import CovisibilityLabels
 
 try:
@@ -42,9 +42,16 @@ class Annotations:
     unsure: frozenset[int] = frozenset()
 
     @classmethod
-    def from_labels(cls, labels: CovisibilityLabels | None, unsure: set[int] = frozenset()) -> Annotations:
+    def from_labels(cls, labels: CovisibilityLabels | None, unsure: set[int] = frozenset(),
+                    complete_for: int | None = None) -> Annotations:
+        """With ``complete_for`` (the number of submaps), the labels are someone's whole ground
+        truth: a submap on no line is a place of its own, as ``colonslam evaluate`` reads it
+        (simulated labels.txt files list only places seen by more than one submap)."""
         places = tuple(frozenset(p) for p in (labels.places if labels else []) if p)
         labelled = set().union(*places) if places else set()
+        if complete_for is not None:
+            places += tuple(frozenset({s}) for s in range(complete_for) if s not in labelled and s not in unsure)
+            labelled = set().union(*places) if places else set()
         return cls(places=places, unsure=frozenset(set(unsure) - labelled))
 
     @property
@@ -143,13 +150,20 @@ class LabelStore:
                 fcntl.flock(handle, fcntl.LOCK_UN)
 
     def load(self) -> Annotations:
-        """What is on disk now (nothing yet: no labels). Bad labels are a one-line error."""
+        """What is on disk now (nothing yet: no labels). Bad labels are a one-line error.
+
+        A labels file without an annotation record was not made here: it is taken whole, every
+        submap labelled (one on no line is a place of its own), so the explorer scores it exactly
+        as ``colonslam evaluate`` does. With a record, the submaps on no line are the ones still
+        to label (a "new place" click writes its own line).
+        """
         with self._locked():
             signature = self._signature()
             labels = read_labels(self.path, self.num_submaps) if self.path.exists() else None
+            complete = labels is not None and not self.sidecar.exists()
             unsure, log = self._read_sidecar()
         self._seen, self.log = signature, log
-        return Annotations.from_labels(labels, unsure)
+        return Annotations.from_labels(labels, unsure, complete_for=self.num_submaps if complete else None)
 
     def _read_sidecar(self) -> tuple[set[int], list[dict]]:
         if not self.sidecar.exists():
@@ -189,6 +203,19 @@ class LabelStore:
             if isinstance(entry, dict) and isinstance(entry.get("submap"), int):
                 last[entry["submap"]] = entry
         return last
+
+
+def check_annotatable(path: Path) -> None:
+    """Annotation writes places (labels.txt's format): it must not overwrite a pairs file with them."""
+    if not path.is_file():
+        return
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError):
+        return  # read_labels says what is wrong with it
+    if is_pairs_text(text):
+        raise SequenceError(path, "holds pair labels (covisible_pairs.csv format); --annotate writes places in "
+                                  "labels.txt's format and would replace them: pass a labels.txt or a new file")
 
 
 def check_writable(path: Path) -> None:

@@ -14,7 +14,7 @@ from colonslam.errors import ConfigError, MapError
 from colonslam.io.paths import check_output_file, check_output_folder
 from colonslam.io.ply import write_points_ply
 from colonslam_explorer.access import AccessPolicy, choose_token, is_loopback, is_wildcard, server_url, url_host
-from colonslam_explorer.annotate import LabelStore, check_writable
+from colonslam_explorer.annotate import LabelStore, check_annotatable, check_writable
 from colonslam_explorer.corrector import check_output, default_output
 from colonslam_explorer.data import ExplorerData, load_explorer_data
 from colonslam_explorer.export import check_node, export_filename, node_cloud
@@ -83,6 +83,7 @@ def prepare(args) -> Session:
     if annotate:
         labels_path = Path(args.labels)
         check_writable(labels_path)
+        check_annotatable(labels_path)
         session.store = LabelStore(labels_path, len(data.sequence))
         annotations = session.store.load()
         data.labels, data.labels_source = annotations.labels(), labels_path

@@ -5,11 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from colonslam.errors import MapError, SequenceError
+from colonslam.errors import ColonSLAMError, MapError, SequenceError
 from colonslam.evaluation.metrics import Evaluation
 from colonslam.io.labels import own_labels_path, read_labels
 from colonslam.io.model import CovisibilityLabels, Sequence
 from colonslam.io.sequence import read_sequence
+from colonslam.register.model import NodeRegistration
+from colonslam.register.store import read_registration
 from colonslam.topo.map import Decision, TopologicalMap, load_map
 from colonslam_explorer.state import evaluate
 
@@ -20,6 +22,8 @@ class ExplorerData:
     sequence: Sequence
     labels: CovisibilityLabels | None = None
     labels_source: Path | None = None
+    registrations: dict[int, NodeRegistration] = field(default_factory=dict)
+    registration_note: str = ""  # why a registration file that exists cannot be used
     evaluation: Evaluation | None = field(init=False, default=None)
     decision_of: dict[int, Decision] = field(init=False, default_factory=dict)
 
@@ -62,4 +66,15 @@ def load_explorer_data(map_dir: str | Path, labels: str | Path | None = None) ->
         chosen, source = sequence.labels, own_labels_path(root)
     else:
         chosen, source = None, None
-    return ExplorerData(tmap=tmap, sequence=sequence, labels=chosen, labels_source=source)
+    registrations, note = load_registrations(map_dir)
+    return ExplorerData(tmap=tmap, sequence=sequence, labels=chosen, labels_source=source,
+                        registrations=registrations, registration_note=note)
+
+
+def load_registrations(map_dir: Path) -> tuple[dict[int, NodeRegistration], str]:
+    """The map's node registrations. It is a cache the map can do without, so a bad file does not
+    stop the explorer: its nodes are then shown each submap in its own frame, and the panel says why."""
+    try:
+        return read_registration(map_dir), ""
+    except ColonSLAMError as exc:
+        return {}, f"registration.json cannot be used ({exc.reason})"

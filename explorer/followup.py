@@ -20,11 +20,12 @@ from colonslam.io.model import Sequence
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import Decision
 from colonslam.topo.reuse import load_localization
-from colonslam_explorer import state
+from colonslam_explorer import facts, state
 from colonslam_explorer.thumbs import contact_sheet, sample_keyframes
 
 if TYPE_CHECKING:
     from colonslam_explorer.app import Explorer
+    from colonslam_explorer.client import ClientSession
 
 CYAN = (6, 182, 212)
 
@@ -90,19 +91,34 @@ def caption(w: Walk) -> str:
     if w.last is None:
         return "_before the second exploration_"
     d = w.last
-    how = state.describe_decision(d)
+    how = facts.describe_decision(d)
     if d.node is None:
         return f"follow-up submap {d.submap} → **lost**" + (f" (best score_L {d.score_l:.3f})" if d.score_l else "")
     return f"follow-up submap {d.submap} → node {d.node}: {how}"
 
 
 class FollowUpOverlay:
+    """The second exploration in every tab: each tab its own follow-up slider and drawing."""
+
     def __init__(self, explorer: Explorer, followup: FollowUp):
         self.ex, self.f = explorer, followup
-        gui, scene, n = explorer.server.gui, explorer.server.scene, len(followup.decisions)
+        self.panels: dict[int, FollowUpPanel] = {}
+        explorer.add_extension(self._attach)
+
+    def _attach(self, session: ClientSession) -> None:
+        key = id(session)
+        self.panels[key] = FollowUpPanel(self.ex, self.f, session)
+        session.on_close.append(lambda: self.panels.pop(key, None))
+
+
+class FollowUpPanel:
+    def __init__(self, explorer: Explorer, followup: FollowUp, session: ClientSession):
+        self.ex, self.f, self.session = explorer, followup, session
+        gui, n = session.gui, len(followup.decisions)
         self.handles: list = []
-        with explorer._lock:
-            with gui.add_folder("Second exploration", order=explorer.panel.order_after_node(2)):
+        self.scene = session.scene
+        with explorer.lock:
+            with gui.add_folder("Second exploration", order=session.panel.order_after_node(2)):
                 self.summary = gui.add_markdown("")
                 self.slider = gui.add_slider("Follow-up after", min=0, max=n, step=1, initial_value=n,
                                              hint="the second exploration after k of its submaps")
@@ -111,30 +127,32 @@ class FollowUpOverlay:
                 self.table = gui.add_markdown(self._table())
             self.slider.on_update(lambda e: self._slider_changed() if e.client is not None else None)
             self.show.on_update(lambda e: self.refresh())
-            self.scene = scene
-            explorer.on_view.append(self.refresh)
-            explorer.extra_sheets.append(self.sheets)
+            session.on_view.append(self.refresh)
+            session.extra_sheets.append(self.sheets)
             self.refresh()
 
     def _table(self) -> str:
         rows = ["| follow-up submap | node | how |", "|---|---|---|"]
         for d in self.f.decisions:
-            rows.append(f"| {d.submap} | {'**lost**' if d.node is None else d.node} | {state.describe_decision(d)} |")
+            rows.append(f"| {d.submap} | {'**lost**' if d.node is None else d.node} | {facts.describe_decision(d)} |")
         return "\n".join(rows)
 
     def _slider_changed(self) -> None:
-        with self.ex._lock:
+        with self.ex.lock:
             k = state.clamp_step(self.slider.value, len(self.f.decisions))
             if self.slider.value != k:
                 self.slider.value = k
             self.refresh()
-            self.ex.redraw_detail()  # the gallery shows the follow-up's submaps up to the slider
+            self.session.redraw_detail()  # the gallery shows the follow-up's submaps up to the slider
 
     def current(self) -> Walk:
         return walk(self.f.decisions, state.clamp_step(self.slider.value, len(self.f.decisions)))
 
+    def _at_end(self) -> bool:
+        return self.session.view.k == self.ex.total_steps
+
     def refresh(self) -> None:
-        with self.ex._lock:
+        with self.ex.lock:
             for handle in self.handles:
                 handle.remove()
             self.handles = []
@@ -147,15 +165,14 @@ class FollowUpOverlay:
                 + f"  \nrevisited nodes: {', '.join(map(str, revisited)) or 'none'}"
                 + (f"  \n_{self.f.note}_" if self.f.note else ""))
             self.caption.content = caption(w)
-            at_end = self.ex.view.k == self.ex.total_steps
-            if not at_end:
+            if not self._at_end():
                 self.caption.content += "  \n_move the map's replay slider to the end to see it on the graph_"
-            if not (self.show.value and at_end):
+            if not (self.show.value and self._at_end()):
                 return
             self._draw(w)
 
     def _draw(self, w: Walk) -> None:
-        positions, looks = self.ex.positions, self.ex.graph.looks
+        positions, looks = self.session.positions, self.session.graph.looks
         for node, count in w.visits.items():
             radius = looks[node].radius if node in looks else 0.3
             self.handles.append(self.scene.add_icosphere(
@@ -176,7 +193,7 @@ class FollowUpOverlay:
 
     def sheets(self, node: int) -> list[tuple[str, np.ndarray]]:
         """The follow-up's submaps localized in ``node`` (up to the slider), for the gallery."""
-        if self.f.sequence is None or self.ex.view.k != self.ex.total_steps:
+        if self.f.sequence is None or not self._at_end():
             return []
         w = self.current()
         out = []
@@ -186,6 +203,6 @@ class FollowUpOverlay:
             submap = self.f.sequence[d.submap]
             thumbs = [self.ex.thumbs.get(kf) for kf in sample_keyframes(submap, 6)]
             out.append((f"follow-up {self.f.sequence_name} submap {d.submap} · frames "
-                        f"{submap.frame_range[0]}–{submap.frame_range[1]} · {state.describe_decision(d)}",
+                        f"{submap.frame_range[0]}–{submap.frame_range[1]} · {facts.describe_decision(d)}",
                         contact_sheet(thumbs, CYAN)))
         return out

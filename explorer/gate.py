@@ -126,7 +126,13 @@ def _gated(dispatch: Callable, allowed: tuple[str, ...], check: Callable[[Any], 
 
 
 def install(server: viser.ViserServer) -> None:
-    """Route every incoming message of ``server`` (and of each client that connects) through the checks."""
+    """Route every incoming message of ``server`` (and of each client that connects) through the checks.
+
+    viser hands each message both to the server's handlers (the widgets and scene every tab shares)
+    and to its connection's (the tab's own, client-scoped ones). Each path checks a GUI update
+    against the widgets of its own scope, so a tab's own widgets get the same checks as shared ones,
+    and a message naming another tab's widget finds nothing to change.
+    """
     websock = server._websock_server
 
     def check_server_message(message) -> bool:
@@ -136,17 +142,24 @@ def install(server: viser.ViserServer) -> None:
             return check_click(message)
         return True
 
-    def check_client_message(message) -> bool:
-        if isinstance(message, _messages.ViewerCameraMessage):
-            return check_camera(message)
-        return True
-
     websock._handle_incoming_message = _gated(websock._handle_incoming_message, SERVER_MESSAGES,
                                               check_server_message)
 
     def on_connect(connection) -> None:
-        connection._handle_incoming_message = _gated(connection._handle_incoming_message, CLIENT_MESSAGES,
-                                                     check_client_message)
+        client_id = connection.client_id
+
+        def check_client_message(message) -> bool:
+            if isinstance(message, _messages.ViewerCameraMessage):
+                return check_camera(message)
+            if isinstance(message, _messages.GuiUpdateMessage):
+                client = server.get_clients().get(client_id)
+                return client is not None and check_gui_update(client.gui, message)
+            if isinstance(message, _messages.SceneNodeClickMessage):
+                return check_click(message)
+            return True
+
+        connection._handle_incoming_message = _gated(connection._handle_incoming_message,
+                                                     CLIENT_MESSAGES + SERVER_MESSAGES, check_client_message)
 
     # registered after viser's own: it runs before the connection's first message is read
     websock.on_client_connect(on_connect)

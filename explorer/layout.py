@@ -105,28 +105,42 @@ def overview_camera(points: np.ndarray, fov: float = np.radians(55)) -> tuple[np
 
 # ------------------------------------------------------------------ submaps around a node
 
+Sim3 = tuple[float, np.ndarray, np.ndarray]  # (scale, rotation 3x3, translation 3): x -> s R x + t
+
+
 @dataclass(frozen=True)
 class Placement:
-    """x_display = offset + rotation @ (scale * (x_submap - center))."""
+    """x_display = offset + rotation @ (scale * (pre(x_submap) - center)).
+
+    ``pre`` is the similarity that takes the submap into its node's frame (registration), or None
+    when the submap is shown in its own frame.
+    """
 
     center: np.ndarray
     scale: float
     rotation: np.ndarray
     offset: np.ndarray
+    pre: Sim3 | None = None
+
+    def to_frame(self, points: np.ndarray) -> np.ndarray:
+        points = np.asarray(points, np.float64)
+        if self.pre is None:
+            return points
+        s, r, t = self.pre
+        return s * points @ np.asarray(r).T + np.asarray(t)
 
     def apply(self, points: np.ndarray) -> np.ndarray:
-        local = (np.asarray(points, np.float64) - self.center) * self.scale
-        return local @ self.rotation.T + self.offset
+        return self.local(points) + self.offset
 
     def local(self, points: np.ndarray) -> np.ndarray:
         """Like ``apply`` without the offset: small numbers that survive float16 transport."""
-        return ((np.asarray(points, np.float64) - self.center) * self.scale) @ self.rotation.T
+        return ((self.to_frame(points) - self.center) * self.scale) @ self.rotation.T
 
     def pose(self, T_submap_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(rotation, position) of a camera in display coordinates, relative to ``offset``."""
-        rotation = self.rotation @ T_submap_cam[:3, :3]
+        rotation = T_submap_cam[:3, :3] if self.pre is None else np.asarray(self.pre[1]) @ T_submap_cam[:3, :3]
         position = self.local(T_submap_cam[None, :3, 3])[0]
-        return rotation, position
+        return self.rotation @ rotation, position
 
 
 def normalisation(points: np.ndarray | None, camera_centers: np.ndarray | None) -> tuple[np.ndarray, float]:
@@ -188,11 +202,13 @@ def detail_center(node_position: np.ndarray, view_dir: np.ndarray = VIEW_DIR) ->
     return np.asarray(node_position, float) + DETAIL_LIFT * np.asarray(view_dir, float) / np.linalg.norm(view_dir)
 
 
-def detail_camera(node_position: np.ndarray, num_submaps: int, fov: float, aspect: float
-                  ) -> tuple[np.ndarray, np.ndarray]:
-    """(position, look-at) framing a node's ring, the ring left of centre (the panel is right)."""
+def detail_camera(node_position: np.ndarray, num_submaps: int, fov: float, aspect: float,
+                  extent: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """(position, look-at) framing a node's ring (or a detail of radius ``extent``), left of centre
+    (the panel is on the right)."""
     center = detail_center(node_position)
-    distance = (ring_radius(num_submaps) + 2 * CLOUD_HALF_SIZE) / np.tan(fov / 2) * 1.1
+    extent = ring_radius(num_submaps) + CLOUD_HALF_SIZE if extent is None else extent
+    distance = (extent + CLOUD_HALF_SIZE) / np.tan(fov / 2) * 1.1
     shift = distance * np.tan(fov / 2) * aspect * 0.22
     look_at = center + shift * SCREEN_RIGHT
     return look_at + VIEW_DIR * distance, look_at
@@ -213,6 +229,92 @@ def placements(submaps_geometry: list[tuple[np.ndarray | None, list[np.ndarray]]
         result.append(Placement(center=center, scale=scale, rotation=view_alignment(poses, view_dir),
                                 offset=slot))
     return result
+
+
+NODE_CLOUD_HALF_SIZE = 2.2 * CLOUD_HALF_SIZE  # a node's registered submaps, drawn as one place
+
+
+def node_frame_placements(submaps_geometry: list[tuple[np.ndarray | None, list[np.ndarray]]],
+                          transforms: list[Sim3 | None], node_position: np.ndarray,
+                          view_dir: np.ndarray = VIEW_DIR) -> tuple[list[Placement], float]:
+    """Placements with the registered submaps in one frame, and the radius the detail takes.
+
+    ``transforms[i]`` takes submap i into the node's frame (identity for the reference), or is
+    None when it could not be registered. The registered ones share one centre, scale and view
+    rotation (from all their points and cameras in the node frame) in the middle slot, so they
+    overlap where they image the same wall; each unregistered one keeps its own frame, on a ring
+    around them, as in ``placements``.
+    """
+    view_dir = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
+    front = detail_center(node_position, view_dir)
+    joined = [i for i, t in enumerate(transforms) if t is not None]
+    alone = [i for i, t in enumerate(transforms) if t is None]
+    out: list[Placement | None] = [None] * len(transforms)
+    if joined:
+        probe = [Placement(np.zeros(3), 1.0, np.eye(3), front, pre=transforms[i]) for i in joined]
+        clouds = [p.to_frame(submaps_geometry[i][0]) for p, i in zip(probe, joined)
+                  if submaps_geometry[i][0] is not None and len(submaps_geometry[i][0])]
+        poses = []
+        for p, i in zip(probe, joined):
+            for pose in submaps_geometry[i][1]:
+                moved = np.eye(4)
+                moved[:3, :3], moved[:3, 3] = p.pose(pose)[0], p.to_frame(pose[None, :3, 3])[0]
+                poses.append(moved)
+        centers = np.stack([q[:3, 3] for q in poses]) if poses else None
+        center, scale = normalisation(np.concatenate(clouds) if clouds else None, centers)
+        scale *= NODE_CLOUD_HALF_SIZE / CLOUD_HALF_SIZE
+        rotation = view_alignment(poses, view_dir)
+        for i in joined:
+            out[i] = Placement(center=center, scale=scale, rotation=rotation, offset=front, pre=transforms[i])
+    inner = NODE_CLOUD_HALF_SIZE if joined else 0.0
+    radius = 0.0
+    if alone:
+        radius = max(ring_radius(len(alone)), inner + 2.2 * CLOUD_HALF_SIZE if joined else 0.0)
+        slots = _ring(len(alone), front, radius, view_dir) if radius > 0 else front[None]
+        for i, slot in zip(alone, slots):
+            points, poses = submaps_geometry[i]
+            cams = np.stack([q[:3, 3] for q in poses]) if poses else None
+            c, k = normalisation(points, cams)
+            out[i] = Placement(center=c, scale=k, rotation=view_alignment(poses, view_dir), offset=slot)
+    extent = max(inner, radius + CLOUD_HALF_SIZE if alone else 0.0, CLOUD_HALF_SIZE)
+    return [p for p in out if p is not None], extent
+
+
+def _ring(n: int, center: np.ndarray, radius: float, view_dir: np.ndarray) -> np.ndarray:
+    right = np.cross(WORLD_UP, view_dir)
+    right = right / np.linalg.norm(right)
+    up = np.cross(view_dir, right)
+    angles = np.pi / 2 - 2 * np.pi * np.arange(n) / n
+    return center + radius * (np.cos(angles)[:, None] * right + np.sin(angles)[:, None] * up)
+
+
+def nodes_behind_detail(positions: np.ndarray, selected: int, camera: np.ndarray, extent: float,
+                        margin: float = 0.45, view_dir: np.ndarray = VIEW_DIR) -> list[int]:
+    """The other nodes whose spheres or numbers would show through the selected node's detail.
+
+    Each node is projected from the camera onto the plane of the detail (it floats in front of the
+    graph, facing the viewer); those landing within ``extent`` + ``margin`` (a sphere and the number
+    above it) of the detail's centre are behind the clouds on screen.
+    """
+    positions = np.asarray(positions, float).reshape(-1, 3)
+    if not 0 <= selected < len(positions):
+        return []
+    normal = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
+    center = detail_center(positions[selected], normal)
+    camera = np.asarray(camera, float)
+    hidden = []
+    for n, p in enumerate(positions):
+        if n == selected:
+            continue
+        ray = p - camera
+        along = float(ray @ -normal)
+        depth = float((center - camera) @ -normal)
+        if along <= 1e-9 or depth <= 1e-9 or along < depth:
+            continue  # in front of the detail (or behind the camera): it does not hide behind the clouds
+        hit = camera + ray * (depth / along)
+        if np.linalg.norm(hit - center) <= extent + margin:
+            hidden.append(n)
+    return hidden
 
 
 @dataclass(frozen=True)

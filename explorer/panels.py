@@ -1,4 +1,6 @@
-"""The control panel: widgets only. What they do is wired in ``app``; what they say comes from ``state``."""
+"""The control panel of one browser tab: widgets only. What they do is wired in ``client``; what
+they say comes from ``facts``. Each tab builds its own (viser's client-scoped GUI), so its values
+are its own."""
 
 from __future__ import annotations
 
@@ -8,8 +10,7 @@ import numpy as np
 import viser
 
 from colonslam_explorer.export import COLOR_MODES
-from colonslam_explorer.scene import POINT_COLOR_MODES
-from colonslam_explorer.state import NO_SELECTION
+from colonslam_explorer.state import FRAMES, NO_SELECTION, POINT_COLOR_MODES
 
 PREVIOUS, NEXT = "◀ previous", "next ▶"
 
@@ -23,6 +24,8 @@ class Panel:
     step: viser.GuiButtonGroupHandle
     filter_status: viser.GuiMarkdownHandle
     facts: viser.GuiMarkdownHandle
+    frame: viser.GuiDropdownHandle
+    frame_note: viser.GuiMarkdownHandle
     export: viser.GuiButtonHandle
     export_colors: viser.GuiDropdownHandle
     gallery: viser.GuiFolderHandle
@@ -43,10 +46,14 @@ class Panel:
         return self.node_folder.order + 0.2 * (slot + 1)
 
 
-def build_panel(gui: viser.GuiApi, title: str, steps: int, has_labels: bool, legend_html: str,
-                corrections: int = 0) -> Panel:
+def configure(gui: viser.GuiApi, title: str) -> None:
+    """What every tab shares: the theme and the panel's title."""
     gui.configure_theme(control_width="large", show_share_button=False, brand_color=(190, 70, 90))
     gui.set_panel_label(title)
+
+
+def build_panel(gui: viser.GuiApi, steps: int, has_labels: bool, legend_html: str,
+                corrections: int = 0) -> Panel:
     map_facts = gui.add_markdown("")
     legend = gui.add_html(legend_html)
     with gui.add_folder("Node") as node_folder:
@@ -56,6 +63,9 @@ def build_panel(gui: viser.GuiApi, title: str, steps: int, has_labels: bool, leg
         step = gui.add_button_group("False loc.", [PREVIOUS, NEXT], disabled=not has_labels)
         filter_status = gui.add_markdown("")
         facts = gui.add_markdown("_select a node: click a sphere or use the list above_")
+        frame = gui.add_dropdown("3D frame", list(FRAMES),
+                                 hint="the node's submaps registered into one frame, or each in its own")
+        frame_note = gui.add_markdown("")
         export = gui.add_button("Export point cloud", icon=viser.Icon.DOWNLOAD, disabled=True,
                                 hint="the node's submaps merged into one PLY, with a 'submap' attribute")
         export_colors = gui.add_dropdown("PLY colours", list(COLOR_MODES))
@@ -75,7 +85,7 @@ def build_panel(gui: viser.GuiApi, title: str, steps: int, has_labels: bool, leg
         show_points = gui.add_checkbox("Point clouds", True)
         point_colors = gui.add_dropdown("Point colours", list(POINT_COLOR_MODES))
     return Panel(map_facts=map_facts, legend=legend, node=node, only_false=only_false, step=step,
-                 filter_status=filter_status, facts=facts, export=export, export_colors=export_colors,
+                 filter_status=filter_status, facts=facts, frame=frame, frame_note=frame_note, export=export, export_colors=export_colors,
                  gallery=gallery, gallery_note=gallery_note, replay=replay, replay_caption=replay_caption,
                  show_edges=show_edges, show_labels=show_labels, show_chain=show_chain,
                  show_frustums=show_frustums, show_points=show_points, point_colors=point_colors,

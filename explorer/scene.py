@@ -1,8 +1,10 @@
-"""The 3D scene: the graph (always there, light) and the selected node's detail (heavy, lazy).
+"""The 3D scene of one browser tab: the graph (always there, light) and the selected node's detail
+(heavy, lazy).
 
-Only drawing happens here; what to draw comes from ``state`` and ``layout``. The graph is sent
-once and then updated by small property diffs (replay, filter); a node's point clouds and
-thumbnails are sent when it is selected and removed when another one is.
+Only drawing happens here; what to draw comes from ``state`` and ``layout``. Each tab has its own
+scene (viser's client-scoped scene), so what one tab selects, filters or replays is drawn for it
+alone. The graph is sent once and then updated by small property diffs (replay, filter); a node's
+point clouds and thumbnails are sent when it is selected and removed when another one is.
 """
 
 from __future__ import annotations
@@ -16,14 +18,13 @@ import viser.transforms as vtf
 
 from colonslam.io.model import Camera, Submap
 from colonslam_explorer.layout import SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
-from colonslam_explorer.state import STATUS_COLORS, node_radius, node_status, palette_color
+from colonslam_explorer.state import POINT_COLOR_MODES, STATUS_COLORS, node_radius, node_status, palette_color
 from colonslam_explorer.thumbs import ThumbnailCache, sample_keyframes
 
 EDGE_COLOR = (120, 120, 130)
 CHAIN_COLOR = (150, 150, 160)
 POSITION_COLOR = (250, 204, 21)
 SELECTED_COLOR = (30, 30, 30)
-POINT_COLOR_MODES = ("image colours", "correctness", "one colour per submap")
 MAX_FRUSTUMS_PER_SUBMAP = 24
 DIMMED_OPACITY = 0.45  # translucent, yet green/red/orange still tell apart
 MARKER_SCALE = 1.45  # selection and position cages, relative to the sphere
@@ -71,6 +72,7 @@ class GraphScene:
         self.edges_visible = True
         self.labels_visible = True
         self.dimmed: set[int] = set()
+        self.hidden: set[int] = set()  # behind the selected node's clouds on screen
         for node in range(len(self.positions)):
             self._add_node(node, looks[node])
         self.position_marker = scene.add_icosphere("/graph/position", radius=1.0, subdivisions=1,
@@ -79,15 +81,19 @@ class GraphScene:
                                                    color=SELECTED_COLOR, wireframe=True, visible=False)
         self.set_edges(edges)
 
+    def _shows(self, node: int, look: NodeLook) -> bool:
+        return look.visible and node not in self.hidden
+
     def _add_node(self, node: int, look: NodeLook) -> None:
         sphere = self.scene.add_icosphere(f"/graph/node_{node}", radius=1.0, subdivisions=2, color=look.color,
-                                          position=self.positions[node], scale=look.radius, visible=look.visible)
+                                          position=self.positions[node], scale=look.radius,
+                                          visible=self._shows(node, look))
         sphere.on_click(lambda event, node=node: self.on_click(node, event.client))
         self.spheres[node] = sphere
         self.labels[node] = self.scene.add_label(f"/graph/label_{node}", look.text,
                                                  position=self._label_position(node, look.radius),
                                                  anchor="bottom-center", font_screen_scale=0.8,
-                                                 visible=look.visible and self.labels_visible)
+                                                 visible=self._shows(node, look) and self.labels_visible)
         self.looks[node] = look
         if self.dimmed and node not in self.dimmed:
             sphere.opacity = DIMMED_OPACITY
@@ -119,9 +125,9 @@ class GraphScene:
                 continue
             old = self.looks[node]
             sphere, label = self.spheres[node], self.labels[node]
-            if old.visible != look.visible:
-                sphere.visible = look.visible
-                label.visible = look.visible and self.labels_visible
+            if self._shows(node, old) != self._shows(node, look):
+                sphere.visible = self._shows(node, look)
+                label.visible = self._shows(node, look) and self.labels_visible
             if old.radius != look.radius:
                 sphere.scale = look.radius
                 label.position = self._label_position(node, look.radius)
@@ -152,7 +158,19 @@ class GraphScene:
     def show_labels(self, visible: bool) -> None:
         self.labels_visible = visible
         for node, label in self.labels.items():
-            label.visible = visible and self.looks[node].visible
+            label.visible = visible and self._shows(node, self.looks[node])
+
+    def hide(self, nodes: set[int]) -> None:
+        """Hide these spheres and their numbers (they would show through the selected node's clouds)."""
+        nodes = set(nodes) & set(self.spheres)
+        changed = nodes ^ self.hidden
+        before = {n: self._shows(n, self.looks[n]) for n in changed}
+        self.hidden = nodes
+        for n in changed:
+            now = self._shows(n, self.looks[n])
+            if now != before[n]:
+                self.spheres[n].visible = now
+                self.labels[n].visible = now and self.labels_visible
 
     def dim_except(self, node: int | None) -> None:
         """With a node selected, the others turn translucent so its submaps stand out."""
@@ -164,74 +182,12 @@ class GraphScene:
         self.dimmed = target
 
     def mark(self, marker: viser.IcosphereHandle, node: int | None) -> None:
-        if node is None or node not in self.looks or not self.looks[node].visible:
+        if node is None or node not in self.looks or not self._shows(node, self.looks[node]):
             marker.visible = False
             return
         marker.position = self.positions[node]
         marker.scale = self.looks[node].radius * MARKER_SCALE
         marker.visible = True
-
-
-class ChainScene:
-    """The metric SLAM's linear chain: submaps in processing order, coloured by the node they joined."""
-
-    def __init__(self, scene: viser.SceneApi, chain: np.ndarray, order: list[int], node_of: dict[int, int],
-                 visible: bool = False):
-        self.scene, self.chain, self.order, self.node_of = scene, chain, order, node_of
-        self.index_of = {s: i for i, s in enumerate(order)}
-        self.visible = visible
-        self.handles: list = []
-        self.links = None
-        self.k = len(order)
-        self._draw()
-
-    def _draw(self) -> None:
-        for handle in self.handles:
-            handle.remove()
-        self.handles = []
-        k = self.k
-        if k == 0:
-            return
-        colors = np.array([palette_color(self.node_of.get(s, 0)) for s in self.order[:k]], np.uint8)
-        self.handles.append(self.scene.add_point_cloud(
-            "/chain/submaps", self.chain[:k].astype(np.float32), colors, point_size=0.3,
-            point_shape="circle", precision="float32", visible=self.visible))
-        if k > 1:
-            pairs = [(i, i + 1) for i in range(k - 1)]
-            self.handles.append(self.scene.add_line_segments(
-                "/chain/links", _segments(self.chain, pairs), CHAIN_COLOR, thickness=1.5,
-                thickness_units="screen", visible=self.visible))
-        self.handles.append(self.scene.add_label(
-            "/chain/title", f"metric SLAM: {k} submaps in time order", position=self.chain[0] + [0, 0, 0.4],
-            anchor="bottom-left", visible=self.visible))
-
-    def set_k(self, k: int, node_of: dict[int, int] | None = None) -> None:
-        """Show the first ``k`` submaps, coloured by the node each is in (corrections move them)."""
-        k = min(k, len(self.order))
-        if k != self.k or (node_of is not None and node_of != self.node_of):
-            self.k = k
-            self.node_of = dict(node_of) if node_of is not None else self.node_of
-            self._draw()
-
-    def show(self, visible: bool) -> None:
-        self.visible = visible
-        for handle in self.handles:
-            handle.visible = visible
-        if self.links is not None:
-            self.links.visible = visible
-
-    def link(self, submaps: list[int], node_position: np.ndarray | None) -> None:
-        """Lines from the selected node's submaps in the chain to the node (the Fig. 3 view)."""
-        if self.links is not None:
-            self.links.remove()
-            self.links = None
-        shown = [self.index_of[s] for s in submaps if self.index_of.get(s, self.k) < self.k]
-        if node_position is None or not shown:
-            return
-        segments = np.stack([self.chain[shown], np.repeat(node_position[None], len(shown), 0)], axis=1)
-        self.links = self.scene.add_line_segments("/chain/selected_links", segments, SELECTED_COLOR,
-                                                  thickness=1.0, thickness_units="screen",
-                                                  visible=self.visible)
 
 
 @dataclass
@@ -248,6 +204,8 @@ class SubmapView:
     submap: Submap
     status: str
     placement: Placement
+    note: str = ""  # said beside its name: "not registered", "reference"
+    joined: bool = False  # drawn in the node frame with the node's other registered submaps
 
 
 @dataclass
@@ -265,6 +223,7 @@ class NodeDetail:
     cards: ThumbnailCache | None = None  # larger images for the cards of submaps without poses
     groups: dict[str, viser.FrameHandle] = field(default_factory=dict)
     clouds: dict[int, viser.PointCloudHandle] = field(default_factory=dict)
+    clickable: dict[str, list] = field(default_factory=dict)  # per group: handles with a click callback
 
     def draw(self) -> None:
         self._group("base", self._draw_base)
@@ -274,15 +233,22 @@ class NodeDetail:
             self._group("frustums", self._draw_frustums)
 
     def remove(self) -> None:
-        for group in self.groups.values():
-            group.remove()
-        self.groups.clear()
+        for name in list(self.groups):
+            self._remove_group(name)
         self.clouds.clear()
+
+    def _remove_group(self, name: str) -> None:
+        # A clickable node's removal also retires its click binding; removed with its group, that
+        # update reaches the browser after the node is gone ("non-existent scene node" warnings).
+        # Removed one by one first, each binding lands while its node still exists.
+        for handle in self.clickable.pop(name, []):
+            handle.remove()
+        self.groups.pop(name).remove()
 
     def set_layer(self, layer: str, on: bool) -> None:
         setattr(self.layers, layer, on)
         if layer in self.groups and not on:
-            self.groups.pop(layer).remove()
+            self._remove_group(layer)
             if layer == "points":
                 self.clouds.clear()
         elif on and layer not in self.groups:
@@ -298,17 +264,23 @@ class NodeDetail:
     def _group(self, name: str, draw: Callable[[str], None]) -> None:
         path = f"{self.root}/{name}"
         self.groups[name] = self.scene.add_frame(path, show_axes=False)
+        self.clickable[name] = []
         draw(path)
 
     def _draw_base(self, path: str) -> None:
-        """Spokes from the node to each submap, a label per submap, an image card where no poses."""
-        offsets = np.stack([v.placement.offset for v in self.views])
+        """Spokes from the node to each slot, a label per submap, an image card where no poses."""
         up = SCREEN_UP
+        slots = []
         for v in self.views:
             s = v.submap
-            self.scene.add_label(f"{path}/label_{s.id}", f"submap {s.id}",
-                                 position=v.placement.offset + 0.5 * up, anchor="bottom-center",
+            where = v.placement.offset + 0.5 * up
+            if v.joined and s.has_points:  # in the node frame: the name sits on its own part of the cloud
+                where = v.placement.apply(np.median(np.asarray(s.points, np.float64), axis=0)[None])[0] + 0.12 * up
+            text = f"submap {s.id}" + (f" · {v.note}" if v.note else "")
+            self.scene.add_label(f"{path}/label_{s.id}", text, position=where, anchor="bottom-center",
                                  font_screen_scale=0.7)
+            if not any(np.allclose(v.placement.offset, o) for o in slots):
+                slots.append(v.placement.offset)
             if not s.has_poses:  # real keyframe folders: show the middle image as a card
                 kf = s.keyframes[len(s.keyframes) // 2]
                 image = (self.cards or self.thumbs).get(kf)
@@ -316,7 +288,8 @@ class NodeDetail:
                 card = self.scene.add_image(f"{path}/card_{s.id}", image, render_width=width,
                                             render_height=width * image.shape[0] / image.shape[1], format="jpeg",
                                             jpeg_quality=80, wxyz=_facing_viewer(), position=v.placement.offset)
-                self._clickable(card, s.id)
+                self._clickable("base", card, s.id)
+        offsets = np.stack(slots)
         spokes = np.stack([np.repeat(self.anchor[None], len(offsets), 0), offsets], axis=1)
         self.scene.add_line_segments(f"{path}/spokes", spokes, (150, 150, 160), thickness=1.0,
                                      thickness_units="screen")
@@ -334,7 +307,7 @@ class NodeDetail:
         for v in self.views:
             if not v.submap.has_points:
                 continue
-            local = v.placement.local(v.submap.points)  # within ~0.5 of the slot: float16 is exact enough
+            local = v.placement.local(v.submap.points)  # within ~1 of the slot: float16 is exact enough
             self.clouds[v.submap.id] = self.scene.add_point_cloud(
                 f"{path}/submap_{v.submap.id}", local.astype(np.float32), self._point_colors(v),
                 point_size=0.014, point_shape="circle", position=v.placement.offset)
@@ -354,13 +327,14 @@ class NodeDetail:
                     scale=0.07, thickness=1.5, thickness_units="screen", color=color, image=image,
                     format="jpeg", jpeg_quality=75, wxyz=vtf.SO3.from_matrix(rotation).wxyz,
                     position=v.placement.offset + position)
-                self._clickable(frustum, s.id)
+                self._clickable("frustums", frustum, s.id)
 
-    def _clickable(self, handle, submap: int) -> None:
+    def _clickable(self, group: str, handle, submap: int) -> None:
         """A click on a submap's image picks that submap (annotation, corrections)."""
         if self.on_submap_click is not None:
             callback = self.on_submap_click
             handle.on_click(lambda event: callback(submap, event.client))
+            self.clickable[group].append(handle)
 
 
 def _fov_aspect(camera: Camera | None) -> tuple[float, float]:

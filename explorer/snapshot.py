@@ -22,6 +22,7 @@ import numpy as np
 from colonslam.errors import ConfigError
 from colonslam.io.atomic import atomic_write_text
 from colonslam.topo.map import replay
+from colonslam_explorer import facts as texts
 from colonslam_explorer import state
 from colonslam_explorer.data import ExplorerData
 from colonslam_explorer.layout import AnchoredLayout, node_layout
@@ -74,18 +75,21 @@ def snapshot_document(data: ExplorerData, per_submap: int, width: int, quality: 
         nodes.append({"id": n, "x": round(float(positions[n][0]), 3), "y": round(float(positions[n][1]), 3),
                       "r": round(state.node_radius(len(members)), 3), "color": state.STATUS_COLORS[status],
                       "status": state.STATUS_TEXT[status], "submaps": members})
-    facts = state.node_facts([s for m in view.nodes for s in m], data.decision_of, sequence, outcome, tmap.corrections)
+    reasons = {s: why for m in view.nodes for s, why in texts.outcome_reasons(m, data.labels).items()}
+    facts = texts.node_facts([s for m in view.nodes for s in m], data.decision_of, sequence, outcome, tmap.corrections,
+                             reasons)
     submaps = {}
     for f in facts:
         status = state.submap_status(outcome, f.submap)
         color = state.STATUS_COLORS[status]  # no frustums to match here: the bar says correctness only
         shown = sample_keyframes(sequence[f.submap], per_submap) if per_submap else []
-        time = (f"{state._seconds(f.time_span[0])}–{state._seconds(f.time_span[1])}" if f.time_span else "–")
+        time = (f"{texts.clock(f.time_span[0])}–{texts.clock(f.time_span[1])}" if f.time_span else "–")
         submaps[str(f.submap)] = {
             "name": f.name, "frames": f"{f.frames[0]}–{f.frames[1]}", "time": time, "how": f.how.replace("**", ""),
-            "result": state.OUTCOME_TEXT.get(f.outcome or "", "unlabelled"), "color": color,
+            "result": state.OUTCOME_TEXT.get(f.outcome or "", "unlabelled") + (f": {f.reason}" if f.reason else ""),
+            "color": color,
             "thumbs": [jpeg_uri(thumbs.get(kf), width, quality) for kf in shown]}
-    facts_lines = state.map_facts_markdown(state.map_facts(view, evaluation, len(tmap.decisions),
+    facts_lines = texts.map_facts_markdown(texts.map_facts(view, evaluation, len(tmap.decisions),
                                                            len(tmap.corrections)))
     false_nodes = state.nodes_with_false_localizations(view.nodes, outcome)
     selected = max(false_nodes or range(len(view.nodes)), key=lambda n: (len(view.nodes[n]), -n)) if view.nodes else None

@@ -8,11 +8,11 @@ them without a browser or a server.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
-from colonslam.io.model import CovisibilityLabels, Sequence
-from colonslam.topo.corrections import Correction, describe
+from colonslam.io.model import CovisibilityLabels
+from colonslam.topo.corrections import Correction
 from colonslam.topo.map import Decision, TopologicalMap, corrected, replay
 
 # Node and submap status: a node is "false" when it holds a false localization (FP), "missed"
@@ -194,134 +194,102 @@ def node_from_option(option: str, options: dict[str, int]) -> int | None:
     return options.get(option)
 
 
-# ------------------------------------------------------------------------------------ facts
+# ------------------------------------------------------------------------- one client's view
+
+POINT_COLOR_MODES = ("image colours", "correctness", "one colour per submap")
+NODE_FRAME, OWN_FRAMES = "node frame (registered)", "each submap in its own frame"
+FRAMES = (NODE_FRAME, OWN_FRAMES)
+LAYERS = ("points", "frustums", "edges", "labels", "chain")
+
 
 @dataclass(frozen=True)
-class SubmapFact:
-    submap: int
-    name: str
-    frames: tuple[int, int]
-    time_span: tuple[float, float] | None
-    num_keyframes: int
-    num_points: int
-    how: str
-    outcome: str | None
+class ClientView:
+    """What one browser tab looks at. Every tab has its own; nothing in it is shared, so one
+    person's selection, filter, replay position or layers never change another's view (the map,
+    its labels and its corrections are shared and live in the Explorer)."""
+
+    selected: int | None = None
+    only_false: bool = False
+    step: int | None = None  # replay position; None: at the end, and following new corrections
+    frame: str = NODE_FRAME
+    point_colors: str = POINT_COLOR_MODES[0]
+    points: bool = True
+    frustums: bool = True
+    edges: bool = True
+    labels: bool = True
+    chain: bool = False
+
+    def step_of(self, total: int) -> int:
+        return total if self.step is None else min(self.step, total)
 
 
-def describe_decision(decision: Decision | None) -> str:
-    """How the submap was placed, in the terms of the paper: first / LightGlue / network."""
-    if decision is None:
-        return "no decision recorded"
-    if decision.node is None:
-        return "not localized (map reuse)"
-    if decision.trigger == "first":
-        return "first submap of the map"
-    if decision.trigger == "lightglue":
-        text = f"LightGlue, {decision.lg_matches} matches" if decision.lg_matches is not None else "LightGlue"
-        return text + (f" (score_L {decision.score_l:.3f})" if decision.score_l is not None else "")
-    if decision.trigger == "network":
-        text = f"network, score_L {decision.score_l:.3f}" if decision.score_l is not None else "network"
-        return text + (f" ({decision.lg_matches} LG matches)" if decision.lg_matches is not None else "")
-    parts = []
-    if decision.score_l is not None:
-        parts.append(f"best score_L {decision.score_l:.3f}")
-    if decision.lg_matches is not None:
-        parts.append(f"{decision.lg_matches} LG matches")
-    return "new node" + (f" ({', '.join(parts)})" if parts else "")
+def at_step(view: ClientView, value: object, total: int) -> ClientView:
+    """The view moved to replay step ``value`` (clamped); the last step follows the map's end."""
+    k = clamp_step(value, total)
+    return replace(view, step=None if k >= total else k)
 
 
-def node_facts(members: list[int], decisions: dict[int, Decision], sequence: Sequence,
-               outcome: dict[int, str] | None, corrections: list[Correction] | tuple = ()) -> list[SubmapFact]:
-    """Per submap; a submap a person moved says so, and what the algorithm had decided."""
-    moved_by = {s: c for c in corrections for s in c.submaps}
-    facts = []
-    for s in members:
-        submap = sequence[s]
-        how = describe_decision(decisions.get(s))
-        if s in moved_by:
-            c = moved_by[s]
-            how = f"**corrected** ({', '.join(x for x in (c.who, c.when[:16]) if x) or 'by hand'}); was: {how}"
-        facts.append(SubmapFact(
-            submap=s, name=submap.name, frames=submap.frame_range, time_span=submap.time_span,
-            num_keyframes=len(submap.keyframes), num_points=len(submap.points) if submap.has_points else 0,
-            how=how, outcome=(outcome or {}).get(s)))
-    return facts
+def with_layer(view: ClientView, layer: str, value: object) -> ClientView:
+    """A layer toggled, the point colours or the frame chosen; anything else leaves the view as it is."""
+    if layer in LAYERS and isinstance(value, bool):
+        return replace(view, **{layer: value})
+    if layer == "point_colors" and value in POINT_COLOR_MODES:
+        return replace(view, point_colors=value)
+    if layer == "frame" and value in FRAMES:
+        return replace(view, frame=value)
+    return view
 
 
-def _seconds(t: float) -> str:
-    minutes, seconds = divmod(t, 60.0)
-    return f"{int(minutes)}:{seconds:04.1f}"
+def with_filter(view: ClientView, only_false: object) -> ClientView:
+    return replace(view, only_false=bool(only_false) if isinstance(only_false, bool) else view.only_false)
 
 
-def facts_markdown(node: int, facts: list[SubmapFact], status: str) -> str:
-    spans = [f.time_span for f in facts if f.time_span]
-    seen = (f"seen {_seconds(min(s[0] for s in spans))}–{_seconds(max(s[1] for s in spans))}, "
-            if spans and len(spans) == len(facts) else "")
-    lines = [f"**Node {node}** — {len(facts)} submap{'s' if len(facts) != 1 else ''}, {seen}{STATUS_TEXT[status]}", "",
-             "| submap | frames | time | placed by | result |", "|---|---|---|---|---|"]
-    for f in facts:
-        time = f"{_seconds(f.time_span[0])}–{_seconds(f.time_span[1])}" if f.time_span else "–"
-        result = {"TP": "✓ TP", "TN": "✓ new", "FP": "✗ **FP**", "FN": "✗ FN"}.get(f.outcome or "", "–")
-        lines.append(f"| {f.submap} ({f.name}) | {f.frames[0]}–{f.frames[1]} | {time} | {f.how} | {result} |")
-    return "\n".join(lines)
+def with_selection(view: ClientView, requested: int | None, num_nodes: int) -> ClientView:
+    return replace(view, selected=resolve_selection(requested, view.selected, num_nodes).current)
 
 
-def map_facts(view: ReplayView, evaluation: Evaluation | None, total_submaps: int, corrections: int = 0,
-              labelled: int | None = None) -> dict:
-    facts = {"nodes": len(view.nodes), "submaps": view.num_submaps, "edges": len(view.edges),
-             "total_submaps": total_submaps, "k": view.k, "decisions": view.decisions,
-             "corrections": corrections, "applied": view.k - view.decisions, "labelled": labelled}
-    if evaluation is not None:
-        seen = {s for m in view.nodes for s in m}
-        partial = Evaluation({s: o for s, o in evaluation.outcome.items() if s in seen})
-        facts.update(partial.summary())
-    return facts
+def follow(anchor: int | None, nodes: list[list[int]]) -> int | None:
+    """The node that now holds ``anchor`` (the selected node's first submap) after the map changed."""
+    if anchor is None:
+        return None
+    return next((n for n, members in enumerate(nodes) if anchor in members), None)
 
 
-def map_facts_markdown(facts: dict) -> str:
-    def count(n: int, noun: str) -> str:
-        return f"**{n}** {noun}{'s' if n != 1 else ''}"
-
-    head = f"{count(facts['nodes'], 'node')} · {count(facts['submaps'], 'submap')} · {count(facts['edges'], 'edge')}"
-    if facts.get("decisions", facts["k"]) < facts["total_submaps"]:
-        head += f"  \n_replay: after {facts.get('decisions', facts['k'])} of {facts['total_submaps']} submaps_"
-    if facts.get("corrections"):
-        head += f"  \n{facts['applied']} of {facts['corrections']} corrections applied"
-    if facts.get("labelled") is not None:
-        head += f"  \n_labelled so far: {facts['labelled']} of {facts['total_submaps']} submaps (P/R over those)_"
-    if "precision" not in facts:
-        return head + "  \nno ground truth (pass `--labels`)"
-    p, r, f = (facts[k] for k in ("precision", "recall", "f05"))
-    fmt = lambda v: "–" if math.isnan(v) else f"{v:.2f}"  # noqa: E731
-    return (head + f"  \nP **{fmt(p)}** · R **{fmt(r)}** · F0.5 {fmt(f)}  \n"
-            f"TP {facts['TP']} · FP {facts['FP']} · TN {facts['TN']} · FN {facts['FN']}")
+def empty_view_reason(view: ReplayView, shown: list[int], only_false: bool, total_submaps: int,
+                      has_labels: bool) -> str | None:
+    """Why the graph shows no node at all (None when it shows some)."""
+    if shown:
+        return None
+    if not view.nodes:
+        return "the replay is at its start: no submap processed yet (move the Replay slider to the right)"
+    at = (f"after {view.decisions} of {total_submaps} submaps" if view.decisions < total_submaps
+          else "at the end of the replay")
+    if only_false and has_labels:
+        nodes = f"{len(view.nodes)} node{'s' if len(view.nodes) != 1 else ''}"
+        return (f"'Only false loc.' keeps the nodes holding a false localization, and none of the {nodes} "
+                f"{at} holds one: untick it, or move the Replay slider")
+    return f"no node to show {at}"
 
 
-def legend_html(has_labels: bool) -> str:
-    rows = [CORRECT, FALSE, MISSED] if has_labels else [UNLABELLED]
-
-    def swatch(rgb: tuple[int, int, int]) -> str:
-        return (f"<span style='display:inline-block;width:0.8em;height:0.8em;border-radius:50%;"
-                f"background:rgb{rgb};margin-right:0.4em'></span>")
-
-    items = [f"<div>{swatch(STATUS_COLORS[s])}{STATUS_TEXT[s]}</div>" for s in rows]
-    items.append("<div style='opacity:0.75'>size: number of submaps · lines: traversability · "
-                 "yellow cage: position after the last submap (replay)</div>")
-    return "<div style='font-size:0.8em;line-height:1.5em;padding:0 0.5em'>" + "".join(items) + "</div>"
-
-
-def replay_caption(view: ReplayView) -> str:
-    if view.last is None:
-        return "_empty map_"
-    if isinstance(view.last, Correction):
-        node_of = {s: n for n, members in enumerate(view.nodes) for s in members}
-        return f"correction {view.k - view.decisions}: {describe(view.last, node_of)}"
-    d = view.last
-    how = describe_decision(d)
-    if d.new_node and how.startswith("new node"):  # not "new node 6: new node (...)"
-        return f"submap {d.submap} → new node {d.node}{how[len('new node'):] or ' (no match in the map)'}"
-    where = "not localized" if d.node is None else (f"new node {d.node}" if d.new_node else f"node {d.node}")
-    return f"submap {d.submap} → {where}: {how}"
+def detail_notes(submaps: list[tuple[int, bool, bool]], points_on: bool, frustums_on: bool) -> list[str]:
+    """What the selected node's 3D view cannot show and why; ``submaps`` are (id, has points, has poses)."""
+    with_points = [s for s, points, _ in submaps if points]
+    with_poses = [s for s, _, poses in submaps if poses]
+    if not with_points and not with_poses:
+        return ["no 3D points or poses in these submaps: images only (one card per submap, and the Keyframes below)"]
+    notes = []
+    if not with_points:
+        notes.append("these submaps have no 3D points" + (": only their keyframes are drawn" if frustums_on else ""))
+    elif len(with_points) < len(submaps):
+        missing = [s for s, points, _ in submaps if not points]
+        notes.append(f"no 3D points in submap{'s' if len(missing) != 1 else ''} {', '.join(map(str, missing))}")
+    drawn_points = points_on and with_points
+    drawn_frustums = frustums_on and with_poses
+    if not drawn_points and not drawn_frustums:
+        off = [name for name, on, has in (("Point clouds", points_on, with_points), ("Keyframes", frustums_on, with_poses))
+               if has and not on]
+        notes.append(f"nothing drawn in 3D: {' and '.join(off)} {'are' if len(off) > 1 else 'is'} off under Layers")
+    return notes
 
 
 DEFAULT_FOV, DEFAULT_ASPECT = math.radians(55.0), 1.6

@@ -1,4 +1,7 @@
-"""The Explorer on a real viser server (port 0), driven through its methods: no browser needed."""
+"""The Explorer on a real viser server (port 0), driven through a session's methods: no browser needed.
+
+``Explorer.attach()`` gives a session drawn on the server's own GUI and scene, the same object a
+browser tab gets on its client-scoped ones."""
 
 from __future__ import annotations
 
@@ -30,14 +33,14 @@ def tiny_map(tmp_path_factory):
 def explorer(tiny_map):
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        yield Explorer(server, load_explorer_data(tiny_map))
+        yield Explorer(server, load_explorer_data(tiny_map)).attach()
     finally:
         server.stop()
 
 
 def scene_bytes(ex: Explorer) -> int:
     """Size of everything a newly connecting browser would be sent for the 3D scene."""
-    return len(ex.server.get_scene_serializer().serialize())
+    return len(ex.ex.server.get_scene_serializer().serialize())
 
 
 def biggest_node(ex: Explorer) -> int:
@@ -70,9 +73,9 @@ def test_selected_node_is_sent_lazily_and_removed(explorer):
 
 def test_replay_filter_and_stepping_drive_the_graph(explorer):
     ex = explorer
-    total = len(ex.decisions)
+    total = len(ex.ex.decisions)
     ex.set_replay(5)
-    view = state.replay_view(ex.decisions, 5)
+    view = state.replay_view(ex.ex.decisions, 5)
     visible = sorted(n for n, look in ex.graph.looks.items() if look.visible)
     assert visible == list(range(len(view.nodes))) and len(view.nodes) < len(ex.data.tmap.nodes)
     for n, members in enumerate(view.nodes):
@@ -124,7 +127,7 @@ def test_layers_and_colours_change_only_the_detail(explorer):
     assert "frustums" not in ex.detail.groups
     ex.set_layer("frustums", True)
     assert "frustums" in ex.detail.groups
-    ex.set_point_colors("correctness")
+    ex.set_layer("point_colors", "correctness")
     for view in ex.detail.views:
         colors = ex.detail.clouds[view.submap.id].colors
         assert (colors == np.array(state.STATUS_COLORS[view.status], np.uint8)).all()
@@ -170,12 +173,12 @@ def test_real_keyframes_without_poses_or_points(endomapper, tmp_path):
     save_map(tmap, tmp_path / "map")
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        ex = Explorer(server, load_explorer_data(tmp_path / "map"))
+        ex = Explorer(server, load_explorer_data(tmp_path / "map")).attach()
         ex.select(0)
         assert len(ex.panel.gallery_images) == 2 and ex.detail.clouds == {}
         assert ex.panel.export.disabled and "images only" in ex.panel.gallery_note.content
         assert "LightGlue, 180 matches" in ex.panel.facts.content
-        assert ex.thumbs.failures == {}
+        assert ex.ex.thumbs.failures == {}
         assert "unlabelled" not in ex.panel.legend.content or ex.data.labels is None
         name, data, count = ex.export_bytes()
         assert count == 0
@@ -191,7 +194,7 @@ def test_simulated_sequence(tiny_sequence, tmp_path):
     write_synthetic_map(tmp_path / "map", tiny_sequence, places, seed=8)
     server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
     try:
-        ex = Explorer(server, load_explorer_data(tmp_path / "map"))
+        ex = Explorer(server, load_explorer_data(tmp_path / "map")).attach()
         assert ex.data.labels is not None and ex.data.labels_source == tiny_sequence.resolve() / "covisible_pairs.csv"
         for node, members in enumerate(ex.data.tmap.nodes):
             ex.select(node)
@@ -202,7 +205,7 @@ def test_simulated_sequence(tiny_sequence, tmp_path):
                 assert np.percentile(np.linalg.norm(local, axis=1), 85) == pytest.approx(CLOUD_HALF_SIZE)
             _, data, count = ex.export_bytes()
             assert len(decode_points_ply(data)[0]) == count == sum(len(sequence[s].points) for s in members)
-        assert ex.thumbs.failures == {}
+        assert ex.ex.thumbs.failures == {}
     finally:
         server.stop()
 
@@ -211,7 +214,7 @@ def test_replay_to_before_the_selected_node_exists(explorer):
     """Selecting the last node, then a replay step where it does not exist yet, clears the selection
     (it used to raise IndexError and wedge the state), and out-of-range values are clamped."""
     ex = explorer
-    total = len(ex.decisions)
+    total = len(ex.ex.decisions)
     ex.select(len(ex.data.tmap.nodes) - 1)
     for k, expected in [(-5, 0), (0, 0), (1e300, total), (float("nan"), total), ("3", total), (2, 2)]:
         ex.set_replay(k)

@@ -4,6 +4,7 @@ One page session: open the tokened URL, click a node's sphere, pick another node
 check the panel lists that node's submaps, press Export and parse the PLY the browser downloaded.
 Then, in the same browser (which now holds the explorer's cookie), pages of other origins try to
 open the explorer's websocket, and a DNS-rebinding name tries to load the page: all refused.
+A second test opens two tabs: what one selects, filters or replays never moves the other.
 """
 
 from __future__ import annotations
@@ -84,13 +85,14 @@ def test_explorer_in_chromium(tmp_path, artifacts):
     token = new_token()
     server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
     try:
-        ex = Explorer(server, data)
+        explorer = Explorer(server, data)
         port = server.get_port()
         with sync_playwright() as p:
             context = launch(p, tmp_path / "chromium-profile")
             try:
                 page = open_explorer(context, f"http://127.0.0.1:{port}/?token={token}")
                 client = wait_for(lambda: next(iter(server.get_clients().values()), None), what="client")
+                ex = wait_for(lambda: explorer.session_of(client), what="the tab's own view")
                 camera = client.camera
                 wait_for(lambda: camera.update_timestamp > 0 and camera.image_width > 0, what="camera state")
 
@@ -144,6 +146,64 @@ def test_explorer_in_chromium(tmp_path, artifacts):
                 rebound.close()
                 # a reload without the token in the URL still works (the cookie carries it)
                 assert page.goto(f"http://127.0.0.1:{port}/").status == 200
+            finally:
+                context.close()
+    finally:
+        server.stop()
+    shutil.rmtree(tmp_path / "chromium-profile", ignore_errors=True)
+
+
+TIME_CELLS_ON_ONE_LINE = """() => [...document.querySelectorAll('td')]
+    .filter((td) => /\\d:\\d\\d\\.\\d/.test(td.innerText))
+    .map((td) => { const r = document.createRange(); r.selectNodeContents(td);
+                   return new Set([...r.getClientRects()].map((x) => Math.round(x.top))).size; })"""
+
+
+def test_two_tabs_each_drive_their_own_view(tmp_path):
+    sync_playwright = chromium_playwright()
+    data = load_explorer_data(write_synthetic_dataset(tmp_path / "data", 12, seed=31, points=40))
+    token = new_token()
+    server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
+    try:
+        explorer = Explorer(server, data)
+        url = f"http://127.0.0.1:{server.get_port()}/?token={token}"
+        total = len(data.tmap.decisions)
+        by_size = sorted(range(len(data.tmap.nodes)), key=lambda n: -len(data.tmap.nodes[n]))
+        first, second = by_size[0], by_size[1]
+        with sync_playwright() as p:
+            context = launch(p, tmp_path / "chromium-profile")
+            try:
+                one = open_explorer(context, url)
+                a = wait_for(lambda: next(iter(explorer.sessions.values()), None), what="the first tab's view")
+                two = open_explorer(context, url)
+                b = wait_for(lambda: next((s for s in explorer.sessions.values() if s is not a), None),
+                             what="the second tab's view")
+                wait_for(lambda: b.client.camera.update_timestamp > 0, what="the second tab's camera")
+                camera_b = np.array(b.client.camera.position)
+                warnings: list[str] = []
+                one.on("console", lambda m: warnings.append(m.text) if "non-existent" in m.text else None)
+
+                # tab one selects a node, then another: tab two keeps its (empty) selection and its camera
+                choose(one, "Node", f"Node {first} ·")
+                wait_text(one, f"Node {first} —")
+                choose(one, "Node", f"Node {second} ·")
+                wait_text(one, f"Node {second} —")
+                one.wait_for_timeout(1500)  # the first node's removal reaches the page
+                assert a.selected == second and b.selected is None
+                assert f"Node {second} —" not in two.inner_text("body")
+                assert np.allclose(b.client.camera.position, camera_b)
+                assert not warnings, warnings[:3]  # switching nodes updates no removed scene node
+                assert set(one.evaluate(TIME_CELLS_ON_ONE_LINE)) == {1}  # "0:29.0–0:32.7" never wraps
+
+                # tab two replays to the start and filters: it says why it is empty; tab one is unmoved
+                thumb = two.get_by_role("slider").first
+                thumb.focus()
+                thumb.press("Home")
+                wait_text(two, "the replay is at its start")
+                two.get_by_role("checkbox", name="Only false loc.").check()
+                wait_for(lambda: b.only_false and b.view.k == 0, what="the second tab's filter and replay")
+                assert a.view.k == total and not a.only_false and a.selected == second
+                assert "replay: after" not in one.inner_text("body")
             finally:
                 context.close()
     finally:

@@ -13,7 +13,7 @@ from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.labels import parse_labels
 from colonslam.io.ply import decode_points_ply
 from colonslam.topo.map import Decision, TopologicalMap, replay
-from colonslam_explorer import layout, state
+from colonslam_explorer import facts, layout, state
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.export import export_filename, node_cloud, node_ply_bytes
 
@@ -68,11 +68,11 @@ def test_replay_view_is_the_map_after_k_submaps():
     assert state.replay_view(decisions, 99).k == 6
     for k in range(7):  # the view agrees with the engine's replay at every step
         assert state.replay_view(decisions, k).edges == replay(decisions, k).edges
-    assert "node 0" in state.replay_caption(after4)
+    assert "node 0" in facts.replay_caption(after4)
     new = state.ReplayView(k=1, nodes=[[0]], edges=[], position=0, last=Decision(6, 4, True, "none", score_l=0.41))
-    assert state.replay_caption(new) == "submap 6 → new node 4 (best score_L 0.410)"
+    assert facts.replay_caption(new) == "submap 6 → new node 4 (best score_L 0.410)"
     bare = state.ReplayView(k=1, nodes=[[0]], edges=[], position=0, last=Decision(6, 4, True, "none"))
-    assert state.replay_caption(bare) == "submap 6 → new node 4 (no match in the map)"
+    assert facts.replay_caption(bare) == "submap 6 → new node 4 (no match in the map)"
 
 
 def test_map_facts_follow_replay_and_labels():
@@ -80,12 +80,13 @@ def test_map_facts_follow_replay_and_labels():
     labels = parse_labels("0-2\n1\n")
     tmap = replay(decisions)
     evaluation = state.evaluate(tmap, labels)
-    facts = state.map_facts(state.replay_view(decisions), evaluation, 3)
-    assert (facts["nodes"], facts["submaps"], facts["edges"], facts["TP"], facts["precision"]) == (2, 3, 1, 1, 1.0)
-    partial = state.map_facts(state.replay_view(decisions, 2), evaluation, 3)
+    summary = facts.map_facts(state.replay_view(decisions), evaluation, 3)
+    assert (summary["nodes"], summary["submaps"], summary["edges"], summary["TP"], summary["precision"]) == (
+        2, 3, 1, 1, 1.0)
+    partial = facts.map_facts(state.replay_view(decisions, 2), evaluation, 3)
     assert partial["TP"] == 0 and partial["submaps"] == 2  # submap 2 not yet placed
-    assert "after 2 of 3" in state.map_facts_markdown(partial)
-    assert "no ground truth" in state.map_facts_markdown(state.map_facts(state.replay_view(decisions), None, 3))
+    assert "after 2 of 3" in facts.map_facts_markdown(partial)
+    assert "no ground truth" in facts.map_facts_markdown(facts.map_facts(state.replay_view(decisions), None, 3))
 
 
 # ---------------------------------------------------------------------- filter and selection
@@ -121,25 +122,25 @@ def test_selection_resolution_and_untrusted_options():
 
 
 def test_decision_descriptions():
-    assert state.describe_decision(Decision(0, 0, True, "first")) == "first submap of the map"
-    assert state.describe_decision(Decision(5, 1, False, "lightglue", lg_matches=143)).startswith(
+    assert facts.describe_decision(Decision(0, 0, True, "first")) == "first submap of the map"
+    assert facts.describe_decision(Decision(5, 1, False, "lightglue", lg_matches=143)).startswith(
         "LightGlue, 143 matches")
-    assert "score_L 0.971" in state.describe_decision(Decision(5, 1, False, "network", score_l=0.9712))
-    assert state.describe_decision(Decision(5, 2, True, "none", score_l=0.4)).startswith("new node")
-    assert "not localized" in state.describe_decision(Decision(5, None, False, "none"))
+    assert "score_L 0.971" in facts.describe_decision(Decision(5, 1, False, "network", score_l=0.9712))
+    assert facts.describe_decision(Decision(5, 2, True, "none", score_l=0.4)).startswith("new node")
+    assert "not localized" in facts.describe_decision(Decision(5, None, False, "none"))
 
 
 def test_node_facts_say_frames_times_and_how(tiny):
     node = max(range(len(tiny.tmap.nodes)), key=lambda n: len(tiny.tmap.nodes[n]))
     members = tiny.tmap.nodes[node]
-    facts = state.node_facts(members, tiny.decision_of, tiny.sequence, tiny.outcome)
-    assert [f.submap for f in facts] == members
-    for f in facts:
+    rows = facts.node_facts(members, tiny.decision_of, tiny.sequence, tiny.outcome)
+    assert [f.submap for f in rows] == members
+    for f in rows:
         kfs = tiny.sequence[f.submap].keyframes
         assert f.frames == (kfs[0].frame, kfs[-1].frame)
         assert f.time_span == (kfs[0].frame / 25.0, kfs[-1].frame / 25.0)
         assert f.outcome == tiny.outcome[f.submap] and f.num_points == 50
-    text = state.facts_markdown(node, facts, state.node_status(members, tiny.outcome))
+    text = facts.facts_markdown(node, rows, state.node_status(members, tiny.outcome))
     assert all(f"| {s} (" in text for s in members)
 
 

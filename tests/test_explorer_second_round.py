@@ -97,13 +97,15 @@ def test_annotate_three_submaps_undo_two_tabs_and_reload(tmp_path, browser, arti
             expected = expected.assign(submap, choice, target)
             wait_for(lambda: labels_file.exists() and labels_file.read_text() == format_labels(expected.labels()),
                      what=f"labels.txt after labelling submap {submap}")
-            evaluation = evaluate_view(ex.view.nodes, expected.labels(), expected.labelled)
+            evaluation = evaluate_view(ex.replay_at(None).nodes, expected.labels(), expected.labelled)
             wait_text(page, counts_text(evaluation))  # live P/R over the labelled submaps
             wait_text(other, f"{len(expected.labelled)} of 12 submaps labelled")  # the other tab follows
         sidecar = json.loads(labels_file.with_name("labels.txt.annotation.json").read_text())
         assert sidecar["unsure"] == [s2] and [e["who"] for e in sidecar["log"]] == ["tester"] * 3
-        for n, _members in enumerate(ex.view.nodes):  # node colours follow the labels
-            assert ex.graph.looks[n].color == ex._looks()[n].color
+        assert len(ex.sessions) == 2
+        for view in ex.sessions.values():  # node colours follow the labels, in both tabs
+            for n, _members in enumerate(view.view.nodes):
+                assert view.graph.looks[n].color == view._looks()[n].color
 
         page.get_by_role("button", name="Undo").click()
         wait_for(lambda: labels_file.read_text() == format_labels(history[-1].labels()), what="undo on disk")
@@ -118,7 +120,7 @@ def test_annotate_three_submaps_undo_two_tabs_and_reload(tmp_path, browser, arti
         wait_text(page, f"{len(written_elsewhere.labelled)} of 12 submaps labelled")
         wait_text(other, f"{len(written_elsewhere.labelled)} of 12 submaps labelled")
         assert read_labels(labels_file).places == truth.places  # never half-written, never merged
-        evaluation = evaluate_nodes(ex.view.nodes, truth)
+        evaluation = evaluate_nodes(ex.replay_at(None).nodes, truth)
         wait_text(page, counts_text(evaluation))
         page.screenshot(path=str(artifacts / "explorer_annotate.png"))
         page.close()
@@ -259,7 +261,8 @@ def test_second_exploration_overlay(tiny_sequence, second_exploration, tmp_path,
         wait_text(page, f"{name}: {len(localized)} of {len(decisions)} submaps localized")
         revisited = sorted({d.node for d in localized})
         wait_text(page, f"revisited nodes: {', '.join(map(str, revisited))}")
-        drawn = {n for n in ex.server.scene._handle_from_node_name if n.startswith("/followup/visit_")}
+        (view,) = ex.sessions.values()
+        drawn = {n for n in view.scene._handle_from_node_name if n.startswith("/followup/visit_")}
         assert drawn == {f"/followup/visit_{n}" for n in revisited}
         # step the follow-up's slider back to its first submap: only what it had seen by then
         thumb = page.get_by_role("slider").first

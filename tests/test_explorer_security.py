@@ -190,17 +190,23 @@ def decode_frame(frame: bytes) -> list[dict]:
     return list(msgspec.msgpack.decode(inner)["messages"])
 
 
-def replayed_state(port: int) -> list[dict]:
-    """Every message a newly connecting browser is sent, up to the end of the replay."""
+def replayed_state(port: int, ex) -> tuple[list[dict], object]:
+    """Every message a newly connecting browser is sent (the shared replay, then its own panel and
+    scene once it reports its camera), and the view the explorer made for it."""
     messages: list[dict] = []
+    before = set(ex.sessions)
     with open_socket(port) as ws:
         deadline = time.monotonic() + 20
-        while time.monotonic() < deadline:
-            batch = decode_frame(ws.recv(timeout=10))
-            messages += batch
-            if any(m["type"] == "ReplayDoneMessage" for m in batch):
-                return messages
-    raise AssertionError("no end of replay")
+        while time.monotonic() < deadline and not any(m["type"] == "ReplayDoneMessage" for m in messages):
+            messages += decode_frame(ws.recv(timeout=10))
+        send(ws, camera_message())
+        wait_until(lambda: set(ex.sessions) - before, "the new browser's own view")
+        (key,) = set(ex.sessions) - before
+        while True:
+            try:
+                messages += decode_frame(ws.recv(timeout=2))
+            except TimeoutError:
+                return messages, ex.sessions[key]
 
 
 def widget_value(messages: list[dict], uuid: str):
@@ -227,15 +233,19 @@ def wait_until(predicate, what: str, timeout: float = 10.0) -> None:
 def test_hostile_messages_leave_every_client_served(served, capfd):
     ex, port = served
     total = len(ex.decisions)
-    slider, picker, export = ex.panel.replay, ex.panel.node, ex.panel.export
     with open_socket(port) as bystander, open_socket(port) as attacker:
         send(bystander, camera_message())
+        wait_until(lambda: len(ex.sessions) == 1, "the bystander's view")
+        (theirs,) = ex.sessions.values()
         send(attacker, camera_message())
-        wait_until(lambda: len(ex.server.get_clients()) == 2, "two clients")
+        wait_until(lambda: len(ex.sessions) == 2, "two views")
+        mine = next(v for v in ex.sessions.values() if v is not theirs)
+        slider, picker, export = mine.panel.replay, mine.panel.node, mine.panel.export
         last = len(ex.data.tmap.nodes) - 1
-        last_option = next(label for label, n in ex._options.items() if n == last)
+        last_option = next(label for label, n in mine._options.items() if n == last)
         send(attacker, {"type": "GuiUpdateMessage", "uuid": picker._impl.uuid, "updates": {"value": last_option}})
-        wait_until(lambda: ex.selected == last, "the attacker's valid selection")
+        wait_until(lambda: mine.selected == last, "the attacker's valid selection")
+        assert theirs.selected is None  # its own view: the other tab is not moved
 
         hostile = [
             {"type": "GuiUpdateMessage", "uuid": slider._impl.uuid, "updates": {"value": 1e300}},
@@ -247,8 +257,12 @@ def test_hostile_messages_leave_every_client_served(served, capfd):
             {"type": "GuiUpdateMessage", "uuid": picker._impl.uuid, "updates": {"value": "../../etc/passwd"}},
             {"type": "GuiUpdateMessage", "uuid": picker._impl.uuid, "updates": {"value": ["Node 0"]}},
             {"type": "GuiUpdateMessage", "uuid": picker._impl.uuid, "updates": {"options": ["x"]}},
-            {"type": "GuiUpdateMessage", "uuid": ex.panel.only_false._impl.uuid, "updates": {"value": "yes"}},
-            {"type": "GuiUpdateMessage", "uuid": ex.panel.point_colors._impl.uuid, "updates": {"value": "evil"}},
+            {"type": "GuiUpdateMessage", "uuid": mine.panel.only_false._impl.uuid, "updates": {"value": "yes"}},
+            {"type": "GuiUpdateMessage", "uuid": mine.panel.point_colors._impl.uuid, "updates": {"value": "evil"}},
+            {"type": "GuiUpdateMessage", "uuid": mine.panel.frame._impl.uuid, "updates": {"value": "evil"}},
+            # the other tab's own widgets, named by a tab that does not have them: nothing to change
+            {"type": "GuiUpdateMessage", "uuid": theirs.panel.node._impl.uuid, "updates": {"value": last_option}},
+            {"type": "GuiUpdateMessage", "uuid": theirs.panel.replay._impl.uuid, "updates": {"value": 1}},
             {"type": "GuiUpdateMessage", "uuid": ["not", "a", "uuid"], "updates": {"value": 1}},
             {"type": "GuiUpdateMessage", "uuid": "no-such-widget", "updates": {"value": 1}},
             {"type": "GuiUpdateMessage", "uuid": slider._impl.uuid, "updates": "value"},
@@ -261,12 +275,13 @@ def test_hostile_messages_leave_every_client_served(served, capfd):
         ]
         for message in hostile:
             send(attacker, message)
-        ex.select(None)
+        mine.select(None)
         send(attacker, {"type": "GuiUpdateMessage", "uuid": export._impl.uuid, "updates": {"value": True}})  # disabled
         time.sleep(1.0)
-        assert ex.view.k == total and slider.value == total and slider._impl.props.max == total
-        assert picker.value == "(none)" and "x" not in picker.options and ex.only_false is False
-        assert ex.layers.point_colors != "evil" and ex.server._share_tunnel is None
+        assert mine.view.k == total and slider.value == total and slider._impl.props.max == total
+        assert picker.value == "(none)" and "x" not in picker.options and mine.only_false is False
+        assert mine.cv.point_colors != "evil" and mine.cv.frame != "evil" and ex.server._share_tunnel is None
+        assert theirs.selected is None and theirs.view.k == total and theirs.panel.replay.value == total
 
         send(attacker, {"type": "NoSuchMessage"})  # viser drops the connection: the attacker's alone
         with pytest.raises(ConnectionClosed):
@@ -286,14 +301,15 @@ def test_hostile_messages_leave_every_client_served(served, capfd):
         assert "(unknown message type 'NoSuchMessage')" in closed[0] and "(not MessagePack)" in closed[1]
         assert "(a text frame)" in closed[2] and "TypeError" in closed[3]
 
-        # the bystander is still served: its valid choices still act
-        send(bystander, {"type": "GuiUpdateMessage", "uuid": slider._impl.uuid, "updates": {"value": 3}})
-        wait_until(lambda: ex.view.k == 3, "the bystander's slider")
+        # the bystander is still served: its valid choices still act, on its own view
+        bystander_slider = theirs.panel.replay
+        send(bystander, {"type": "GuiUpdateMessage", "uuid": bystander_slider._impl.uuid, "updates": {"value": 3}})
+        wait_until(lambda: theirs.view.k == 3, "the bystander's slider")
         assert bystander.recv(timeout=10)
-        send(bystander, {"type": "GuiUpdateMessage", "uuid": slider._impl.uuid, "updates": {"value": total}})
-        wait_until(lambda: ex.view.k == total, "the bystander's slider back")
+        send(bystander, {"type": "GuiUpdateMessage", "uuid": bystander_slider._impl.uuid, "updates": {"value": total}})
+        wait_until(lambda: theirs.view.k == total, "the bystander's slider back")
 
-    # and a browser connecting afterwards gets a state it can show
-    state = replayed_state(port)
-    assert widget_value(state, slider._impl.uuid) == total
-    assert widget_value(state, picker._impl.uuid) in ex.panel.node.options
+    # and a browser connecting afterwards gets a state it can show, in a view of its own
+    state, view = replayed_state(port, ex)
+    assert widget_value(state, view.panel.replay._impl.uuid) == total
+    assert widget_value(state, view.panel.node._impl.uuid) in view.panel.node.options

@@ -72,15 +72,16 @@ def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chai
                 page.goto(f"http://127.0.0.1:{server.get_port()}/?token={token}")
                 page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
                 deadline = time.monotonic() + 30
-                while not server.get_clients() and time.monotonic() < deadline:
+                while not explorer.sessions and time.monotonic() < deadline:
                     time.sleep(0.1)
+                (view,) = explorer.sessions.values()  # the page's own view
                 close = page.locator(".mantine-Notification-closeButton")
                 if close.count():
                     close.first.click()
                 if chain:
-                    explorer.show_chain(True)
-                    explorer.panel.show_chain.value = True
-                explorer.select(node)
+                    view.set_layer("chain", True)
+                    view.panel.show_chain.value = True
+                view.select(node)
                 page.wait_for_function(f"() => document.body.innerText.includes('Node {node} —')", timeout=30000)
                 page.wait_for_timeout(int(settle_s * 1000))
                 out.parent.mkdir(parents=True, exist_ok=True)
