@@ -31,6 +31,7 @@ from colonslam_explorer.panels import configure
 from colonslam_explorer.thumbs import ThumbnailCache
 
 Extension = Callable[[ClientSession], None]
+AMBIENT = 0.5
 
 
 class Explorer:
@@ -59,6 +60,10 @@ class Explorer:
             server.initial_camera.look_at = look_at
             server.initial_camera.up = (0.0, 0.0, 1.0)
             configure(server.gui, f"ColonSLAM · {data.sequence.name}")
+            # viser's default environment map washes colours out (the legend's orange rendered pale
+            # yellow): plain lights keep each sphere the colour the legend shows
+            server.scene.configure_environment_map(hdri=None)
+            server.scene.add_light_ambient("/lights/ambient", intensity=AMBIENT)
         server.on_client_connect(self._connect)
         server.on_client_disconnect(self._disconnect)
 

@@ -8,9 +8,9 @@ reads can be checked without a browser. What is *decided* (selection, filter, re
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
-from colonslam.evaluation.metrics import Evaluation, explain_outcome
+from colonslam.evaluation.metrics import Evaluation, OutcomeReason, explain_outcome
 from colonslam.io.model import CovisibilityLabels, Sequence
 from colonslam.topo.corrections import Correction, describe
 from colonslam.topo.map import Decision
@@ -40,6 +40,7 @@ class SubmapFact:
     how: str
     outcome: str | None
     reason: str | None = None  # why the outcome (FP, FN), in the labels' own terms
+    short: str | None = None  # the same in a few words, for the table cell
 
 
 def describe_decision(decision: Decision | None) -> str:
@@ -65,7 +66,7 @@ def describe_decision(decision: Decision | None) -> str:
 
 
 def outcome_reasons(members: list[int], labels: CovisibilityLabels | None,
-                    labelled: set[int] | None = None) -> dict[int, str]:
+                    labelled: set[int] | None = None) -> dict[int, OutcomeReason]:
     """Why each wrong outcome (FP, FN) of a node is wrong, scored as the map is scored (with
     ``labelled``: over the labelled submaps only, as during annotation)."""
     if labels is None:
@@ -75,13 +76,13 @@ def outcome_reasons(members: list[int], labels: CovisibilityLabels | None,
     for s in scored:
         why = explain_outcome(scored, s, labels)
         if why.outcome in ("FP", "FN"):
-            reasons[s] = why.text
+            reasons[s] = why
     return reasons
 
 
 def node_facts(members: list[int], decisions: dict[int, Decision], sequence: Sequence,
                outcome: dict[int, str] | None, corrections: list[Correction] | tuple = (),
-               reasons: dict[int, str] | None = None) -> list[SubmapFact]:
+               reasons: dict[int, OutcomeReason] | None = None) -> list[SubmapFact]:
     """Per submap; a submap a person moved says so, and what the algorithm had decided."""
     moved_by = {s: c for c in corrections for s in c.submaps}
     facts = []
@@ -94,7 +95,10 @@ def node_facts(members: list[int], decisions: dict[int, Decision], sequence: Seq
         facts.append(SubmapFact(
             submap=s, name=submap.name, frames=submap.frame_range, time_span=submap.time_span,
             num_keyframes=len(submap.keyframes), num_points=len(submap.points) if submap.has_points else 0,
-            how=how, outcome=(outcome or {}).get(s), reason=(reasons or {}).get(s)))
+            how=how, outcome=(outcome or {}).get(s)))
+        why = (reasons or {}).get(s)
+        if why is not None:
+            facts[-1] = replace(facts[-1], reason=why.text, short=why.short)
     return facts
 
 
@@ -115,9 +119,11 @@ def facts_markdown(node: int, facts: list[SubmapFact], status: str, notes: list[
     lines = [f"**Node {node}** — {len(facts)} submap{'s' if len(facts) != 1 else ''}, {seen}{STATUS_TEXT[status]}", "",
              "| submap | frames | time | placed by | result |", "|---|---|---|---|---|"]
     for f in facts:
-        result = RESULT_TEXT.get(f.outcome or "", "–") + (f": {f.reason}" if f.reason else "")
+        result = RESULT_TEXT.get(f.outcome or "", "–") + (f" ({f.short})" if f.short else "")
         lines.append(f"| {f.submap} ({f.name}) | {f.frames[0]}{SPAN}{f.frames[1]} | {time_span(f.time_span)} "
                      f"| {f.how} | {result} |")
+    why = [f"{RESULT_TEXT[f.outcome]} submap {f.submap}: {f.reason}" for f in facts if f.reason]
+    lines += ["", *(f"{w}  " for w in why)] if why else []
     lines += ["", *(f"_{n}_  " for n in notes)] if notes else []
     return "\n".join(lines).rstrip()
 
@@ -165,14 +171,15 @@ def map_facts_markdown(facts: dict) -> str:
     return text
 
 
+def swatch(rgb: tuple[int, int, int]) -> str:
+    return (f"<span style='display:inline-block;width:0.8em;height:0.8em;border-radius:50%;"
+            f"background:rgb{tuple(rgb)};margin-right:0.4em'></span>")
+
+
 def legend_html(has_labels: bool, annotating: bool = False) -> str:
     """One row per colour the graph can show (blue-grey too, while labels are being made)."""
     rows = [CORRECT, FALSE, MISSED] + ([UNLABELLED] if annotating else []) if has_labels else [UNLABELLED]
     text = dict(STATUS_TEXT, **({UNLABELLED: "not labelled yet"} if annotating else {}))
-
-    def swatch(rgb: tuple[int, int, int]) -> str:
-        return (f"<span style='display:inline-block;width:0.8em;height:0.8em;border-radius:50%;"
-                f"background:rgb{rgb};margin-right:0.4em'></span>")
 
     items = [f"<div>{swatch(STATUS_COLORS[s])}{text[s]}</div>" for s in rows]
     items.append("<div style='opacity:0.75'>size: number of submaps · lines: traversability · "

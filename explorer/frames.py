@@ -10,14 +10,16 @@ as it always was, and the panel says why in one line.
 from __future__ import annotations
 
 from collections.abc import Sequence as Seq
+from html import escape
 
 import numpy as np
 
 from colonslam.io.model import Submap
 from colonslam.register.model import NodeRegistration
+from colonslam_explorer.facts import swatch
 from colonslam_explorer.layout import CLOUD_HALF_SIZE, node_frame_placements, placements, ring_radius
 from colonslam_explorer.scene import SubmapView
-from colonslam_explorer.state import NODE_FRAME
+from colonslam_explorer.state import NODE_FRAME, palette_color
 
 
 def registration_for(registrations: dict[int, NodeRegistration] | None, members: list[int],
@@ -40,20 +42,30 @@ def registration_for(registrations: dict[int, NodeRegistration] | None, members:
 
 
 def registration_note(registration: NodeRegistration, members: list[int]) -> str:
-    """What the node frame is and how well each submap was placed in it."""
-    parts = []
+    """What the node frame is and how well each submap was placed in it (HTML: one swatch per
+    submap, in the colour its points have under "one colour per submap")."""
+    rows = []
     for s in members:
         p = registration.placement(s)
         if s == registration.reference:
-            continue
-        if p.registered:
+            how = "reference: the node frame is its frame"
+        elif p.registered:
             via = f", via submap {p.via}" if p.via is not None else ""
-            parts.append(f"{s}: {p.inliers} inliers, residual {100 * p.residual:.1f} % of the place{via}")
+            how = f"{p.inliers} inliers, residual {100 * p.residual:.1f} % of the place{via}"
         else:
-            parts.append(f"{s}: **not registered**" + (f" ({p.note})" if p.note else "") + ", in its own frame beside")
-    joined = len(registration.registered)
-    return (f"**Node frame** = submap {registration.reference}'s; {joined} of {len(members)} submaps in it, "
-            f"one colour each  \n" + "  \n".join(parts))
+            how = "<b>not registered</b>" + (f" ({escape(p.note)})" if p.note else "") + ": in its own frame, beside"
+        rows.append(f"<div>{swatch(palette_color(s))}submap {s}: {how}</div>")
+    head = (f"<div><b>Node frame</b>: {len(registration.registered)} of {len(members)} submaps registered into "
+            f"submap {registration.reference}'s frame</div>")
+    return f"<div style='{NOTE_STYLE}'>{head}{''.join(rows)}</div>"
+
+
+def plain_note(text: str) -> str:
+    return f"<div style='{NOTE_STYLE};opacity:0.8'><i>{escape(text)}</i></div>" if text else ""
+
+
+NOTE_STYLE = "font-size:0.8em;line-height:1.5em;padding:0 0.5em"
+
 
 
 def submap_views(submaps: Seq[Submap], statuses: list[str], anchor: np.ndarray, frame: str,
@@ -82,4 +94,4 @@ def submap_views(submaps: Seq[Submap], statuses: list[str], anchor: np.ndarray, 
     views = [SubmapView(s, status, p) for s, status, p in zip(submaps, statuses, places)]
     if registration is not None:
         why = "each submap in its own frame (choose the node frame above to see them registered)"
-    return views, ring_radius(len(members)) + CLOUD_HALF_SIZE, f"_{why}_" if why else ""
+    return views, ring_radius(len(members)) + CLOUD_HALF_SIZE, plain_note(why)

@@ -240,10 +240,10 @@ def node_frame_placements(submaps_geometry: list[tuple[np.ndarray | None, list[n
     """Placements with the registered submaps in one frame, and the radius the detail takes.
 
     ``transforms[i]`` takes submap i into the node's frame (identity for the reference), or is
-    None when it could not be registered. The registered ones share one centre, scale and view
-    rotation (from all their points and cameras in the node frame) in the middle slot, so they
-    overlap where they image the same wall; each unregistered one keeps its own frame, on a ring
-    around them, as in ``placements``.
+    None when it could not be registered; the first registered one is the reference. The
+    registered ones share one centre and scale (the reference's) and one view rotation (from all
+    their cameras in the node frame) in the middle slot, so they overlap where they image the same
+    wall; each unregistered one keeps its own frame, on a ring around them, as in ``placements``.
     """
     view_dir = np.asarray(view_dir, float) / np.linalg.norm(view_dir)
     front = detail_center(node_position, view_dir)
@@ -252,24 +252,27 @@ def node_frame_placements(submaps_geometry: list[tuple[np.ndarray | None, list[n
     out: list[Placement | None] = [None] * len(transforms)
     if joined:
         probe = [Placement(np.zeros(3), 1.0, np.eye(3), front, pre=transforms[i]) for i in joined]
-        clouds = [p.to_frame(submaps_geometry[i][0]) for p, i in zip(probe, joined)
-                  if submaps_geometry[i][0] is not None and len(submaps_geometry[i][0])]
         poses = []
         for p, i in zip(probe, joined):
             for pose in submaps_geometry[i][1]:
                 moved = np.eye(4)
                 moved[:3, :3], moved[:3, 3] = p.pose(pose)[0], p.to_frame(pose[None, :3, 3])[0]
                 poses.append(moved)
-        centers = np.stack([q[:3, 3] for q in poses]) if poses else None
-        center, scale = normalisation(np.concatenate(clouds) if clouds else None, centers)
+        # centred and sized on the reference (the node frame's own submap): a well registered
+        # submap lands on it, a badly registered one shows up beside it instead of shrinking all
+        reference, first = joined[0], probe[0]
+        ref_points = submaps_geometry[reference][0]
+        ref_cams = [q for q in submaps_geometry[reference][1]]
+        center, scale = normalisation(None if ref_points is None else first.to_frame(ref_points),
+                                      np.stack([q[:3, 3] for q in ref_cams]) if ref_cams else None)
         scale *= NODE_CLOUD_HALF_SIZE / CLOUD_HALF_SIZE
         rotation = view_alignment(poses, view_dir)
         for i in joined:
             out[i] = Placement(center=center, scale=scale, rotation=rotation, offset=front, pre=transforms[i])
-    inner = NODE_CLOUD_HALF_SIZE if joined else 0.0
+    inner = 1.4 * NODE_CLOUD_HALF_SIZE if joined else 0.0  # its 85th percentile is at NODE_CLOUD_HALF_SIZE
     radius = 0.0
     if alone:
-        radius = max(ring_radius(len(alone)), inner + 2.2 * CLOUD_HALF_SIZE if joined else 0.0)
+        radius = max(ring_radius(len(alone)), inner + 1.4 * CLOUD_HALF_SIZE if joined else 0.0)
         slots = _ring(len(alone), front, radius, view_dir) if radius > 0 else front[None]
         for i, slot in zip(alone, slots):
             points, poses = submaps_geometry[i]

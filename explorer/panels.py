@@ -25,7 +25,7 @@ class Panel:
     filter_status: viser.GuiMarkdownHandle
     facts: viser.GuiMarkdownHandle
     frame: viser.GuiDropdownHandle
-    frame_note: viser.GuiMarkdownHandle
+    frame_note: viser.GuiHtmlHandle
     export: viser.GuiButtonHandle
     export_colors: viser.GuiDropdownHandle
     gallery: viser.GuiFolderHandle
@@ -65,7 +65,7 @@ def build_panel(gui: viser.GuiApi, steps: int, has_labels: bool, legend_html: st
         facts = gui.add_markdown("_select a node: click a sphere or use the list above_")
         frame = gui.add_dropdown("3D frame", list(FRAMES),
                                  hint="the node's submaps registered into one frame, or each in its own")
-        frame_note = gui.add_markdown("")
+        frame_note = gui.add_html("")
         export = gui.add_button("Export point cloud", icon=viser.Icon.DOWNLOAD, disabled=True,
                                 hint="the node's submaps merged into one PLY, with a 'submap' attribute")
         export_colors = gui.add_dropdown("PLY colours", list(COLOR_MODES))

@@ -17,7 +17,7 @@ import viser
 import viser.transforms as vtf
 
 from colonslam.io.model import Camera, Submap
-from colonslam_explorer.layout import SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
+from colonslam_explorer.layout import NODE_CLOUD_HALF_SIZE, SCREEN_RIGHT, SCREEN_UP, VIEW_DIR, Placement
 from colonslam_explorer.state import POINT_COLOR_MODES, STATUS_COLORS, node_radius, node_status, palette_color
 from colonslam_explorer.thumbs import ThumbnailCache, sample_keyframes
 
@@ -28,6 +28,8 @@ SELECTED_COLOR = (30, 30, 30)
 MAX_FRUSTUMS_PER_SUBMAP = 24
 DIMMED_OPACITY = 0.45  # translucent, yet green/red/orange still tell apart
 MARKER_SCALE = 1.45  # selection and position cages, relative to the sphere
+NODE_LABEL_LIFT = 1.1 * NODE_CLOUD_HALF_SIZE  # the node frame's label, above its cloud
+POINT_SIZE, NODE_FRAME_POINT_SIZE = 0.014, 0.009  # the node frame overlays several submaps: finer points
 
 
 @dataclass(frozen=True)
@@ -69,6 +71,7 @@ class GraphScene:
         self.looks: dict[int, NodeLook] = {}
         self.edges: viser.LineSegmentsHandle | None = None
         self.drawn_edges: list[tuple[int, int]] | None = None
+        self.wanted_edges: list[tuple[int, int]] = []
         self.edges_visible = True
         self.labels_visible = True
         self.dimmed: set[int] = set()
@@ -139,6 +142,9 @@ class GraphScene:
         self.set_edges(edges)
 
     def set_edges(self, edges: list[tuple[int, int]]) -> None:
+        """Draw ``edges``, less those touching a node hidden behind the selected node's clouds."""
+        self.wanted_edges = list(edges)
+        edges = [(a, b) for a, b in edges if a not in self.hidden and b not in self.hidden]
         if edges == self.drawn_edges:
             return
         self.drawn_edges = list(edges)
@@ -171,6 +177,8 @@ class GraphScene:
             if now != before[n]:
                 self.spheres[n].visible = now
                 self.labels[n].visible = now and self.labels_visible
+        if changed:
+            self.set_edges(self.wanted_edges)
 
     def dim_except(self, node: int | None) -> None:
         """With a node selected, the others turn translucent so its submaps stand out."""
@@ -268,19 +276,17 @@ class NodeDetail:
         draw(path)
 
     def _draw_base(self, path: str) -> None:
-        """Spokes from the node to each slot, a label per submap, an image card where no poses."""
+        """Spokes from the node to each slot, a label per slot (the node frame's names all its
+        submaps), an image card where there are no poses."""
         up = SCREEN_UP
-        slots = []
+        slots: list[tuple[np.ndarray, list[SubmapView]]] = []
         for v in self.views:
+            slot = next((group for offset, group in slots if np.allclose(offset, v.placement.offset)), None)
+            if slot is None:
+                slots.append((v.placement.offset, [v]))
+            else:
+                slot.append(v)
             s = v.submap
-            where = v.placement.offset + 0.5 * up
-            if v.joined and s.has_points:  # in the node frame: the name sits on its own part of the cloud
-                where = v.placement.apply(np.median(np.asarray(s.points, np.float64), axis=0)[None])[0] + 0.12 * up
-            text = f"submap {s.id}" + (f" · {v.note}" if v.note else "")
-            self.scene.add_label(f"{path}/label_{s.id}", text, position=where, anchor="bottom-center",
-                                 font_screen_scale=0.7)
-            if not any(np.allclose(v.placement.offset, o) for o in slots):
-                slots.append(v.placement.offset)
             if not s.has_poses:  # real keyframe folders: show the middle image as a card
                 kf = s.keyframes[len(s.keyframes) // 2]
                 image = (self.cards or self.thumbs).get(kf)
@@ -289,7 +295,17 @@ class NodeDetail:
                                             render_height=width * image.shape[0] / image.shape[1], format="jpeg",
                                             jpeg_quality=80, wxyz=_facing_viewer(), position=v.placement.offset)
                 self._clickable("base", card, s.id)
-        offsets = np.stack(slots)
+        for offset, group in slots:
+            first = group[0]
+            if first.joined:
+                text = "node frame · submaps " + ", ".join(str(v.submap.id) for v in group)
+                lift = NODE_LABEL_LIFT
+            else:
+                text = f"submap {first.submap.id}" + (f" · {first.note}" if first.note else "")
+                lift = 0.5
+            self.scene.add_label(f"{path}/label_{first.submap.id}", text, position=offset + lift * up,
+                                 anchor="bottom-center", font_screen_scale=0.7)
+        offsets = np.stack([offset for offset, _ in slots])
         spokes = np.stack([np.repeat(self.anchor[None], len(offsets), 0), offsets], axis=1)
         self.scene.add_line_segments(f"{path}/spokes", spokes, (150, 150, 160), thickness=1.0,
                                      thickness_units="screen")
@@ -310,7 +326,8 @@ class NodeDetail:
             local = v.placement.local(v.submap.points)  # within ~1 of the slot: float16 is exact enough
             self.clouds[v.submap.id] = self.scene.add_point_cloud(
                 f"{path}/submap_{v.submap.id}", local.astype(np.float32), self._point_colors(v),
-                point_size=0.014, point_shape="circle", position=v.placement.offset)
+                point_size=NODE_FRAME_POINT_SIZE if v.joined else POINT_SIZE, point_shape="circle",
+                position=v.placement.offset)
 
     def _draw_frustums(self, path: str) -> None:
         fov, _ = _fov_aspect(self.camera)

@@ -196,7 +196,7 @@ def node_from_option(option: str, options: dict[str, int]) -> int | None:
 
 # ------------------------------------------------------------------------- one client's view
 
-POINT_COLOR_MODES = ("image colours", "correctness", "one colour per submap")
+POINT_COLOR_MODES = ("one colour per submap", "image colours", "correctness")  # the first is the default
 NODE_FRAME, OWN_FRAMES = "node frame (registered)", "each submap in its own frame"
 FRAMES = (NODE_FRAME, OWN_FRAMES)
 LAYERS = ("points", "frustums", "edges", "labels", "chain")

@@ -157,6 +157,7 @@ def test_fp_reason_counts_covisible_earlier_members_pairs_and_partition():
     pairs = CovisibilityLabels.from_pairs([(4, 19), (4, 14)], num_submaps=20)
     why = explain_outcome([4, 14, 19], 19, pairs)
     assert why.outcome == "FP" and why.covisible == (4,) and why.earlier == (4, 14)
+    assert why.short == "1 of 2 covisible, a tie"
     assert why.text == ("1 of 2 earlier submaps of this node labelled covisible with it (4; not 14): "
                         "a tie is not a majority")
     four = CovisibilityLabels.from_pairs([(0, 9), (1, 9), (0, 1), (2, 3)], num_submaps=10)
@@ -196,12 +197,16 @@ def test_explained_outcomes_are_the_evaluations_on_random_maps():
 def test_node_table_says_why_each_fp_and_keeps_times_whole():
     labels = CovisibilityLabels([[0, 5], [1, 2]])
     reasons = facts.outcome_reasons([0, 1, 2], labels)
-    assert set(reasons) == {1, 2} and "a tie is not a majority" in reasons[2]  # 1: FP with 0 of 1
+    assert set(reasons) == {1, 2} and reasons[2].text.endswith("a tie is not a majority")  # 1: FP, 0 of 1
+    assert reasons[2].short == "1 of 2 same place, a tie" and reasons[1].short == "0 of 1 same place"
     row = facts.SubmapFact(submap=2, name="002", frames=(10, 40), time_span=(29.0, 32.7), num_keyframes=5,
-                           num_points=0, how="network, score_L 0.970", outcome="FP", reason=reasons[2])
+                           num_points=0, how="network, score_L 0.970", outcome="FP", reason=reasons[2].text,
+                           short=reasons[2].short)
     text = facts.facts_markdown(1, [row], state.FALSE, ["no 3D points in submap 2"])
     assert f"0:29.0{facts.SPAN}0:32.7" in text and f"10{facts.SPAN}40" in text
-    assert "✗ **FP**: 1 of 2 earlier submaps" in text and text.endswith("_no 3D points in submap 2_")
+    assert "| ✗ **FP** (1 of 2 same place, a tie) |" in text  # in the table, in a few words
+    assert "✗ **FP** submap 2: 1 of 2 earlier submaps of this node labelled the same place" in text  # and in full
+    assert text.endswith("_no 3D points in submap 2_")
 
 
 def test_empty_views_say_why():

@@ -121,6 +121,7 @@ class OutcomeReason:
     covisible: tuple[int, ...]  # those of them labelled covisible with it
     place_start: int | None  # first submap of its place in the partition (FN: where it belonged)
     text: str
+    short: str = ""  # the same in a few words, for a table cell
 
 
 def _ids(submaps: list[int] | tuple[int, ...]) -> str:
@@ -150,11 +151,13 @@ def explain_outcome(members: list[int], submap: int, labels: CovisibilityLabels)
                     f"it should have been localized there")
         else:
             text = f"first of its node, but its labelled place starts at submap {start}: it should have joined it"
+        short = "" if outcome == "TN" else f"belongs with {start}"
     else:
         c, n = len(covisible), len(earlier)
         which = f" ({_ids(covisible)}; not {_ids([s for s in earlier if s not in covisible])})" if 0 < c < n else ""
         noun = "earlier submap" if n == 1 else "earlier submaps"
         verdict = "a majority" if outcome == "TP" else ("a tie is not a majority" if 2 * c == n else "not a majority")
         text = f"{c} of {n} {noun} of this node {relation}{which}: {verdict}"
+        short = f"{c} of {n} {'covisible' if labels.pairwise else 'same place'}" + (", a tie" if 2 * c == n else "")
     return OutcomeReason(submap=submap, outcome=outcome, earlier=tuple(earlier), covisible=tuple(covisible),
-                         place_start=start, text=text)
+                         place_start=start, text=text, short=short)
