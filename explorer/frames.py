@@ -53,7 +53,7 @@ def registration_note(registration: NodeRegistration, members: list[int]) -> str
             via = f", via submap {p.via}" if p.via is not None else ""
             how = f"{p.inliers} inliers, residual {100 * p.residual:.1f} % of the place{via}"
         else:
-            how = "<b>not registered</b>" + (f" ({escape(p.note)})" if p.note else "") + ": in its own frame, beside"
+            how = "<b>not registered</b>" + (f" ({escape(p.note, quote=False)})" if p.note else "") + ": in its own frame, beside"
         rows.append(f"<div>{swatch(palette_color(s))}submap {s}: {how}</div>")
     head = (f"<div><b>Node frame</b>: {len(registration.registered)} of {len(members)} submaps registered into "
             f"submap {registration.reference}'s frame</div>")
@@ -61,7 +61,7 @@ def registration_note(registration: NodeRegistration, members: list[int]) -> str
 
 
 def plain_note(text: str) -> str:
-    return f"<div style='{NOTE_STYLE};opacity:0.8'><i>{escape(text)}</i></div>" if text else ""
+    return f"<div style='{NOTE_STYLE};opacity:0.8'><i>{escape(text, quote=False)}</i></div>" if text else ""
 
 
 NOTE_STYLE = "font-size:0.8em;line-height:1.5em;padding:0 0.5em"

@@ -346,3 +346,67 @@ def test_nodes_behind_the_detail_are_those_it_covers_on_screen():
         hit = camera + ray * (normal @ normal) / (ray @ normal)
         assert (n in hidden) == (n != selected and np.linalg.norm(hit - center) <= 1.4 + 0.45)
     assert nodes_behind_detail(positions, selected, camera, extent=0.0, margin=0.0) == []
+
+
+def test_a_session_draws_a_registered_node_in_its_frame_and_says_so(tiny_map, server, tmp_path):
+    """The registration model of colonslam.register, written as a map would hold it: the largest
+    node's second submap registered, the others (if any) not; a toggle shows each in its own frame."""
+    from colonslam.register.store import write_registration
+
+    data = load_explorer_data(tiny_map)
+    node = max(range(len(data.tmap.nodes)), key=lambda n: len(data.tmap.nodes[n]))
+    members = data.tmap.nodes[node]
+    assert len(members) >= 2
+    placements_ = {s: SubmapPlacement.identity(s, "too few matches") for s in members}
+    placements_[members[0]] = SubmapPlacement.identity(members[0], "reference", registered=True)
+    placements_[members[1]] = SubmapPlacement(members[1], True, 2.0, np.eye(3), np.ones(3), inliers=77,
+                                              residual=0.012)
+    write_registration(tiny_map, {node: NodeRegistration(node, members[0], list(members), placements_)})
+    try:
+        ex = Explorer(server, load_explorer_data(tiny_map))
+        view = ex.attach()
+        view.select(node)
+        joined = {v.submap.id for v in view.detail.views if v.joined}
+        assert joined == {members[0], members[1]}
+        assert {v.submap.id for v in view.detail.views if v.note == "not registered"} == set(members[2:])
+        note = view.panel.frame_note.content
+        assert f"2 of {len(members)} submaps registered into submap {members[0]}" in note
+        assert "77 inliers, residual 1.2 %" in note
+        first, second = (next(v for v in view.detail.views if v.submap.id == s) for s in members[:2])
+        x = np.array([[0.3, -0.2, 1.0]])
+        assert np.allclose(second.placement.apply(x), first.placement.apply(2.0 * x + 1.0))  # its Sim(3)
+        view.set_layer("frame", state.OWN_FRAMES)
+        assert not any(v.joined for v in view.detail.views) and "own frame" in view.panel.frame_note.content
+        view.set_layer("frame", state.NODE_FRAME)
+        other = next((n for n, m in enumerate(view.view.nodes) if len(m) >= 2 and n != node), None)
+        if other is not None:
+            view.select(other)
+            assert "not in the map's registration" in view.panel.frame_note.content
+            assert not any(v.joined for v in view.detail.views)
+    finally:
+        (tiny_map / "registration.json").unlink()
+
+
+def test_a_bad_registration_file_is_a_notice_not_a_stop(tiny_map, server):
+    (tiny_map / "registration.json").write_text("{not json")
+    try:
+        data = load_explorer_data(tiny_map)
+        assert data.registrations == {} and "registration.json cannot be used" in data.registration_note
+        view = Explorer(server, data).attach()
+        view.select(max(range(len(data.tmap.nodes)), key=lambda n: len(data.tmap.nodes[n])))
+        assert "registration.json cannot be used" in view.panel.frame_note.content
+    finally:
+        (tiny_map / "registration.json").unlink()
+
+
+def test_selecting_hides_the_nodes_behind_the_detail_with_their_edges(tiny_map, server):
+    view = Explorer(server, load_explorer_data(tiny_map)).attach()
+    node = max(range(len(view.view.nodes)), key=lambda n: len(view.view.nodes[n]))
+    view.select(node)
+    hidden = view.graph.hidden
+    assert hidden and node not in hidden
+    assert all(not view.graph.spheres[n].visible and not view.graph.labels[n].visible for n in hidden)
+    assert all(a not in hidden and b not in hidden for a, b in view.graph.drawn_edges)
+    view.select(None)
+    assert not view.graph.hidden and all(view.graph.spheres[n].visible for n in range(len(view.view.nodes)))
+    assert view.graph.drawn_edges == state.visible_edges(view.view, view._shown())
