@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 import viser
 
+from colonslam.io.ply import decode_points_ply
 from colonslam_explorer import facts, state
 from colonslam_explorer.chain import ChainScene
 from colonslam_explorer.export import COLOR_MODES, export_filename, node_ply_bytes
@@ -378,16 +379,17 @@ class ClientSession:
 
     # ----------------------------------------------------------------------------- export
     def export_bytes(self) -> tuple[str, bytes, int] | None:
-        """(file name, PLY bytes, point count) for the selected node; None when none is selected."""
+        """(file name, PLY bytes, point count) for the selected node, in the frame this tab shows
+        (the node frame when the node is registered, as ``colonslam export``); None when none is selected."""
         with self.ex.lock:
             if self.selected is None:
                 return None
             node, members = self.selected, list(self.view.nodes[self.selected])
             colors = self.panel.export_colors.value
+            registration = self.ex.registration_for(members)[0] if self.cv.frame == state.NODE_FRAME else None
         colors = colors if colors in COLOR_MODES else COLOR_MODES[0]
-        sequence = self.ex.data.sequence
-        count = sum(len(sequence[s].points) for s in members if sequence[s].has_points)
-        return export_filename(node), node_ply_bytes(sequence, members, colors), count
+        data = node_ply_bytes(self.ex.data.sequence, members, colors, registration)
+        return export_filename(node), data, len(decode_points_ply(data)[0])
 
     def export(self, client: viser.ClientHandle | None) -> None:
         result = self.export_bytes()

@@ -15,7 +15,7 @@ from html import escape
 import numpy as np
 
 from colonslam.io.model import Submap
-from colonslam.register.model import NodeRegistration
+from colonslam.register.model import NodeRegistration, for_members
 from colonslam_explorer.facts import swatch
 from colonslam_explorer.layout import CLOUD_HALF_SIZE, node_frame_placements, placements, ring_radius
 from colonslam_explorer.scene import SubmapView
@@ -31,9 +31,9 @@ def registration_for(registrations: dict[int, NodeRegistration] | None, members:
         return None, "this map has no registration (registration.json): each submap in its own frame"
     if len(members) < 2:
         return None, ""
-    for registration in registrations.values():
-        if list(registration.members) == list(members) and registration.reference == members[0]:
-            return registration, ""
+    found = for_members(registrations, members)  # the rule the PLY export follows too
+    if found is not None:
+        return found, ""
     registered = next((r for r in registrations.values() if r.reference == members[0]), None)
     if registered is None:
         return None, "this node is not in the map's registration: each submap in its own frame"

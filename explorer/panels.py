@@ -67,7 +67,8 @@ def build_panel(gui: viser.GuiApi, steps: int, has_labels: bool, legend_html: st
                                  hint="the node's submaps registered into one frame, or each in its own")
         frame_note = gui.add_html("")
         export = gui.add_button("Export point cloud", icon=viser.Icon.DOWNLOAD, disabled=True,
-                                hint="the node's submaps merged into one PLY, with a 'submap' attribute")
+                                hint="the node's submaps merged into one PLY, with a 'submap' attribute, in the 3D frame "
+                                     "chosen above")
         export_colors = gui.add_dropdown("PLY colours", list(COLOR_MODES))
     with gui.add_folder("Keyframes", expand_by_default=True) as gallery:
         gallery_note = gui.add_markdown("")

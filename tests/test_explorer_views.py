@@ -26,6 +26,7 @@ from colonslam_explorer import facts, state
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.command import prepare, serve_session
 from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.export import node_ply_bytes
 from colonslam_explorer.frames import registration_for
 from colonslam_explorer.layout import (
     CLOUD_HALF_SIZE,
@@ -375,8 +376,12 @@ def test_a_session_draws_a_registered_node_in_its_frame_and_says_so(tiny_map, se
         first, second = (next(v for v in view.detail.views if v.submap.id == s) for s in members[:2])
         x = np.array([[0.3, -0.2, 1.0]])
         assert np.allclose(second.placement.apply(x), first.placement.apply(2.0 * x + 1.0))  # its Sim(3)
+        registration = ex.registrations[node]
+        _, ply, count = view.export_bytes()  # the browser's export: as `colonslam export`, in the node frame
+        assert ply == node_ply_bytes(ex.data.sequence, members, "image", registration) and count
         view.set_layer("frame", state.OWN_FRAMES)
         assert not any(v.joined for v in view.detail.views) and "own frame" in view.panel.frame_note.content
+        assert view.export_bytes()[1] == node_ply_bytes(ex.data.sequence, members, "image")  # --frame submap
         view.set_layer("frame", state.NODE_FRAME)
         other = next((n for n, m in enumerate(view.view.nodes) if len(m) >= 2 and n != node), None)
         if other is not None:
