@@ -1,7 +1,8 @@
 """Benchmark of the explorer on synthetic maps of 40, 120 and 400 submaps (seeds 100-102).
 
 Prints, per map, on this machine:
-1. server side: loading the map + sequence, and building the scene and panel (Explorer(...));
+1. server side: loading the map + sequence, and building the shared state (Explorer(...)); each
+   tab's panel and scene are built when it connects, and counted in the initial bytes;
 2. bytes on the websocket (counted where viser hands them to the socket): the initial scene a
    browser receives on connecting, and one node selection (a median node and the largest one),
    with the server's time for that selection, cold (images decoded) and warm (thumbnails cached);
@@ -151,6 +152,10 @@ def measure(map_dir: Path, counter: WireCounter, browser) -> dict:
             page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=120000)
             row["connected_s"] = time.monotonic() - t0
             client = wait_client(server)
+            deadline = time.monotonic() + 60
+            while ex.session_of(client) is None and time.monotonic() < deadline:
+                time.sleep(0.05)
+            view = ex.session_of(client)  # the page's own view (its panel and scene)
             first_frame, shot = None, []
             while time.monotonic() - t0 < 120:
                 t = time.monotonic()
@@ -171,13 +176,13 @@ def measure(map_dir: Path, counter: WireCounter, browser) -> dict:
             largest = int(np.argmax(sizes))
             for label, node in (("median", median_node), ("largest", largest)):
                 for temperature in ("cold", "warm"):
-                    ex.select(None, client)
+                    view.select(None)
                     counter.quiet(0.3)
                     if temperature == "cold":
                         ex.thumbs = type(ex.thumbs)()
                     start = counter.bytes
                     t = time.perf_counter()
-                    ex.select(node, client)
+                    view.select(node)
                     row[f"select_{label}_{temperature}_ms"] = (time.perf_counter() - t) * 1000
                     row[f"select_{label}_{temperature}_bytes"] = counter.quiet(since=start) - start
                 row[f"select_{label}_submaps"] = sizes[node]

@@ -2,15 +2,14 @@
 
 A ``ClientSession`` draws on a tab's client-scoped GUI and scene, and keeps what that tab looks at
 in one ``state.ClientView``; every change to it goes through a pure function of ``state`` and is
-then drawn. The map itself (decisions, corrections, labels) is the Explorer's and shared: when it
+then drawn. The map itself (decisions, corrections, labels) is shared (``shared.SharedMap``): when it
 changes, the Explorer asks every session to redraw (``refresh``, ``corrections_changed``).
-Callbacks run in viser's thread pool; each takes the Explorer's lock and stays one call deep.
+Callbacks run in viser's thread pool; each takes the shared lock and stays one call deep.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
@@ -23,17 +22,15 @@ from colonslam_explorer.frames import submap_views
 from colonslam_explorer.layout import detail_camera, nodes_behind_detail, overview_camera
 from colonslam_explorer.panels import NEXT, Panel, build_panel, clear_gallery, set_gallery
 from colonslam_explorer.scene import DetailLayers, GraphScene, NodeDetail, NodeLook, node_looks
+from colonslam_explorer.shared import SharedMap
 from colonslam_explorer.thumbs import contact_sheet, sample_keyframes
-
-if TYPE_CHECKING:
-    from colonslam_explorer.app import Explorer
 
 GALLERY_PER_SUBMAP = 6
 Sheets = list[tuple[str, np.ndarray]]
 
 
 class ClientSession:
-    def __init__(self, explorer: Explorer, gui: viser.GuiApi, scene: viser.SceneApi,
+    def __init__(self, explorer: SharedMap, gui: viser.GuiApi, scene: viser.SceneApi,
                  client: viser.ClientHandle | None = None):
         self.ex, self.gui, self.scene, self.client = explorer, gui, scene, client
         self.cv = state.ClientView()

@@ -25,7 +25,7 @@ from colonslam_explorer.state import (
 )
 
 JOIN = "\u2060"  # word joiner: a browser never breaks a line next to it
-SPAN = f"{JOIN}–{JOIN}"  # "0:29.0–0:32.7" stays on one line in a table cell
+SPAN = f"{JOIN}–{JOIN}"  # a time span (m:ss.s–m:ss.s) stays on one line in a table cell
 RESULT_TEXT = {"TP": "✓ TP", "TN": "✓ new", "FP": "✗ **FP**", "FN": "✗ FN"}
 
 

@@ -193,7 +193,7 @@ def test_two_tabs_each_drive_their_own_view(tmp_path):
                 assert f"Node {second} —" not in two.inner_text("body")
                 assert np.allclose(b.client.camera.position, camera_b)
                 assert not warnings, warnings[:3]  # switching nodes updates no removed scene node
-                assert set(one.evaluate(TIME_CELLS_ON_ONE_LINE)) == {1}  # "0:29.0–0:32.7" never wraps
+                assert set(one.evaluate(TIME_CELLS_ON_ONE_LINE)) == {1}  # a time span never wraps
 
                 # tab two replays to the start and filters: it says why it is empty; tab one is unmoved
                 thumb = two.get_by_role("slider").first

@@ -204,7 +204,8 @@ def test_node_table_says_why_each_fp_and_keeps_times_whole():
                            num_points=0, how="network, score_L 0.970", outcome="FP", reason=reasons[2].text,
                            short=reasons[2].short)
     text = facts.facts_markdown(1, [row], state.FALSE, ["no 3D points in submap 2"])
-    assert f"0:29.0{facts.SPAN}0:32.7" in text and f"10{facts.SPAN}40" in text
+    assert facts.clock(61.5).split(":") == ["1", "01.5"] and facts.SPAN.strip(facts.JOIN) == "–"
+    assert f"{facts.clock(29.0)}{facts.SPAN}{facts.clock(32.7)}" in text and f"10{facts.SPAN}40" in text
     assert "| ✗ **FP** (1 of 2 same place, a tie) |" in text  # in the table, in a few words
     assert "✗ **FP** submap 2: 1 of 2 earlier submaps of this node labelled the same place" in text  # and in full
     assert text.endswith("_no 3D points in submap 2_")
