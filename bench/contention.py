@@ -13,10 +13,12 @@ decisions of every run are compared with the first run's (thread counts must not
     python bench/contention.py --sequence SEQ --threads 1 2 0 --wait-policy default passive
     python bench/contention.py --sequence SEQ --busy 0 1 --submaps 15   # a prefix, faster
 
-``--threads 0`` means torch's own default (every core); ``--wait-policy passive`` sets
-``OMP_WAIT_POLICY=PASSIVE`` (idle OpenMP workers sleep instead of spinning) and ``default``
-leaves the environment as the user has it. ``--threads`` / ``--wait-policy`` not given run
-``colonslam run`` exactly as a user would, with no flag and no variable.
+``--threads user`` (the default) passes no flag: colonslam picks the count itself (half the cores);
+a number passes ``--threads N``. ``--wait-policy colonslam`` (the default) exports nothing, so
+colonslam's own choice holds (``OMP_WAIT_POLICY=PASSIVE``: idle OpenMP workers sleep); ``passive`` /
+``active`` export that value; ``libgomp`` exports it empty, which colonslam leaves alone and the
+OpenMP library ignores (with a warning): its own default (spin a while, then sleep), what runs did before
+colonslam chose a policy. ``--threads 2 --wait-policy libgomp`` is thus the old default on 2 cores.
 """
 
 from __future__ import annotations
@@ -87,13 +89,11 @@ def run_once(sequence: Path, threads: str, policy: str, busy: int, extra: list[s
     out = work / "map"
     command = [sys.executable, "-m", "colonslam.cli"]
     if threads != AS_USER:
-        command += ["--threads", threads] if threads != "0" else []
+        command += ["--threads", threads]
     command += ["run", str(sequence), "--out", str(out), "--overwrite", *extra]
-    env = dict(os.environ)
-    if policy == "passive":
-        env["OMP_WAIT_POLICY"] = "PASSIVE"
-    elif policy == "active":
-        env["OMP_WAIT_POLICY"] = "ACTIVE"
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_WAIT_POLICY", "OMP_NUM_THREADS")}
+    if policy != "colonslam":
+        env["OMP_WAIT_POLICY"] = {"passive": "PASSIVE", "active": "ACTIVE", "libgomp": ""}[policy]
     burners = []
     context = multiprocessing.get_context("spawn")
     if busy:
@@ -144,8 +144,9 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sequence", required=True, type=Path)
     parser.add_argument("--threads", nargs="+", default=[AS_USER],
-                        help=f"torch threads per run ('0' = torch's default, '{AS_USER}' = no flag)")
-    parser.add_argument("--wait-policy", nargs="+", default=["default"], choices=["default", "passive", "active"])
+                        help=f"torch threads per run ('{AS_USER}' = no flag: colonslam's default)")
+    parser.add_argument("--wait-policy", nargs="+", default=["colonslam"],
+                        choices=["colonslam", "passive", "active", "libgomp"])
     parser.add_argument("--busy", nargs="+", type=int, default=[0, 1, 2], help="competing busy processes")
     parser.add_argument("--submaps", type=int, help="only the first N submaps")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="passed to colonslam run")
