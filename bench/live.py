@@ -39,9 +39,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.evaluation.tables import machine_description
-from colonslam.live.console import default_threads
-from colonslam.live.folder import input_kind
 from colonslam.live.status import quantile
+from colonslam.threads import default_threads
 from colonslam.topo.map import load_map
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -195,13 +194,13 @@ def quarters(mapping: list[dict], decided: int) -> dict:
 def compare(out: Path, args) -> dict:
     """``colonslam run`` on the live run's submaps with its settings: are the decisions the same?"""
     offline = out.parent / f"{out.name}-offline-map"
-    threads = args.threads or default_threads(input_kind(args.input))  # the live run's: other counts round floats
+    threads = args.threads or default_threads()  # the live run's (other counts sum floats in another order)
     command = [sys.executable, "-m", "colonslam.cli", "--threads", str(threads), "run", str(out / "sequence"),
                "--out", str(offline), "--overwrite", *[x for s in args.set for x in ("--set", s)]]
     subprocess.run(command, cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def strip(decisions):
-        return [{k: v for k, v in d.to_dict().items() if k != "elapsed_ms"} for d in decisions]
+        return [{k: v for k, v in d.to_dict().items() if k not in ("elapsed_ms", "cpu_ms")} for d in decisions]
 
     live, run_ = load_map(out / "map"), load_map(offline)
     differ = [a["submap"] for a, b in zip(strip(live.decisions), strip(run_.decisions)) if a != b]

@@ -2,18 +2,19 @@
 
 The mapping side writes ``OUT/map`` after every decision and ``OUT/live.json`` as it goes
 (``colonslam.live``); this module only reads them. Every half second it looks at both; a new map
-is loaded (only the submaps it adds are read) and handed to ``Explorer.reload``, which keeps the
-selection and extends the replay. While *Follow the map* is on, the view goes to each new
-decision, the node the submap just joined blinks and then stays outlined, and the camera pulls
-back when the map outgrows the view; turned off (or the replay slider moved back), the view stays
-where the user is while the map keeps growing. A *Live* folder says what the mapping side is doing:
-the last decision (trigger, score_L, LightGlue matches, latency), the lag (video time minus the
-time of the decision) and the frames it skipped. When the mapping side stops without finishing,
-every browser is told so and the last saved map stays on screen. All browsers share this one view.
+is loaded (only the submaps it adds are read) and handed to ``Explorer.reload``, which every tab
+redraws from. Each tab has its own *Live* folder: a tab whose replay is at the end follows the map
+(the node the submap just joined blinks, then stays outlined; the camera pulls back when the map
+outgrows the view); with *Follow the map* off, or its replay slider moved back, it stays where it
+is while the map keeps growing. The folder says what the mapping side is doing: the last decision
+(trigger, score_L, LightGlue matches, latency), the lag (video time minus the time of the
+decision) and the frames it skipped. When the mapping side stops without finishing, every browser
+is told so and the last saved map stays on screen.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import threading
@@ -29,8 +30,8 @@ from colonslam.io.sequence import read_sequence, read_submap
 from colonslam.live.folder import LiveFolder, published
 from colonslam.topo.map import Decision, load_map
 from colonslam_explorer.data import ExplorerData
+from colonslam_explorer.facts import describe_decision
 from colonslam_explorer.layout import overview_camera
-from colonslam_explorer.state import describe_decision
 
 POLL_S = 0.5
 BLINKS = 4
@@ -175,7 +176,8 @@ def read_status(folder: LiveFolder) -> dict | None:
 # ------------------------------------------------------------------------------- following
 
 class LiveFollower:
-    """Watches a live folder and keeps an Explorer on ``server`` in step with it."""
+    """Watches a live folder and keeps an Explorer on ``server`` in step with it; every tab gets a
+    *Live* folder (``LivePanel``) once the first map is there, a shared one says so until then."""
 
     def __init__(self, server: viser.ViserServer, folder: LiveFolder, returncode: Callable[[], int | None]
                  = lambda: None, make_explorer: Callable | None = None, poll_s: float = POLL_S):
@@ -185,25 +187,16 @@ class LiveFollower:
         self.make_explorer = make_explorer or (lambda data: Explorer(server, data))
         self.live = LiveMap(folder)
         self.explorer = None
+        self.panels: dict[int, LivePanel] = {}
         self.status: dict | None = None
         self.state, self.notice = "starting", None
-        self.follow = True
-        self.framed: tuple[np.ndarray, float] | None = None
-        self._lock = threading.RLock()
+        self.texts = {"headline": status_markdown(None, "starting", None, 0), "last": "", "lag": "", "frames": ""}
+        self.joined_node: int | None = None
+        self.lock = threading.RLock()
         self._stop = threading.Event()
         self._blink = threading.Event()
-        self.joined_node: int | None = None
-        gui = server.gui
-        with gui.add_folder("Live", order=-100.0):
-            self.headline = gui.add_markdown(status_markdown(None, "starting", None, 0))
-            self.last = gui.add_markdown("")
-            self.lag = gui.add_markdown("")
-            self.frames = gui.add_markdown("")
-            self.follow_box = gui.add_checkbox("Follow the map", True, hint="show each new decision as it is made; "
-                                               "off: stay where you are while the map grows")
-        self.follow_box.on_update(lambda e: self.set_follow(e.target.value) if e.client is not None else None)
-        self.joined = server.scene.add_icosphere("/live/joined", radius=1.0, subdivisions=1, color=JOINED_COLOR,
-                                                 wireframe=True, visible=False)
+        with server.gui.add_folder("Live", order=-100.0) as self.waiting:
+            self.waiting_text = server.gui.add_markdown(self.texts["headline"])
         server.on_client_connect(self._tell_new_client)
         self._thread = threading.Thread(target=self._watch, args=(poll_s,), daemon=True, name="colonslam-live-follow")
 
@@ -215,22 +208,12 @@ class LiveFollower:
         self._stop.set()
         self._blink.set()
 
-    # --------------------------------------------------------------------------- actions
-    def set_follow(self, on: bool) -> None:
-        with self._lock:
-            self.follow = bool(on)
-            if self.follow_box.value != self.follow:
-                self.follow_box.value = self.follow
-            if self.follow and self.explorer is not None:
-                ex = self.explorer
-                with ex._lock:
-                    ex.panel.replay.value = ex.total_steps
-                    ex.set_replay(ex.total_steps)
-                self._mark_joined()
+    def panel_of(self, session) -> LivePanel:
+        return self.panels[id(session)]
 
     def poll(self) -> bool:
         """One look at the folder: True when a new map was shown."""
-        with self._lock:
+        with self.lock:
             self.status = read_status(self.folder) or self.status
             grew = False
             if self.live.changed():
@@ -246,54 +229,34 @@ class LiveFollower:
                 self._notify(notice)
             self.state, self.notice = state, notice
             shown = 0 if self.explorer is None else len(self.explorer.decisions)
-            self.headline.content = status_markdown(self.status, state, notice, shown)
-            self.lag.content = lag_markdown(self.status)
-            self.frames.content = skipped_markdown(self.status)
+            self.texts.update(headline=status_markdown(self.status, state, notice, shown),
+                              lag=lag_markdown(self.status), frames=skipped_markdown(self.status))
+            if self.explorer is None:
+                self.waiting_text.content = self.texts["headline"]
+            for panel in list(self.panels.values()):
+                panel.show_texts()
             return grew
 
     def _show(self, data: ExplorerData) -> None:
-        if self.explorer is None:
-            self.explorer = self.make_explorer(data)
-            self.explorer.panel.replay.on_update(self._slider_moved)
-        else:
-            self.explorer.reload(data, follow=self.follow)
         decision = data.tmap.decisions[-1] if data.tmap.decisions else None
         timing = next((t for t in reversed((self.status or {}).get("decisions", []))
                        if decision is not None and t.get("submap") == decision.submap), None)
-        self.last.content = decision_markdown(decision, timing)
+        self.texts["last"] = decision_markdown(decision, timing)
         self.joined_node = decision.node if decision is not None else None
-        self._mark_joined(blink=self.follow)  # hidden on a view of the past
-        if self.follow:
-            self._reframe()
+        if self.explorer is None:
+            self.explorer = self.make_explorer(data)
+            self.waiting.remove()
+            self.explorer.add_extension(self._attach)
+        else:
+            self.explorer.reload(data)
+        for panel in list(self.panels.values()):
+            panel.decided()
+        self._blink.set()
 
-    def _slider_moved(self, event) -> None:
-        if event.client is None or self.explorer is None:
-            return
-        if self.follow and self.explorer.panel.replay.value < self.explorer.total_steps:
-            self.set_follow(False)  # browsing back in time: stop jumping to each new decision
-
-    def _mark_joined(self, blink: bool = False) -> None:
-        ex, node = self.explorer, self.joined_node
-        if ex is None or node is None or node >= len(ex.positions) or ex.view.k < ex.total_steps:
-            self.joined.visible = False
-            return
-        look = ex.graph.looks.get(node)
-        self.joined.position = tuple(ex.positions[node])
-        self.joined.scale = (look.radius if look else 0.3) * 1.7
-        self.joined.visible = True
-        if blink:
-            self._blink.set()
-
-    def _reframe(self) -> None:
-        ex = self.explorer
-        if ex is None or ex.selected is not None or not reframe_needed(self.framed, ex.positions):
-            return
-        self.framed = framing(ex.positions)
-        position, look_at = overview_camera(ex.positions)
-        self.server.initial_camera.position, self.server.initial_camera.look_at = position, look_at
-        for client in self.server.get_clients().values():
-            with client.atomic():
-                client.camera.position, client.camera.look_at = position, look_at
+    def _attach(self, session) -> None:
+        key = id(session)
+        self.panels[key] = LivePanel(self, session)
+        session.on_close.append(lambda: self.panels.pop(key, None))
 
     def _notify(self, notice: str) -> None:
         for client in self.server.get_clients().values():
@@ -307,7 +270,6 @@ class LiveFollower:
         if self.notice:
             self._tell(client, self.notice)
 
-    # ---------------------------------------------------------------------------- thread
     def _watch(self, poll_s: float) -> None:
         while not self._stop.is_set():
             try:
@@ -321,12 +283,94 @@ class LiveFollower:
 
     def _do_blink(self) -> None:
         for k in range(2 * BLINKS):  # off, on, off, on, ...: it ends outlined
-            if self._stop.wait(0.25) or self._blink.is_set() or not self.follow:
+            if self._stop.wait(0.25) or self._blink.is_set():
                 break
-            with self._lock:
-                self.joined.visible = k % 2 == 1
-        with self._lock:
-            self._mark_joined()
+            with self.lock:
+                for panel in list(self.panels.values()):
+                    panel.blink(k % 2 == 1)
+        with self.lock:
+            for panel in list(self.panels.values()):
+                panel.mark_joined()
+
+
+class LivePanel:
+    """One tab's *Live* folder, its "just joined" outline and its camera. The tab follows the map
+    while its replay is at the end (its own ``step`` is None); *Follow the map* off freezes it there."""
+
+    def __init__(self, follower: LiveFollower, session):
+        self.f, self.session = follower, session
+        self.framed: tuple[np.ndarray, float] | None = None
+        gui = session.gui
+        with follower.explorer.lock:
+            with gui.add_folder("Live", order=-100.0):
+                self.headline = gui.add_markdown("")
+                self.last = gui.add_markdown("")
+                self.lag = gui.add_markdown("")
+                self.frames = gui.add_markdown("")
+                self.follow_box = gui.add_checkbox("Follow the map", True, hint="show each new decision as it is "
+                                                   "made; off: stay where you are while the map grows")
+            self.joined = session.scene.add_icosphere("/live/joined", radius=1.0, subdivisions=1,
+                                                      color=JOINED_COLOR, wireframe=True, visible=False)
+            self.follow_box.on_update(lambda e: self.set_follow(self.follow_box.value) if e.client is not None
+                                      else None)
+            session.on_view.append(self._view_changed)
+            self.show_texts()
+            self.mark_joined()
+
+    @property
+    def following(self) -> bool:
+        return self.session.cv.step is None
+
+    def set_follow(self, on: bool) -> None:
+        session = self.session
+        with self.f.explorer.lock:
+            if on:
+                session.panel.replay.value = self.f.explorer.total_steps
+                session.set_replay(self.f.explorer.total_steps)  # the end: follows from now on
+            else:  # frozen at the step it shows: the map grows past it
+                session.cv = dataclasses.replace(session.cv, step=session.view.k)
+                self._view_changed()
+
+    def show_texts(self) -> None:
+        for name in ("headline", "last", "lag", "frames"):
+            handle, text = getattr(self, name), self.f.texts[name]
+            if handle.content != text:
+                handle.content = text
+
+    def decided(self) -> None:
+        self.mark_joined()
+        if self.following:
+            self._reframe()
+
+    def _view_changed(self) -> None:
+        if self.follow_box.value != self.following:
+            self.follow_box.value = self.following
+        self.mark_joined()
+
+    def mark_joined(self) -> None:
+        node, s = self.f.joined_node, self.session
+        if node is None or not self.following or node >= len(s.positions):
+            self.joined.visible = False
+            return
+        look = s.graph.looks.get(node)
+        self.joined.position = tuple(s.positions[node])
+        self.joined.scale = (look.radius if look else 0.3) * 1.7
+        self.joined.visible = True
+
+    def blink(self, on: bool) -> None:
+        if self.following and self.f.joined_node is not None:
+            self.joined.visible = on
+
+    def _reframe(self) -> None:
+        s = self.session
+        if s.selected is not None or not reframe_needed(self.framed, s.positions):
+            return
+        self.framed = framing(s.positions)
+        position, look_at = overview_camera(s.positions)
+        if s.client is None:
+            return
+        with s.client.atomic():
+            s.client.camera.position, s.client.camera.look_at = position, look_at
 
 
 def serve_live(server: viser.ViserServer, folder: str | Path, returncode: Callable[[], int | None] = lambda: None,

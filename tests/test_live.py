@@ -25,7 +25,7 @@ CONFIG = SLAMConfig(mode="full")
 
 
 def decisions_of(tmap) -> list[dict]:
-    return [{k: v for k, v in d.to_dict().items() if k != "elapsed_ms"} for d in tmap.decisions]
+    return [{k: v for k, v in d.to_dict().items() if k not in ("elapsed_ms", "cpu_ms")} for d in tmap.decisions]
 
 
 @pytest.fixture(scope="module")

@@ -1,5 +1,6 @@
 """A live run watched in two real browsers (Debian's chromium, headless): nodes appear while a sequence
-is replayed, the position highlight moves with each decision, and both browsers see the same map."""
+is replayed, the position highlight moves with each decision, and both browsers (each its own view)
+end on the same map."""
 
 from __future__ import annotations
 
@@ -61,14 +62,14 @@ def test_two_browsers_watch_the_map_grow(tmp_path, artifacts):
                     wait_text(page, "waiting for the mapping side")
                     page.evaluate(RECORD, FACTS.pattern)
                 mapping.start()
-                markers = []
+                markers = []  # where the first browser's position highlight is, as its tab draws it
                 while mapping.is_alive():
-                    ex = follower.explorer
-                    if ex is not None and ex.graph.position_marker.visible:
-                        markers.append(tuple(np.round(ex.graph.position_marker.position, 3)))
+                    tabs = list(follower.explorer.sessions.values()) if follower.explorer is not None else []
+                    if tabs and tabs[0].graph.position_marker.visible:
+                        markers.append(tuple(np.round(tabs[0].graph.position_marker.position, 3)))
                     mapping.join(0.3)
-                final = follower.explorer
-                nodes = len(final.view.nodes)
+                final = follower.explorer.replay_at(None)
+                nodes = len(final.nodes)
                 for page in pages:
                     wait_text(page, f"{nodes} node{'s' if nodes != 1 else ''} · {len(PLACES)} submaps")
                     wait_text(page, "finished")
@@ -78,7 +79,10 @@ def test_two_browsers_watch_the_map_grow(tmp_path, artifacts):
                 assert all(b <= len(PLACES) for _, b in steps[1]) and steps[1] == sorted(steps[1])
                 assert len(set(markers)) >= 3  # the current position moved with the decisions
                 assert f"submap {len(PLACES) - 1} →" in pages[1].inner_text("body")
-                assert sum(look.visible for look in final.graph.looks.values()) == nodes
+                assert len(follower.explorer.sessions) == 2  # one view per browser
+                for tab in follower.explorer.sessions.values():
+                    assert sum(look.visible for look in tab.graph.looks.values()) == nodes
+                    assert follower.panel_of(tab).following
                 pages[0].screenshot(path=str(artifacts / "live_browser.png"))
             finally:
                 browser.close()

@@ -34,7 +34,7 @@ pytestmark = pytest.mark.slow
 
 
 def decisions_of(tmap) -> list[dict]:
-    return [{k: v for k, v in d.to_dict().items() if k != "elapsed_ms"} for d in tmap.decisions]
+    return [{k: v for k, v in d.to_dict().items() if k not in ("elapsed_ms", "cpu_ms")} for d in tmap.decisions]
 
 
 @pytest.fixture(scope="module")

@@ -19,6 +19,7 @@ from colonslam.live.folder import LiveFolder
 from colonslam.topo.config import SLAMConfig
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data
+from colonslam_explorer.facts import describe_decision
 from colonslam_explorer.live import (
     LiveFollower,
     decision_markdown,
@@ -27,7 +28,6 @@ from colonslam_explorer.live import (
     skipped_markdown,
     status_markdown,
 )
-from colonslam_explorer.state import describe_decision
 
 CONFIG = SLAMConfig(mode="full")
 
@@ -44,8 +44,8 @@ def sequence(tmp_path_factory):
     return write_keyed_sequence(tmp_path_factory.mktemp("live_explorer") / "seq")
 
 
-def shown(ex: Explorer) -> dict:
-    """What a browser is shown of the map (everything but the 3D positions, compared apart)."""
+def shown(ex) -> dict:
+    """What a tab is shown of the map (everything but the 3D positions, compared apart)."""
     looks = {n: (look.visible, look.radius, look.color, look.text) for n, look in ex.graph.looks.items()
              if look.visible}
     return {"nodes": ex.view.nodes, "edges": ex.view.edges, "position": ex.view.position, "looks": looks,
@@ -62,71 +62,81 @@ def replay(sequence, out, on_decision=None, stop=None, **options):
 
 def test_after_each_decision_the_followed_explorer_shows_what_explore_shows(sequence, server, tmp_path):
     follower = LiveFollower(server, LiveFolder(tmp_path / "live"))
-    assert follower.explorer is None and "waiting" in follower.headline.content
-    compared = []
+    assert follower.explorer is None and "waiting" in follower.waiting_text.content
+    compared, tabs = [], []
 
     def compare(decision, timing):
         assert follower.poll()  # the map just saved is found and shown
-        ex = follower.explorer
+        if not tabs:
+            tabs.append(follower.explorer.attach())  # a tab (drawn on the server's own GUI and scene)
+        tab, panel = tabs[0], follower.panel_of(tabs[0])
         fresh_server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
         try:
-            fresh = Explorer(fresh_server, load_explorer_data(tmp_path / "live" / "map"))
-            assert shown(ex) == shown(fresh)
-            assert np.allclose(ex.positions, fresh.positions)
+            fresh = Explorer(fresh_server, load_explorer_data(tmp_path / "live" / "map")).attach()
+            assert shown(tab) == shown(fresh)
+            assert np.allclose(tab.positions, fresh.positions)
         finally:
             fresh_server.stop()
-        assert ex.view.position == decision.node and ex.graph.position_marker.visible
-        assert np.allclose(ex.graph.position_marker.position, ex.positions[decision.node])
-        assert follower.joined.visible and np.allclose(follower.joined.position, ex.positions[decision.node])
-        assert f"submap **{decision.submap}**" in follower.last.content
+        assert tab.view.position == decision.node and tab.graph.position_marker.visible
+        assert np.allclose(tab.graph.position_marker.position, tab.positions[decision.node])
+        assert panel.joined.visible and np.allclose(panel.joined.position, tab.positions[decision.node])
+        assert f"submap **{decision.submap}**" in panel.last.content and panel.follow_box.value
         compared.append(decision.submap)
 
     replay(sequence, tmp_path / "live", on_decision=compare)
     assert compared == list(range(len(PLACES)))
     follower.poll()
-    assert "finished" in follower.headline.content and follower.notice is None
+    assert "finished" in follower.panel_of(tabs[0]).headline.content and follower.notice is None
     assert follower.explorer.data.sequence.root == tmp_path / "live" / "sequence"
 
 
-def test_a_frozen_view_stays_while_the_map_grows_and_following_again_jumps_to_the_end(sequence, server, tmp_path):
+def test_each_tab_freezes_on_its_own_while_the_map_grows(sequence, server, tmp_path):
     follower = LiveFollower(server, LiveFolder(tmp_path / "live"))
-    steps = []
+    tabs, steps = [], []
+    other = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)  # the second tab's own GUI and scene
 
     def act(decision, timing):
         follower.poll()
-        ex = follower.explorer
+        if not tabs:
+            tabs.extend([follower.explorer.attach(), follower.explorer.attach(other.gui, other.scene)])
+        frozen, following = tabs
         if decision.submap == 2:
-            follower.set_follow(False)
-            ex.select(1)
+            follower.panel_of(frozen).set_follow(False)
+            frozen.select(1)
         if decision.submap == 4:
-            ex.set_replay(2)  # browse back to the map after 2 submaps
-            ex.panel.replay.value = 2
-        steps.append((ex.view.k, ex.total_steps, ex.selected))
+            frozen.set_replay(2)  # browse back to the map after 2 submaps
+            frozen.panel.replay.value = 2
+        steps.append((frozen.view.k, following.view.k, follower.explorer.total_steps, frozen.selected))
 
-    replay(sequence, tmp_path / "live", on_decision=act)
-    assert steps[:3] == [(1, 1, None), (2, 2, None), (3, 3, 1)]
-    assert steps[3] == (3, 4, 1)  # frozen: the map grew to 4 decisions, the view stayed at 3
-    assert all(k == 2 and selected == 1 for k, _, selected in steps[4:])  # browsing the past, map growing
-    assert steps[-1][1] == len(PLACES)
-    assert not follower.joined.visible  # no "just joined" outline on a view of the past
-    follower.set_follow(True)
-    ex = follower.explorer
-    assert ex.view.k == ex.total_steps == len(PLACES) and ex.panel.replay.value == len(PLACES)
-    assert ex.selected is not None and 1 in ex.view.nodes[ex.selected]  # the selection followed its submap
+    try:
+        replay(sequence, tmp_path / "live", on_decision=act)
+    finally:
+        other.stop()
+    assert steps[:3] == [(1, 1, 1, None), (2, 2, 2, None), (3, 3, 3, 1)]
+    assert steps[3] == (3, 4, 4, 1)  # frozen: the map grew to 4 decisions, that tab stayed at 3
+    assert all(k == 2 and selected == 1 for k, _, _, selected in steps[4:])  # browsing the past
+    assert all(other == total for _, other, total, _ in steps)  # the other tab followed throughout
+    frozen, following = tabs
+    assert not follower.panel_of(frozen).joined.visible and follower.panel_of(following).joined.visible
+    assert not follower.panel_of(frozen).follow_box.value
+    follower.panel_of(frozen).set_follow(True)
+    assert frozen.view.k == follower.explorer.total_steps == len(PLACES) and frozen.panel.replay.value == len(PLACES)
+    assert frozen.selected is not None and 1 in frozen.view.nodes[frozen.selected]  # the selection followed
+    assert follower.panel_of(frozen).follow_box.value and follower.panel_of(frozen).joined.visible
 
 
-def test_moving_the_replay_slider_back_in_a_browser_stops_following(sequence, server, tmp_path):
+def test_moving_the_replay_slider_back_stops_following_and_to_the_end_follows_again(sequence, server, tmp_path):
     replay(sequence, tmp_path / "live")
     follower = LiveFollower(server, LiveFolder(tmp_path / "live"))
     follower.poll()
-    ex = follower.explorer
-    ex.panel.replay.value = 3
-
-    class Event:
-        client = object()
-
-    follower._slider_moved(Event())
-    assert not follower.follow and not follower.follow_box.value
+    tab = follower.explorer.attach()
+    panel = follower.panel_of(tab)
+    tab.panel.replay.value = 3
+    tab._slider_changed()  # what a browser's slider move runs
+    assert not panel.following and not panel.follow_box.value and tab.view.k == 3
+    tab.panel.replay.value = len(PLACES)
+    tab._slider_changed()
+    assert panel.following and panel.follow_box.value
 
 
 def test_when_the_mapping_side_dies_the_last_map_stays_with_a_notice(sequence, server, tmp_path):
@@ -136,14 +146,16 @@ def test_when_the_mapping_side_dies_the_last_map_stays_with_a_notice(sequence, s
     code = [None]
     follower = LiveFollower(server, LiveFolder(tmp_path / "live"), returncode=lambda: code[0])
     follower.poll()
+    tab = follower.explorer.attach()
     assert follower.notice is None and len(follower.explorer.decisions) == 5
     (tmp_path / "live" / "live.json").write_text((tmp_path / "live" / "live.json").read_text()
                                                  .replace('"interrupted"', '"running"'))
     code[0] = -9  # killed while it said it was running
     follower.poll()
     assert follower.notice == "the mapping process was killed (signal 9)"
-    assert "killed" in follower.headline.content and "last saved map (5 submaps)" in follower.headline.content
-    assert len(follower.explorer.decisions) == 5 and follower.explorer.view.k == 5
+    headline = follower.panel_of(tab).headline.content
+    assert "killed" in headline and "last saved map (5 submaps)" in headline
+    assert len(follower.explorer.decisions) == 5 and tab.view.k == 5
 
 
 def test_health_and_panel_texts():

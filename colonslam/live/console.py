@@ -7,7 +7,6 @@ its mapping process; the options are parsed here once for both.
 from __future__ import annotations
 
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -61,13 +60,6 @@ def worker_argv(args) -> list[str]:
     return [*argv, "--no-explorer"]
 
 
-def default_threads(kind: str) -> int:
-    """Torch threads: a video's front end and the loop work at once, so half the cores each (more
-    threads than cores is far slower); a replayed sequence has only the loop, which gets them all."""
-    cores = os.cpu_count() or 2
-    return cores if kind == SEQUENCE else max(1, cores // 2)
-
-
 def decision_line(d: Decision, t: DecisionTiming) -> str:
     how = {"first": "first submap", "lightglue": f"LightGlue, {d.lg_matches} matches",
            "network": f"network, score_L {d.score_l:.3f}" if d.score_l is not None else "network",
@@ -78,10 +70,6 @@ def decision_line(d: Decision, t: DecisionTiming) -> str:
 
 def headless_command(args) -> int:
     config, options = live_settings(args)
-    if getattr(args, "threads", None) is None:
-        import torch
-
-        torch.set_num_threads(default_threads(input_kind(args.input)))
     say = (lambda line: None) if args.quiet else (lambda line: print(f"colonslam live: {line}", flush=True))
     log = None if args.quiet else (lambda line: print(f"colonslam live: {line}", file=sys.stderr, flush=True))
     try:
