@@ -40,7 +40,7 @@ sys.path.insert(0, str(REPO))
 
 from colonslam.evaluation.tables import machine_description
 from colonslam.live.status import quantile
-from colonslam.threads import default_threads
+from colonslam.threads import configure_threads, default_threads
 from colonslam.topo.map import load_map
 
 TICKS = os.sysconf("SC_CLK_TCK")
@@ -224,6 +224,7 @@ def main() -> None:
     parser.add_argument("--set", action="append", default=[], help="a loop option, as for colonslam run")
     parser.add_argument("--video-set", action="append", default=[], help="a front-end option")
     args = parser.parse_args()
+    configure_threads(args.threads)  # what the command's processes use, so the line below says it
     args.work.mkdir(parents=True, exist_ok=True)
     if args.simulate:
         args.input, args.camera = render(args.simulate, args.fps, args.work)
