@@ -107,3 +107,12 @@ class Explorer(SharedMap):
             for session in list(self.sessions.values()):
                 mine = session is by
                 session.corrections_changed(follow_submap if mine else None, move_camera=mine)
+
+    # --------------------------------------------- live: a grown map swapped in (colonslam live)
+    def reload(self, data: ExplorerData) -> None:
+        """The same map with more decisions (``colonslam live``): the shared map takes it and every
+        tab redraws; a tab at the end of its replay shows the new end, the others stay at their step."""
+        with self.lock:
+            self._take(data)
+            for session in list(self.sessions.values()):
+                session.map_grew()

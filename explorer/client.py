@@ -282,6 +282,20 @@ class ClientSession:
                 self.panel.replay.value = self.cv.step_of(total)
             self._show_step(keep_submap=follow_submap, move_camera=move_camera)
 
+    def map_grew(self) -> None:
+        """The shared map has more decisions (``colonslam live``): the chain is drawn again and the
+        slider extends; at the end of the replay this tab shows the new end, elsewhere it stays."""
+        with self.ex.lock:
+            self.chain.link([], None)
+            for handle in self.chain.handles:
+                handle.remove()
+            self.chain = ChainScene(self.scene, self.ex.chain_positions, self.ex.order, self.nodes_by_submap(),
+                                    self.cv.chain)
+            self.panel.replay.max = self.ex.total_steps
+            if self.panel.replay.value != self.cv.step_of(self.ex.total_steps):
+                self.panel.replay.value = self.cv.step_of(self.ex.total_steps)
+            self._show_step(keep_submap=None)
+
     def set_only_false(self, only_false: object) -> None:
         with self.ex.lock:
             self.cv = state.with_filter(self.cv, only_false)

@@ -23,10 +23,15 @@ from colonslam_explorer.thumbs import ThumbnailCache
 
 class SharedMap:
     def __init__(self, data: ExplorerData, thumbs: ThumbnailCache | None = None, labelled: set[int] | None = None):
-        self.data = data
         self.thumbs = thumbs or ThumbnailCache()
         self.cards = ThumbnailCache(capacity=64, width=480)  # one large image per submap without poses
         self.lock = threading.RLock()
+        self.labelled = labelled  # annotation in progress: P/R over these submaps only
+        self._take(data)
+
+    def _take(self, data: ExplorerData) -> None:
+        """Everything that follows from the map and its labels (also a grown map's, in ``colonslam live``)."""
+        self.data = data
         self.decisions = list(data.tmap.decisions)
         self.corrections: list[Correction] = list(data.tmap.corrections)
         base = replay(self.decisions)  # the algorithm's map: node positions stay where its nodes were
@@ -35,7 +40,6 @@ class SharedMap:
         self.order = [d.submap for d in self.decisions]
         self.chain_positions = chain_positions(len(self.order), self.base_positions)
         self.labels: CovisibilityLabels | None = data.labels
-        self.labelled = labelled  # annotation in progress: P/R over these submaps only
         self.registrations: dict[int, NodeRegistration] = data.registrations
         self._replays: dict[tuple[int, int], state.ReplayView] = {}
 
