@@ -35,12 +35,11 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "tests"))  # the synthetic maps are test data
 
 import viser  # noqa: E402
-from explorer_synthetic import write_synthetic_dataset  # noqa: E402
 from websockets.asyncio.server import ServerConnection  # noqa: E402
 
+from colonslam.topo.synthetic import write_synthetic_dataset  # noqa: E402
 from colonslam_explorer.app import Explorer  # noqa: E402
 from colonslam_explorer.data import load_explorer_data  # noqa: E402
 from colonslam_explorer.state import STATUS_COLORS  # noqa: E402

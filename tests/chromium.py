@@ -1,75 +1,24 @@
-"""Debian's chromium, headless, driven by playwright: what the explorer's browser tests share."""
+"""The browser helpers of ``tools/browser.py`` for pytest: where chromium or playwright is missing a
+browser test skips, with the reason, instead of failing."""
 
 from __future__ import annotations
 
-import time
+import sys
 from pathlib import Path
 
 import pytest
 
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader", "--host-resolver-rules=MAP rebind.example 127.0.0.1"]
-VIEWPORT = {"width": 1400, "height": 900}
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tools"))
+
+import browser  # noqa: E402
+from browser import CHROMIUM, DEADLINE_MS, FLAGS, VIEWPORT, choose, launch, open_explorer, wait_for, wait_text  # noqa: E402
+
+__all__ = ["CHROMIUM", "DEADLINE_MS", "FLAGS", "VIEWPORT", "choose", "launch", "open_explorer", "sync_playwright",
+           "wait_for", "wait_text"]
 
 
 def sync_playwright():
-    if not CHROMIUM.exists():
-        pytest.skip(f"Debian's chromium is not installed at {CHROMIUM} "
-                    "(apt-get install -y chromium chromium-driver)")
-    return pytest.importorskip("playwright.sync_api").sync_playwright
-
-
-# Deadlines, not timings: SwiftShader renders on the CPU, and on a loaded 2-core machine the
-# page's script can be starved for tens of seconds while a scene arrives.
-DEADLINE_MS = 180_000
-
-
-def launch(playwright, user_data_dir: Path):
-    context = playwright.chromium.launch_persistent_context(
-        str(user_data_dir), executable_path=str(CHROMIUM), headless=True, args=FLAGS,
-        viewport=VIEWPORT, accept_downloads=True)
-    context.set_default_timeout(DEADLINE_MS)
-    return context
-
-
-def wait_for(predicate, timeout: float = DEADLINE_MS / 1000, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out waiting for {what}")
-
-
-def open_explorer(context, url: str):
-    """A page showing the explorer, connected, with the software-WebGL notice closed."""
-    page = context.new_page()
-    page.goto(url)
-    page.wait_for_function("() => !document.body.innerText.includes('Connecting')", polling=250)
-    close = page.locator(".mantine-Notification-closeButton")
-    if close.count():  # the "software WebGL" notice would cover the panel's bottom
-        try:
-            close.first.click(timeout=5000, no_wait_after=True)
-        except Exception:  # a second tab may be throttled in the background: the notice does no harm there
-            pass
-    return page
-
-
-def wait_text(page, text: str, timeout_ms: int = DEADLINE_MS) -> None:
-    try:
-        page.wait_for_function("(t) => document.body.innerText.includes(t)", arg=text, timeout=timeout_ms,
-                               polling=250)
-    except Exception as exc:
-        if "Timeout" not in type(exc).__name__:
-            raise
-        body = page.inner_text("body")
-        raise AssertionError(f"the page never showed {text!r}; it shows:\n{body[:4000]}") from None
-
-
-def choose(page, combobox: str, option: str) -> None:
-    """Pick the option starting with ``option`` in the dropdown labelled ``combobox``."""
-    page.get_by_role("combobox", name=combobox, exact=True).click()
-    page.get_by_role("option", name=option).first.click()
+    absent = browser.missing()
+    if absent is not None:
+        pytest.skip(absent[1])
+    return browser.sync_playwright()

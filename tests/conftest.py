@@ -46,14 +46,11 @@ def tiny_sequence(tmp_path_factory) -> Path:
 
 
 def random_rigid(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    """A random rotation (the simulator's) and a unit-scale translation, as a 4x4 pose."""
+    from colonslam.sim.geometry import random_rotation
+
     pose = np.eye(4)
-    pose[:3, :3] = rotation
+    pose[:3, :3] = random_rotation(rng)
     pose[:3, 3] = rng.normal(size=3)
     return pose
 

@@ -11,11 +11,11 @@ import threading
 import numpy as np
 import pytest
 import viser
-from explorer_synthetic import places_from_labels, write_synthetic_dataset, write_synthetic_map
 
 from colonslam.io.ply import decode_points_ply
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import Decision, TopologicalMap, save_map
+from colonslam.topo.synthetic import places_from_labels, write_synthetic_dataset, write_synthetic_map
 from colonslam_explorer import state
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data

@@ -21,9 +21,9 @@ import viser
 import viser.transforms as vtf
 from chromium import VIEWPORT, choose, launch, open_explorer, wait_for, wait_text
 from chromium import sync_playwright as chromium_playwright
-from explorer_synthetic import write_synthetic_dataset
 
 from colonslam.io.ply import decode_points_ply
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer.access import AccessPolicy, new_token
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data

@@ -14,10 +14,10 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from explorer_synthetic import write_synthetic_dataset
 
 from colonslam.cli import main
 from colonslam.io.ply import read_points_ply
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer.access import is_loopback
 from colonslam_explorer.command import safety_notice
 from colonslam_explorer.export import export_filename

@@ -6,13 +6,13 @@ import json
 
 import numpy as np
 import pytest
-from explorer_synthetic import synthetic_decisions, visit_order, write_synthetic_dataset
 
 from colonslam.errors import MapError
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.labels import parse_labels
 from colonslam.io.ply import decode_points_ply
 from colonslam.topo.map import Decision, TopologicalMap, replay
+from colonslam.topo.synthetic import synthetic_decisions, visit_order, write_synthetic_dataset
 from colonslam_explorer import facts, layout, state
 from colonslam_explorer.data import load_explorer_data
 from colonslam_explorer.export import export_filename, node_cloud, node_ply_bytes

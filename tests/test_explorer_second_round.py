@@ -17,12 +17,12 @@ import numpy as np
 import pytest
 from chromium import choose, launch, open_explorer, wait_for, wait_text
 from chromium import sync_playwright as chromium_playwright
-from explorer_synthetic import write_synthetic_dataset
 
 from colonslam.cli import build_parser, main
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.labels import format_labels, read_labels
 from colonslam.topo.map import load_map
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer.access import AccessPolicy, new_token
 from colonslam_explorer.annotate import NEW, SAME, UNSURE, Annotations
 from colonslam_explorer.command import prepare, serve_session
@@ -243,10 +243,9 @@ def second_exploration(tiny_sequence, tmp_path_factory):
 
 
 def test_second_exploration_overlay(tiny_sequence, second_exploration, tmp_path, browser, artifacts):
-    from explorer_synthetic import places_from_labels, write_synthetic_map
-
     from colonslam.io.sequence import read_sequence
     from colonslam.topo.reuse import ReuseResult, save_localization
+    from colonslam.topo.synthetic import places_from_labels, write_synthetic_map
 
     first = read_sequence(tiny_sequence)
     tmap = write_synthetic_map(tmp_path / "map", tiny_sequence, places_from_labels(first.labels, len(first)), seed=8)

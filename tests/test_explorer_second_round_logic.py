@@ -8,12 +8,12 @@ import threading
 
 import numpy as np
 import pytest
-from explorer_synthetic import write_synthetic_dataset
 
 from colonslam.errors import SequenceError
 from colonslam.io.labels import format_labels, read_labels
 from colonslam.io.model import CovisibilityLabels
 from colonslam.topo.map import Decision
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer.annotate import NEW, SAME, UNSURE, Act, Annotations, LabelStore
 from colonslam_explorer.annotator import candidates_for, next_unlabelled
 from colonslam_explorer.data import load_explorer_data

@@ -16,11 +16,11 @@ import msgspec
 import pytest
 import viser
 import zstandard
-from explorer_synthetic import write_synthetic_dataset
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 from websockets.sync.client import connect
 
 from colonslam.errors import ConfigError
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer.access import TOKEN_ENV, AccessPolicy, choose_token, cookie_name, is_loopback, server_url
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.data import load_explorer_data

@@ -11,7 +11,6 @@ import msgspec
 import numpy as np
 import pytest
 import viser
-from explorer_synthetic import write_synthetic_dataset
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
@@ -22,6 +21,7 @@ from colonslam.io.labels import format_labels, read_labels
 from colonslam.io.model import CovisibilityLabels
 from colonslam.register.model import NodeRegistration, SubmapPlacement
 from colonslam.topo.map import load_map
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer import facts, state
 from colonslam_explorer.app import Explorer
 from colonslam_explorer.command import prepare, serve_session

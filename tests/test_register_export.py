@@ -3,13 +3,13 @@
 import numpy as np
 import pytest
 from conftest import random_rigid
-from explorer_synthetic import write_synthetic_dataset
 
 from colonslam.cli import main
 from colonslam.io.ply import decode_points_ply, encode_points_ply
 from colonslam.io.sequence import read_sequence
 from colonslam.register import NodeRegistration, SubmapPlacement, write_registration
 from colonslam.topo.map import load_map
+from colonslam.topo.synthetic import write_synthetic_dataset
 from colonslam_explorer.export import node_ply_bytes
 
 

@@ -19,14 +19,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from browser import CHROMIUM, FLAGS
+from browser import sync_playwright as chromium_playwright
+
 from colonslam.errors import ColonSLAMError
 from colonslam_explorer import state
 from colonslam_explorer.data import ExplorerData, load_explorer_data
-
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader"]
 
 
 def default_node(data: ExplorerData) -> int:
@@ -50,14 +48,11 @@ def compact_png(path: Path) -> None:
 def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chain: bool = False,
                     size: tuple[int, int] = (1400, 900), settle_s: float = 3.0, compact: bool = True) -> int:
     """Save a PNG of the page with ``node`` selected; returns the node shown."""
-    from playwright.sync_api import sync_playwright
-
     from colonslam_explorer.access import AccessPolicy, new_token
     from colonslam_explorer.app import Explorer
     from colonslam_explorer.server import open_server
 
-    if not CHROMIUM.exists():
-        raise ColonSLAMError(CHROMIUM, "Debian's chromium is needed: apt-get install -y chromium")
+    sync_playwright = chromium_playwright()
     node = default_node(data) if node is None else node
     token = new_token()
     server = open_server("127.0.0.1", 0, AccessPolicy(token=token))

@@ -22,12 +22,9 @@ import tempfile
 import time
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO / "tests"))
-
-from chromium import choose, launch, open_explorer, wait_text  # noqa: E402
-from chromium import sync_playwright as chromium_playwright  # noqa: E402
-from explorer_screenshot import compact_png  # noqa: E402
+from browser import choose, launch, open_explorer, wait_text
+from browser import sync_playwright as chromium_playwright
+from explorer_screenshot import compact_png
 
 TOKEN = "explorer-tour-" + os.urandom(6).hex()
 

@@ -1,9 +1,11 @@
-"""Explorer test and benchmark data without running SLAM: a small sequence plus a plausible map.
+"""A small sequence and a plausible map of it, written without running SLAM.
 
-Not a simulator (``colonslam simulate`` is): it writes just what the explorer reads. Each submap
-is a short tube segment seen by a camera moving along it, in its own random frame and scale;
-places are visited on the way in and some again on the way out; the map localizes most revisits,
-misses some (FN) and merges a few wrongly (FP), so every colour and filter has something to show.
+Data for the explorer's tests and benchmark (``bench/explorer.py``) and for tests of what reads a
+map folder; part of the engine so that benchmarks and tools import it like any other module. Not a
+simulator (``colonslam simulate`` is): it writes just what the explorer reads. Each submap is a
+short tube segment seen by a camera moving along it, in its own random frame and scale; places are
+visited on the way in and some again on the way out; the map localizes most revisits, misses some
+(FN) and merges a few wrongly (FP), so every colour and filter has something to show.
 """
 
 from __future__ import annotations
