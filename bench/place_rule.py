@@ -36,9 +36,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from twoview import fundamental_inliers
+
 from colonslam.features.prefilter import minimum_count, mutual_counts
 from colonslam.features.presets import PRESETS, matcher_config
-from colonslam.features.twoview import fundamental_inliers
 from colonslam.io.sequence import read_sequence
 from colonslam.sim.groundtruth import keyframe_covisibility_of, read_covisibility
 from colonslam.topo.scoring import sample_indices

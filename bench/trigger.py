@@ -41,9 +41,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from twoview import fundamental_inliers
+
 from colonslam.features.prefilter import mutual_counts
 from colonslam.features.presets import PRESETS, matcher_config
-from colonslam.features.twoview import fundamental_inliers
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.scoring import sample_indices
 

@@ -1,10 +1,16 @@
 """Folding heads into one MLP: the folded head scores exactly the mean of the heads' logits."""
 
+import subprocess
+import sys
+from pathlib import Path
+
 import pytest
 import torch
 
 from colonslam.features.network import PlaceMLP
-from colonslam.training.ensemble import fold_heads, main
+from colonslam.training.ensemble import fold_heads
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 def test_folded_head_scores_the_mean_of_the_logits():
@@ -64,13 +70,19 @@ def test_a_block_copy_follows_weights_loaded_in_place():
     assert torch.allclose(first.same_probability(q, r), second.same_probability(q, r), atol=1e-6)
 
 
-def test_heads_of_other_shapes_do_not_fold_and_one_checkpoint_is_refused(capsys):
+def test_heads_of_other_shapes_do_not_fold():
     with pytest.raises(ValueError):
         fold_heads([PlaceMLP((16, 8, 2)), PlaceMLP((16, 8, 4, 2))])
     with pytest.raises(ValueError):
         fold_heads([PlaceMLP((16, 8, 2)), PlaceMLP((12, 8, 2))])
-    assert main(["--checkpoint", "a.pt", "--val", "v", "--out", "o.pt"]) == 2
-    assert "two or more" in capsys.readouterr().err
+
+
+def test_the_ensemble_script_refuses_one_checkpoint_in_one_line(tmp_path):
+    result = subprocess.run([sys.executable, str(REPO / "bench" / "ensemble.py"), "--checkpoint", "a.pt", "--val",
+                             "v", "--out", "o.pt"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert result.returncode == 2
+    assert result.stderr.strip() == "error: --checkpoint: give two or more checkpoints to fold"
+    assert not (tmp_path / "o.pt").exists()
 
 
 def test_only_heads_on_one_backbone_fold(tmp_path):

@@ -13,6 +13,10 @@ tuning a trigger it helps to know which errors it makes itself and which it inhe
 - false negative: ``right node in the window`` (no trigger fired) or ``right node outside the
   window`` (the topological prior hid it), the right node being the one holding most submaps of its
   place when it was decided.
+
+Part of the evaluation, not of a benchmark: it scores a saved map against the simulator's ground
+truth with the protocol's own outcomes, and the benchmarks that need it (``bench/false_localizations.py``,
+``bench/slam.py``, ``bench/profiles_agree.py``) share it from here.
 """
 
 from __future__ import annotations

@@ -4,10 +4,8 @@ Heads trained from scratch with different seeds disagree a lot in the loop (thre
 recipe spread the real-frame AUC over 0.79-0.86): each is one draw from a noisy recipe. The mean
 of their logits is one MLP again: the first layers stacked, the hidden layers block-diagonal, the
 last layer averaged. So the folded head loads, scores and calibrates as any checkpoint does, with
-no ensemble code at run time; it costs K times the head's (small) share of the scoring.
-
-    python -m colonslam.training.ensemble --checkpoint A.pt --checkpoint B.pt ... \
-        --val data/val --out L-ensemble.pt --cache-dir data/cache
+no ensemble code at run time; it costs K times the head's (small) share of the scoring. The shipped
+checkpoint is such a fold; ``bench/ensemble.py`` runs ``ensemble_checkpoint`` from the command line.
 """
 
 from __future__ import annotations
@@ -76,29 +74,3 @@ def ensemble_checkpoint(paths: Seq[str | Path], val_paths: Seq[Path], out: Path,
         {"checkpoint": Path(p).name, "seed": n.info.get("config", {}).get("seed"),
          "best_epoch": n.info.get("best_epoch"), "thresholds": n.thresholds} for p, n in zip(paths, networks)]}
     return recalibrate_network(network, val_paths, out, cache_dir, precision_floor)
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    import sys
-
-    from colonslam.training.data import find_sequences
-    from colonslam.training.threshold import report_calibration
-
-    parser = argparse.ArgumentParser(description="fold checkpoints' heads (one backbone) into one, calibrated")
-    parser.add_argument("--checkpoint", action="append", required=True, help="two or more, same backbone")
-    parser.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
-    parser.add_argument("--out", required=True)
-    parser.add_argument("--cache-dir")
-    parser.add_argument("--precision-floor", type=float)
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    if len(args.checkpoint) < 2:
-        print("error: --checkpoint: give two or more checkpoints to fold", file=sys.stderr)
-        return 2
-    return report_calibration(lambda: ensemble_checkpoint(
-        args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir, args.precision_floor))
-
-if __name__ == "__main__":
-    raise SystemExit(main())

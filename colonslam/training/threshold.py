@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -180,49 +179,3 @@ def recalibrate_network(network, val_paths, out, cache_dir=None, precision_floor
     network.info = info
     save_checkpoint(out, network, half=True)
     return info["calibration"]
-
-
-def main(argv: list[str] | None = None) -> int:
-    import argparse
-    from pathlib import Path
-
-    import torch
-
-    from colonslam.features.checkpoint import DEFAULT_CHECKPOINT
-    from colonslam.training.data import find_sequences
-
-    parser = argparse.ArgumentParser(description="re-calibrate a checkpoint's th_sim by running the loop")
-    parser.add_argument("--checkpoint", default=str(DEFAULT_CHECKPOINT))
-    parser.add_argument("--val", nargs="+", required=True, help="labelled validation sequences")
-    parser.add_argument("--out", required=True, help="checkpoint to write (same weights, new thresholds)")
-    parser.add_argument("--cache-dir")
-    parser.add_argument("--precision-floor", type=float)
-    parser.add_argument("--no-prior", action="store_true")
-    parser.add_argument("--threads", type=int, default=1)
-    args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    return report_calibration(lambda: recalibrate_checkpoint(
-        args.checkpoint, find_sequences(args.val), Path(args.out), args.cache_dir, args.precision_floor,
-        prior=not args.no_prior))
-
-
-def report_calibration(calibrate: Callable[[], dict]) -> int:
-    """A calibrating command's exit: one line per mode, or the one-line error and exit code 2."""
-    import sys
-
-    from colonslam.errors import ColonSLAMError
-
-    try:
-        result = calibrate()
-    except ColonSLAMError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    for mode, c in result.items():
-        loop = c["in_loop"]
-        print(f"{mode:>21}: th_sim {c['threshold']:.4f}  P {loop['precision']:.3f} R {loop['recall']:.3f} "
-              f"F0.5 {loop['f_beta']:.3f}  ({loop['rule']}, prior {loop['prior']})")
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

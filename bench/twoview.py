@@ -4,6 +4,9 @@ A raw match count also counts matches that no camera motion explains (repeated t
 lumen, specular blobs). The inliers of a fundamental matrix fitted by OpenCV's USAC MAGSAC++ keep
 only the matches consistent with one epipolar geometry, which is what "the same place" means
 for two views of a (locally) rigid wall.
+
+A candidate trigger measured by ``bench/trigger.py`` and ``bench/place_rule.py``, which import it
+from here; the loop keeps the raw match count (docs/matching.md), so this is not library code.
 """
 
 from __future__ import annotations

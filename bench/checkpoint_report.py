@@ -1,6 +1,6 @@
 """Held-out evaluation of a checkpoint, as reported in the model card (assets/README.md).
 
-    python -m colonslam.training.report --checkpoint assets/colonslam-L-efficientnet-lite0.pt \\
+    .venv/bin/python bench/checkpoint_report.py --checkpoint assets/colonslam-L-efficientnet-lite0.pt \\
         --sequences data/test --cache-dir data/cache --json metrics.json
 
 Every scoring mode is scored on the same pairs (``evaluate``): the network (fine-tuned backbone +
@@ -18,6 +18,9 @@ from dataclasses import replace
 from pathlib import Path
 
 import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
 
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache

@@ -1,6 +1,6 @@
 """Does a checkpoint transfer to real frames? Within-submap vs cross-exploration AUC per scoring mode.
 
-    python -m colonslam.training.transfer --checkpoint L.pt EXPLORATION_A EXPLORATION_B [...]
+    .venv/bin/python bench/transfer.py --checkpoint L.pt EXPLORATION_A EXPLORATION_B [...]
 
 Each argument is one exploration (a sequence folder of submaps, labels not needed). Keyframes of
 one submap were tracked together and show the same wall; keyframes of different explorations are
@@ -19,6 +19,9 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
 
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
