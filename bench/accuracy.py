@@ -28,23 +28,23 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import math
 import sys
 import time
 from pathlib import Path
-
-import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.config import load_config  # noqa: E402
 from colonslam.evaluation.ablation import ablation_into, run_ablation, unique_names  # noqa: E402
-from colonslam.evaluation.metrics import f_beta, precision, recall  # noqa: E402
 from colonslam.evaluation.tables import (  # noqa: E402
     PAPER,
-    Variant,
-    machine_description,  # noqa: E402
+    figures_text,
+    machine_description,
+    markdown_table,
+    pooled,
+    spread_text,
+    table1_variants,
 )
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, read_checkpoint  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402
@@ -52,28 +52,7 @@ from colonslam.sim.groundtruth import read_simulation_seed  # noqa: E402
 from colonslam.topo.config import SLAMConfig  # noqa: E402
 from colonslam.topo.models import Models  # noqa: E402
 
-ROWS = (
-    Variant("Retrieval (cosine)", "retrieval", False),
-    Variant("  + prior", "retrieval", True),
-    Variant("L (network)", "network", False),
-    Variant("  + prior", "network", True),
-    Variant("LightGlue", "lightglue", False),
-    Variant("  + prior + LightGlue (full)", "full", True),
-)
-
-
-def pooled(evaluations) -> str:
-    """P / R / F0.5 of all the sequences' decisions together (what one long sequence would score)."""
-    tp, fp, fn = (sum(getattr(e, k) for e in evaluations) for k in ("tp", "fp", "fn"))
-    p, r = precision(tp, fp), recall(tp, fn)
-    return " / ".join("–" if math.isnan(x) else f"{x:.2f}" for x in (p, r, f_beta(p, r)))
-
-
-def spread(values: list[float]) -> str:
-    v = [x for x in values if not math.isnan(x)]
-    if not v:
-        return "–"
-    return f"{np.mean(v):.2f} ± {np.std(v):.2f} ({min(v):.2f}–{max(v):.2f})"
+ROWS = table1_variants("retrieval", "retrieval+prior", "network", "network+prior", "lightglue", "full+prior")
 
 
 def ceiling_rows(sequences, base: SLAMConfig) -> list[tuple[str, list]]:
@@ -122,18 +101,20 @@ def main(argv: list[str] | None = None) -> int:
         result = run_ablation(sequences, base, models, rows, on_row=on_row)
     for variant in rows:
         table.append((variant.label, variant.key, [r.evaluation for r in result.rows if r.variant == variant]))
-    lines = [f"{len(sequences)} held-out sequences ({', '.join(s.root.name for s in sequences)}); matcher "
-             f"{base.matcher}, lg_max_pairs {base.lg_max_pairs}; {machine_description()}; "
-             f"{time.perf_counter() - t0:.0f} s", "",
-             "| Method | pooled P / R / F0.5 | P (mean ± sd, min–max) | R | F0.5 | paper P / R (real, GPU) |",
-             "|---|---|---|---|---|---|"]
+    body = []
     for label, key, evaluations in table:
         mode, prior = (key.split("+")[0], "+prior" in key) if key else (None, None)
         paper = PAPER.get((mode, prior))
         paper_text = f"{paper[0]:.2f} / {paper[1]:.2f}" if paper and paper[0] is not None else ""
-        lines.append(f"| {label.replace('  + ', '+ ')} | {pooled(evaluations)} | {spread([e.precision for e in evaluations])} | "
-                     f"{spread([e.recall for e in evaluations])} | {spread([e.f05 for e in evaluations])} | "
-                     f"{paper_text} |")
+        total = pooled(evaluations)
+        body.append([label.replace("  + ", "+ "), figures_text(total.precision, total.recall, total.f05),
+                     spread_text(e.precision for e in evaluations), spread_text(e.recall for e in evaluations),
+                     spread_text(e.f05 for e in evaluations), paper_text])
+    lines = [f"{len(sequences)} held-out sequences ({', '.join(s.root.name for s in sequences)}); matcher "
+             f"{base.matcher}, lg_max_pairs {base.lg_max_pairs}; {machine_description()}; "
+             f"{time.perf_counter() - t0:.0f} s", "",
+             *markdown_table(["Method", "pooled P / R / F0.5", "P (mean ± sd, min–max)", "R", "F0.5",
+                              "paper P / R (real, GPU)"], body)]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.markdown:

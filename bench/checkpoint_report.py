@@ -22,6 +22,7 @@ import torch
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from colonslam.evaluation.tables import markdown_table
 from colonslam.features.backbones import build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
@@ -66,13 +67,11 @@ def compare_pooling(sequences: list[Path], cache_dir=None, seed: int = 0) -> dic
 
 
 def markdown(result: dict) -> str:
-    rows = ["| scoring mode | keyframe-pair AUC | keyframe-pair accuracy | submap-pair AUC | loop P | loop R | "
-            "loop F0.5 | threshold |", "|---|---|---|---|---|---|---|---|"]
-    for mode, m in result["modes"].items():
-        rows.append(f"| {MODE_NAMES.get(mode, mode)} | {m['keyframe_auc']:.3f} | {m['keyframe_accuracy']:.3f} | "
-                    f"{m['submap_auc']:.3f} | {m['loop_precision']:.3f} | {m['loop_recall']:.3f} | "
-                    f"{m['loop_f05']:.3f} | {m['threshold']:.3f} |")
-    return "\n".join(rows)
+    header = ["scoring mode", "keyframe-pair AUC", "keyframe-pair accuracy", "submap-pair AUC", "loop P", "loop R",
+              "loop F0.5", "threshold"]
+    keys = ("keyframe_auc", "keyframe_accuracy", "submap_auc", "loop_precision", "loop_recall", "loop_f05", "threshold")
+    return "\n".join(markdown_table(header, ([MODE_NAMES.get(mode, mode), *(f"{m[k]:.3f}" for k in keys)]
+                                             for mode, m in result["modes"].items())))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,6 +35,7 @@ sys.path.insert(0, str(REPO))
 
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.evaluation.oracle import CEILING_ROWS, scorer_ceiling
+from colonslam.evaluation.tables import figures_text, markdown_table, pooled, spread_text
 from colonslam.features.backbones import Backbone, build_backbone
 from colonslam.features.cache import ArrayCache
 from colonslam.features.checkpoint import DEFAULT_CHECKPOINT, load_checkpoint
@@ -45,6 +46,7 @@ from colonslam.sim.groundtruth import read_simulation_seed
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.slam import map_sequence
 from colonslam.training.data import trunk_features
+from colonslam.training.evaluate import mlp_similarity
 from colonslam.training.threshold import PrecomputedScorer
 
 MODES = (("L (network)", "network", "network"), ("retrieval (cosine, fine-tuned)", "retrieval", "retrieval"),
@@ -87,28 +89,11 @@ def _describe(backbone: Backbone, sequence: Sequence, cache: ArrayCache) -> dict
     return {str(kf.image_path): d for kf, d in zip(keyframes, descriptors)}
 
 
-def mlp_similarity(head):
-    return lambda q, r: head.same_probability(torch.from_numpy(q), torch.from_numpy(r)).numpy()
-
-
 def f05(e: Evaluation) -> float:
     """F0.5, and 0 (not undefined) when nothing was right: revisits missed, or submaps localized
     where the colon has no revisit."""
     value = e.f05
     return 0.0 if math.isnan(value) and not (math.isnan(e.recall) and math.isnan(e.precision)) else value
-
-
-def pooled(evaluations: list[Evaluation]) -> str:
-    """P / R / F0.5 of the TP, FP and FN summed over the colons."""
-    merged = Evaluation({(i, k): v for i, e in enumerate(evaluations) for k, v in e.outcome.items()})
-    return f"{merged.precision:.2f} / {merged.recall:.2f} / {f05(merged):.2f}"
-
-
-def spread(values: list[float]) -> str:
-    v = [x for x in values if not math.isnan(x)]
-    if not v:
-        return "–"
-    return f"{np.mean(v):.2f} ± {np.std(v):.2f} ({min(v):.2f}–{max(v):.2f})"
 
 
 def checkpoint_rows(path: Path, sequences: list[Sequence], cache: ArrayCache, m: int) -> list[dict]:
@@ -165,16 +150,17 @@ def main(argv: list[str] | None = None) -> int:
     for path in checkpoints:
         rows.extend(checkpoint_rows(path, sequences, cache, args.m))
     names = ", ".join(s.root.name for s in sequences)
+    body = []
+    for row in rows:
+        ev, total = row["evaluations"], pooled(row["evaluations"])
+        th = f"{row['th_sim']:.4f}" if "th_sim" in row else ""
+        body.append([Path(row["checkpoint"]).name, row["method"], th, spread_text(e.precision for e in ev),
+                     spread_text(e.recall for e in ev), spread_text(f05(e) for e in ev),
+                     figures_text(total.precision, total.recall, f05(total)), " ".join(f"{f05(e):.2f}" for e in ev)])
     lines = [(f"{len(sequences)} held-out colons ({names}); loop without LightGlue, m = {args.m}; "
              f"{time.perf_counter() - t0:.0f} s"), "",
-             ("| checkpoint | method | th_sim | P (mean ± sd, min–max) | R | F0.5 | pooled P / R / F0.5 | "
-             "F0.5 per colon |"), "|---|---|---|---|---|---|---|---|"]
-    for row in rows:
-        ev = row["evaluations"]
-        th = f"{row['th_sim']:.4f}" if "th_sim" in row else ""
-        lines.append(f"| {Path(row['checkpoint']).name} | {row['method']} | {th} | "
-                     f"{spread([e.precision for e in ev])} | {spread([e.recall for e in ev])} | "
-                     f"{spread([f05(e) for e in ev])} | {pooled(ev)} | {' '.join(f'{f05(e):.2f}' for e in ev)} |")
+             *markdown_table(["checkpoint", "method", "th_sim", "P (mean ± sd, min–max)", "R", "F0.5",
+                              "pooled P / R / F0.5", "F0.5 per colon"], body)]
     text = "\n".join(lines) + "\n"
     print(text)
     if args.markdown:

@@ -32,7 +32,7 @@ import numpy as np
 
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
-from colonslam.evaluation.tables import format_value
+from colonslam.evaluation.tables import format_value, table1_variants
 from colonslam.io.model import Keyframe, Sequence
 from colonslam.sim.groundtruth import (
     GroundTruth,
@@ -176,12 +176,11 @@ class CeilingVariant:
     level: Level = "submap"
 
 
+# The Table 1 rows a perfect scorer or matcher can change (not retrieval's: it has no L), knowing the
+# place relation; then the image-level ones, knowing only which wall each image saw.
 CEILING_VARIANTS = (
-    CeilingVariant("L (network)", "network", False),
-    CeilingVariant("  + prior", "network", True),
-    CeilingVariant("LightGlue", "lightglue", False),
-    CeilingVariant("  + prior", "lightglue", True),
-    CeilingVariant("  + prior + LightGlue (full)", "full", True),
+    *(CeilingVariant(v.label, v.mode, v.prior) for v in
+      table1_variants("network", "network+prior", "lightglue", "lightglue+prior", "full+prior")),
     CeilingVariant("L per image (network)", "network", False, "keyframe"),
     CeilingVariant("  + prior", "network", True, "keyframe"),
     CeilingVariant("LightGlue per image", "lightglue", False, "keyframe"),

@@ -6,6 +6,8 @@ import csv
 import io
 import math
 import platform
+from collections.abc import Iterable
+from collections.abc import Sequence as Seq
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +37,15 @@ TABLE1 = (
     Variant("  + prior", "network", True),
     Variant("  + prior + LightGlue (full)", "full", True),
 )
+
+TABLE1_BY_KEY = {v.key: v for v in TABLE1}
+
+
+def table1_variants(*keys: str) -> tuple[Variant, ...]:
+    """The Table 1 rows of ``keys`` in the order given (a bench or the ceiling may print its own
+    selection in its own order); ``select_variants`` is the user-facing ``--rows``."""
+    return tuple(TABLE1_BY_KEY[k] for k in keys)
+
 
 # The paper's own Table 1 (real Endomapper sequences, on a GPU, mean of two sequences): (P, R, runtime)
 # by (mode, prior), for tables that print them beside ours (bench/accuracy.py).
@@ -99,6 +110,32 @@ def format_value(value: float | None, digits: int = 2) -> str:
     return "–" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}f}"
 
 
+def pooled(evaluations: Iterable[Evaluation]) -> Evaluation:
+    """Every sequence's outcomes in one evaluation: its P, R and F0.5 are those of TP, FP and FN summed
+    over the sequences (what one long sequence would score), not means of per-sequence figures."""
+    return Evaluation({(i, s): o for i, e in enumerate(evaluations) for s, o in e.outcome.items()})
+
+
+def figures_text(*values: float) -> str:
+    """``0.90 / 0.70 / 0.86``: figures side by side, '–' for an undefined one."""
+    return " / ".join(format_value(v) for v in values)
+
+
+def spread_text(values: Iterable[float]) -> str:
+    """Mean ± standard deviation (min–max) of the defined values; '–' when none is."""
+    v = [x for x in values if not math.isnan(x)]
+    if not v:
+        return "–"
+    return f"{np.mean(v):.2f} ± {np.std(v):.2f} ({min(v):.2f}–{max(v):.2f})"
+
+
+def markdown_table(header: Seq[str], rows: Iterable[Seq[str]], right_align: bool = False) -> list[str]:
+    """A Markdown table's lines; ``right_align`` right-aligns every column but the first (figures)."""
+    rule = ["---"] + ["---:" if right_align else "---"] * (len(header) - 1)
+    return ["| " + " | ".join(header) + " |", "|" + "|".join(rule) + "|",
+            *("| " + " | ".join(row) + " |" for row in rows)]
+
+
 def format_runtime(seconds: float) -> str:
     if math.isnan(seconds):
         return "–"
@@ -151,8 +188,7 @@ def table_rows(result: AblationResult) -> tuple[list[str], list[list[str]]]:
 
 def to_markdown(result: AblationResult, machine: str = "") -> str:
     header, body = table_rows(result)
-    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] + ["---:"] * (len(header) - 1)) + "|"]
-    lines += ["| " + " | ".join(cell.replace("  + ", "+ ") for cell in line) + " |" for line in body]
+    lines = markdown_table(header, ([cell.replace("  + ", "+ ") for cell in line] for line in body), right_align=True)
     warm = ", ".join(f"{k}: {format_runtime(v)}" for k, v in result.warmup_s.items())
     lines += ["", f"Runtime: the loop per sequence with descriptors and local features already extracted "
                   f"(extraction, once per sequence: {warm}){'; ' + machine if machine else ''}."]
