@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, field
 
 from colonslam.io.model import CovisibilityLabels
+from colonslam.topo.rules import majority_agrees
 
 OUTCOMES = ("TP", "FP", "TN", "FN")
 
@@ -99,7 +100,7 @@ def _judge(members: list[int], position: int, labels: CovisibilityLabels) -> tup
         return ("TN" if labels.is_place_start(submap) else "FN"), []
     earlier = members[:position]
     covisible = [s for s in earlier if labels.covisible(submap, s)]
-    return ("TP" if len(covisible) > len(earlier) - len(covisible) else "FP"), covisible
+    return ("TP" if majority_agrees(earlier, set(covisible).__contains__) else "FP"), covisible
 
 
 def evaluate_nodes(nodes: list[list[int]], labels: CovisibilityLabels) -> Evaluation:
