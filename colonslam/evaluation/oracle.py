@@ -33,6 +33,7 @@ import numpy as np
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.evaluation.tables import format_value, table1_variants
+from colonslam.features.specs import TH_LG
 from colonslam.io.model import Keyframe, Sequence
 from colonslam.sim.groundtruth import (
     GroundTruth,
@@ -133,7 +134,7 @@ class GroundTruthMatcher:
     default ``PASS_RATE``), decided once per image pair by a seeded draw.
     """
 
-    def __init__(self, knowledge: Knowledge, level: Level = "submap", threshold: int = 100,
+    def __init__(self, knowledge: Knowledge, level: Level = "submap", threshold: int = TH_LG,
                  rates: Seq[tuple[float, float]] = PASS_RATE, seed: int = 0):
         if level not in LEVELS:
             raise ValueError(f"level must be one of {LEVELS}, got {level!r}")
@@ -257,7 +258,7 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
             if variant.mode == "lightglue" and noise:
                 continue  # the matcher is exact: noise on the scorer does not reach this row
             scorer = GroundTruthScorer(knowledge, variant.level, noise, seed)
-            matcher = GroundTruthMatcher(knowledge, variant.level, 100 if base.th_lg is None else base.th_lg)
+            matcher = GroundTruthMatcher(knowledge, variant.level, TH_LG if base.th_lg is None else base.th_lg)
             config = dataclasses.replace(base, mode=variant.mode, prior=variant.prior)
             best, best_th, nodes = None, None, 0
             for th in threshold_grid(scorer.threshold) if config.uses_network else [None]:

@@ -15,7 +15,6 @@ from __future__ import annotations
 import threading
 from collections.abc import Sequence as Seq
 from dataclasses import dataclass, field
-from typing import Literal
 
 import cv2
 import numpy as np
@@ -25,10 +24,10 @@ from colonslam.errors import WeightsError
 from colonslam.features.cache import config_key
 from colonslam.features.device import resolve_device
 from colonslam.features.masks import MaskConfig, keep_keypoints, texture_mask
+from colonslam.features.specs import ExtractorName
 from colonslam.features.weights import WEIGHTS, weight_path
 
 FEATURES_VERSION = 1  # bump when extraction changes, so cached features are not reused
-ExtractorName = Literal["aliked", "xfeat"]
 EXTRACTOR_WEIGHTS = {"aliked": "aliked-n16", "xfeat": "xfeat"}
 
 

@@ -27,40 +27,14 @@ from colonslam.features.cache import ArrayCache, image_digest
 from colonslam.features.device import half_precision_ok, resolve_device
 from colonslam.features.local import (
     ExtractorConfig,
-    ExtractorName,
     LocalExtractor,
     LocalFeatures,
     load_checked,
     load_state,
 )
 from colonslam.features.prefilter import PrefilterConfig, mutual_counts, screen
+from colonslam.features.specs import MATCHERS, MatcherSpec
 from colonslam.io.model import Keyframe
-
-
-@dataclass(frozen=True)
-class MatcherSpec:
-    extractor: ExtractorName
-    weights: str  # key in colonslam.features.weights.WEIGHTS
-    input_dim: int
-    descriptor_dim: int
-    n_layers: int
-    num_heads: int
-    th_lg: int  # the same place when matches > th_lg (the paper's 100 for both; XFeat's own value is not calibrated)
-    # The pre-filter's bound: mutual neighbours above this cosine must number >= ratio * th_lg.
-    # XFeat's was measured at the cpu profile's settings (bench/trigger.py, docs/matching.md): on
-    # simulated and real keyframes no LightGlue-accepted pair had fewer than 51 such neighbours
-    # (0.51 * th_lg); the bound 0.4 keeps a margin below that for pairs not in the sample.
-    # ALIKED's is not measured: no profile turns its pre-filter on.
-    prefilter_similarity: float
-    prefilter_ratio: float
-
-
-MATCHERS: dict[str, MatcherSpec] = {
-    "aliked+lightglue": MatcherSpec("aliked", "aliked-lightglue", 128, 256, 9, 4, th_lg=100,
-                                    prefilter_similarity=0.8, prefilter_ratio=0.5),
-    "xfeat+lighterglue": MatcherSpec("xfeat", "xfeat-lighterglue", 64, 96, 6, 1, th_lg=100,
-                                     prefilter_similarity=0.8, prefilter_ratio=0.4),
-}
 
 
 @dataclass

@@ -9,7 +9,7 @@ bench/place_rule.py, docs/matching.md).
 ``gpu`` keeps the paper's features and matches every pair, batched (the pre-filter's bound is
 measured for XFeat only, so it stays off for ALIKED). ``auto`` picks ``gpu`` when CUDA is
 present, else ``cpu``. Any setting given explicitly wins over the profile's. The pre-filter bound
-was measured at the cpu profile's settings (``MatcherSpec`` in matching.py; docs/matching.md).
+was measured at the cpu profile's settings (``MatcherSpec`` in specs.py; docs/matching.md).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ import torch
 from colonslam.errors import ConfigError
 from colonslam.features.local import ExtractorConfig
 from colonslam.features.prefilter import PrefilterConfig
+from colonslam.features.specs import MATCHERS, TH_LG
 
 
 @dataclass(frozen=True)
@@ -38,7 +39,7 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=100),
+    "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=TH_LG),
     "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6, min_pairs=2,
                   max_screened=128),
     "gpu": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=None, batch_pairs=8),
@@ -58,8 +59,6 @@ class MatcherSettings:
 
     @property
     def th_lg(self) -> int:
-        from colonslam.features.matching import MATCHERS
-
         return self.config.threshold if self.config.threshold is not None else MATCHERS[self.matcher].th_lg
 
     def describe(self) -> str:
@@ -98,7 +97,7 @@ def matcher_settings(profile: str, device: torch.device, matcher: str | None = N
                      max_screened: int | None = None) -> MatcherSettings:
     """The profile's settings with every explicitly given one put over them (``max_pairs`` and
     ``max_screened`` 0: no cap)."""
-    from colonslam.features.matching import MATCHERS, MatcherConfig
+    from colonslam.features.matching import MatcherConfig
 
     name, reason = resolve_profile(profile, device)
     p = PRESETS[name]

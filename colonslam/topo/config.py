@@ -13,13 +13,14 @@ from typing import Literal
 
 from colonslam.config import apply_overrides, at_least, load_config, one_of, within
 from colonslam.errors import ConfigError
+from colonslam.features.specs import MATCHERS as MATCHER_SPECS
 
 MODES = ("full", "network", "retrieval", "lightglue", "voting")
 SCORE_RULES = ("votes", "coverage")
 ACCEPTANCES = ("best", "majority")
-# The names colonslam.features.matching.MATCHERS defines (kept here so that checking a config loads no
-# torch; a test keeps the two equal). Checked in every mode, so a typo is never recorded in a map.
-MATCHERS = ("aliked+lightglue", "xfeat+lighterglue")
+# The matchers' names (features/specs.py, torch-free): checked in every mode, so a typo is never
+# recorded in a map.
+MATCHERS = tuple(MATCHER_SPECS)
 PROFILES = ("auto", "cpu", "gpu", "paper")  # colonslam.features.presets
 Mode = Literal["full", "network", "retrieval", "lightglue", "voting"]
 
@@ -30,7 +31,7 @@ class SLAMConfig:
     prior: bool = True  # search only nodes within m hops of the previous position
     m: int = 5  # window radius in hops
     th_sim: float | None = None  # None: the scorer's calibrated threshold (0.95 in the paper)
-    th_lg: int | None = None  # LightGlue: same place when matches > th_lg (None: the matcher's; paper: 100)
+    th_lg: int | None = None  # LightGlue: same place when matches > th_lg (None: the matcher's, features.specs.TH_LG)
     top_k: int = 3  # a keyframe's score against a submap = mean of its top-k similarities
     # How keyframe scores become score_L: "votes" (the paper's: the most-voted node, median of its
     # votes) or "coverage" (a submap scores what coverage_fraction of the query's keyframes and of

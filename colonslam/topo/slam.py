@@ -20,6 +20,7 @@ import numpy as np
 
 from colonslam.config import to_dict
 from colonslam.errors import ConfigError, SequenceError
+from colonslam.features.specs import TH_LG
 from colonslam.io.model import Keyframe, Sequence, Submap
 from colonslam.topo.config import SLAMConfig, resolved_acceptance, validate
 from colonslam.topo.map import Decision, TopologicalMap
@@ -81,7 +82,7 @@ class ColonSLAM:
         self.th_sim = self.config.th_sim if self.config.th_sim is not None else (
             float(getattr(scorer, "loop_thresholds", {}).get(self.config.mode, scorer.threshold))
             if scorer is not None else None)
-        self.th_lg = self.config.th_lg if self.config.th_lg is not None else int(getattr(matcher, "threshold", 100))
+        self.th_lg = self.config.th_lg if self.config.th_lg is not None else int(getattr(matcher, "threshold", TH_LG))
         # the pair budget: the config's (0: none), else the matcher profile's (cpu: a few), else none
         budget = self.config.lg_max_pairs if self.config.lg_max_pairs is not None else getattr(
             getattr(matcher, "config", None), "max_pairs", None)

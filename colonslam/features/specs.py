@@ -1,0 +1,41 @@
+"""What each LightGlue matcher is, as plain data: no torch, so that checking a configuration (topo,
+the front end) reads the same table the matcher is built from.
+
+``TH_LG`` is the paper's trigger threshold: an image pair shows the same place when LightGlue finds
+more than this many matches. Both matchers use it (XFeat's own value is not calibrated); a profile
+or ``--set th_lg=N`` may replace it for a run.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+TH_LG = 100
+ExtractorName = Literal["aliked", "xfeat"]
+
+
+@dataclass(frozen=True)
+class MatcherSpec:
+    extractor: ExtractorName
+    weights: str  # key in colonslam.features.weights.WEIGHTS
+    input_dim: int
+    descriptor_dim: int
+    n_layers: int
+    num_heads: int
+    th_lg: int  # the same place when matches > th_lg
+    # The pre-filter's bound: mutual neighbours above this cosine must number >= ratio * th_lg.
+    # XFeat's was measured at the cpu profile's settings (bench/trigger.py, docs/matching.md): on
+    # simulated and real keyframes no LightGlue-accepted pair had fewer than 51 such neighbours
+    # (0.51 * th_lg); the bound 0.4 keeps a margin below that for pairs not in the sample.
+    # ALIKED's is not measured: no profile turns its pre-filter on.
+    prefilter_similarity: float
+    prefilter_ratio: float
+
+
+MATCHERS: dict[str, MatcherSpec] = {
+    "aliked+lightglue": MatcherSpec("aliked", "aliked-lightglue", 128, 256, 9, 4, th_lg=TH_LG,
+                                    prefilter_similarity=0.8, prefilter_ratio=0.5),
+    "xfeat+lighterglue": MatcherSpec("xfeat", "xfeat-lighterglue", 64, 96, 6, 1, th_lg=TH_LG,
+                                     prefilter_similarity=0.8, prefilter_ratio=0.4),
+}
