@@ -21,6 +21,7 @@ from pathlib import Path
 
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_write_text
+from colonslam.io.jsonfile import read_json
 from colonslam.io.labels import format_labels, is_pairs_text, read_labels
 from colonslam.io.model import CovisibilityLabels
 
@@ -169,11 +170,10 @@ class LabelStore:
         if not self.sidecar.exists():
             return set(), []
         try:
-            data = json.loads(self.sidecar.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError, RecursionError) as exc:
-            raise SequenceError(self.sidecar, f"cannot read the annotation record ({exc}); move it away to "
-                                              f"start the record afresh (the labels themselves are in "
-                                              f"{self.path.name})") from None
+            data = read_json(self.sidecar, SequenceError, "JSON for an annotation record", "annotation record")
+        except SequenceError as exc:
+            raise SequenceError(self.sidecar, f"{exc.reason}; move it away to start the record afresh (the labels "
+                                              f"themselves are in {self.path.name})") from None
         if not isinstance(data, dict) or data.get("format") != SIDECAR_FORMAT:
             raise SequenceError(self.sidecar, f"not a ColonSLAM annotation record (expected format "
                                               f"{SIDECAR_FORMAT!r})")

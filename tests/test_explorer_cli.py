@@ -223,7 +223,7 @@ def test_second_round_bad_input_is_one_line_exit_2(tiny_map, tmp_path, capsys):
     (tmp_path / "notjson").mkdir()
     (tmp_path / "notjson" / "localization.json").write_text("{")
     assert main(["explore", str(tiny_map), "--localization", str(tmp_path / "notjson"), "--port", "0"]) == 2
-    assert "cannot read localization" in _one_line_error(capsys)
+    assert "not valid JSON for a localization" in _one_line_error(capsys)
 
     assert main(["explore", str(tiny_map), "--correct", "--corrections-out", str(tiny_map), "--port", "0"]) == 2
     assert "never modify" in _one_line_error(capsys)

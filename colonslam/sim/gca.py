@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from colonslam.errors import SequenceError
+from colonslam.io.jsonfile import read_json
 from colonslam.sim.anatomy import SEGMENTS, Centreline, Landmark
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.geometry import parallel_transport_frames, resample_by_arclength, smooth_polyline
@@ -72,12 +73,11 @@ def read_mesh(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def read_midline(path: Path) -> np.ndarray:
-    if not path.is_file():
-        raise SequenceError(path, "centreline file does not exist")
+    data = read_json(path, SequenceError, "JSON for a centreline", "centreline file",
+                     missing="centreline file does not exist")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
         points = np.asarray(data["points"] if isinstance(data, dict) else data, float)
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError, UnicodeDecodeError) as exc:
+    except (KeyError, TypeError, ValueError) as exc:
         raise SequenceError(path, f"centreline must be JSON with a list of [x, y, z] points ({exc})") from None
     if points.ndim != 2 or points.shape[1] != 3 or len(points) < 10:
         raise SequenceError(path, "centreline needs at least 10 points of 3 coordinates")
@@ -120,7 +120,12 @@ def _vertex_map(mesh: Path, model: dict | None, count: int) -> np.ndarray | None
             names.insert(0, mesh.with_name(obj["map_filename"]))
     for name in names:
         if name.is_file():
-            values = np.asarray(json.loads(name.read_text(encoding="utf-8")), np.int64)
+            try:
+                values = np.asarray(read_json(name, SequenceError, "JSON for a vertex map", "vertex map"), np.int64)
+            except (TypeError, ValueError, OverflowError) as exc:
+                raise SequenceError(name, f"a vertex map must be a JSON list of vertex indices ({exc})") from None
+            if values.ndim != 1:
+                raise SequenceError(name, "a vertex map must be a JSON list of vertex indices")
             if len(values) == count:
                 return values
     return None

@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from colonslam.errors import SequenceError
+from colonslam.io.jsonfile import read_json
 from colonslam.io.model import CovisibilityLabels
 from colonslam.io.paths import check_regular_file
 from colonslam.sim.config import GroundTruthConfig
@@ -289,15 +290,7 @@ class GroundTruth:
 
 
 def _load_json(path: Path):
-    check_regular_file(path, SequenceError, "ground-truth file")
-    try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SequenceError(path, "missing ground-truth file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SequenceError(path, f"cannot read ({exc})") from None
-    except json.JSONDecodeError as exc:
-        raise SequenceError(path, f"not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    return read_json(path, SequenceError, what="ground-truth file", missing="missing ground-truth file")
 
 
 def ground_truth_dir(sequence_root: str | Path) -> Path:

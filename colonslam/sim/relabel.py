@@ -19,8 +19,8 @@ import numpy as np
 from colonslam.config import apply_overrides, to_dict
 from colonslam.errors import ColonSLAMError, SequenceError
 from colonslam.io.atomic import atomic_write_text
+from colonslam.io.jsonfile import read_json
 from colonslam.io.labels import write_sequence_labels
-from colonslam.io.paths import check_regular_file
 from colonslam.sim.config import GroundTruthConfig, SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.groundtruth import (
@@ -46,16 +46,14 @@ PROCEDURAL = "procedural colon"
 def recorded_simulation(root: Path) -> tuple[SimulationConfig, int, str]:
     """The configuration, seed and world a sequence was simulated with (ground_truth/simulation.json)."""
     path = root / GROUND_TRUTH_DIR / "simulation.json"
-    check_regular_file(path, SequenceError, "simulation record")
+    data = read_json(path, SequenceError, what="simulation record",
+                     missing="not a simulated sequence (only `colonslam simulate` writes this file)")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
         recorded = {k: v for k, v in data["config"].items() if k != "ground_truth"}  # replaced anyway
         config = apply_overrides(SimulationConfig(), recorded, source=path)
         return config, int(data["seed"]), str(data["world"])
-    except FileNotFoundError:
-        raise SequenceError(path, "not a simulated sequence (only `colonslam simulate` writes this file)") from None
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise SequenceError(path, f"unreadable simulation record ({getattr(exc, 'strerror', None) or exc})") from None
+    except (ValueError, KeyError, TypeError, AttributeError) as exc:
+        raise SequenceError(path, f"unreadable simulation record ({exc})") from None
 
 
 def recorded_world(root: str | Path, mesh: list[str] | None, centerline: str | None) -> World | None:
@@ -88,13 +86,11 @@ def relabel_sequence(root: str | Path, ground_truth: GroundTruthConfig | None = 
         world = procedural_world(config, seed)
     trajectory, _, plans, _ = plan_exploration(config, world, seed)
     truth_path = root / GROUND_TRUTH_DIR / "keyframes.json"
-    check_regular_file(truth_path, SequenceError, "ground-truth file")
+    recorded = read_json(truth_path, SequenceError, what="ground-truth file")
     try:
-        recorded = json.loads(truth_path.read_text(encoding="utf-8"))
         frames = [[k["frame"] for k in recorded if k["submap"] == sid] for sid in range(len(plans))]
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise SequenceError(truth_path, f"unreadable ground-truth keyframes ({getattr(exc, 'strerror', None) or exc})") \
-            from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise SequenceError(truth_path, f"unreadable ground-truth keyframes ({exc})") from None
     if len(recorded) != sum(len(p.frames) for p in plans) or any(
             list(map(int, p.frames)) != f for p, f in zip(plans, frames)):
         raise SequenceError(root, "this ColonSLAM replays a different exploration for the recorded seed and settings "
@@ -118,7 +114,7 @@ def relabel_sequence(root: str | Path, ground_truth: GroundTruthConfig | None = 
     try:
         write_places(root / GROUND_TRUTH_DIR, places, gt)
         record_path = root / GROUND_TRUTH_DIR / "simulation.json"
-        record = json.loads(record_path.read_text(encoding="utf-8"))
+        record = read_json(record_path, SequenceError, what="simulation record")
         record["config"]["ground_truth"] = to_dict(gt)
         atomic_write_text(record_path, json.dumps(record, separators=(",", ":")) + "\n")
         write_sequence_labels(root, places.labels)

@@ -37,7 +37,7 @@ from colonslam.config import to_dict
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.io.images import write_image
-from colonslam.io.paths import check_regular_file
+from colonslam.io.jsonfile import read_json
 from colonslam.sim.config import SimulationConfig
 from colonslam.sim.geometry import FisheyeCamera
 from colonslam.sim.mesh import Deformation
@@ -315,13 +315,8 @@ def video_truth(config: SimulationConfig, seed: int, trajectory, losses, plans, 
 
 def read_video_truth(root: str | Path) -> dict:
     path = Path(root) / "ground_truth" / VIDEO_TRUTH
-    check_regular_file(path, SequenceError, "ground-truth file")
-    try:
-        truth = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SequenceError(path, "no video ground truth here (only `colonslam simulate-video` writes it)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise SequenceError(path, f"not valid JSON ({exc})") from None
+    truth = read_json(path, SequenceError, what="ground-truth file",
+                      missing="no video ground truth here (only `colonslam simulate-video` writes it)")
     if not isinstance(truth, dict) or truth.get("format") != "colonslam-video-truth":
         raise SequenceError(path, "not a colonslam video ground-truth file")
     return truth

@@ -24,8 +24,8 @@ from pathlib import Path
 from colonslam import __version__
 from colonslam.errors import MapError
 from colonslam.io.atomic import atomic_write_text
+from colonslam.io.jsonfile import read_json
 from colonslam.io.model import Sequence
-from colonslam.io.paths import check_regular_file
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap, corrected
 from colonslam.topo.rules import search_window
@@ -135,13 +135,8 @@ def save_localization(result: ReuseResult, out_dir: str | Path, map_dir: str | P
 def load_localization(path: str | Path) -> tuple[dict, list[Decision]]:
     path = Path(path)
     path = path / "localization.json" if path.is_dir() else path
-    check_regular_file(path, MapError, "localization file")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise MapError(path, "localization file does not exist") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise MapError(path, f"cannot read localization ({exc})") from None
+    data = read_json(path, MapError, "JSON for a localization", "localization file",
+                     missing="localization file does not exist")
     if not isinstance(data, dict) or data.get("format") != LOCALIZATION_FORMAT:
         raise MapError(path, f"not a ColonSLAM localization file (expected format {LOCALIZATION_FORMAT!r})")
     if data.get("version") != LOCALIZATION_VERSION:
