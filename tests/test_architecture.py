@@ -1,6 +1,7 @@
 """The import structure the architecture promises (docs/architecture.md): library modules never import a
 command module, and no two modules import each other, even through function-local imports."""
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,3 +92,75 @@ def test_no_module_imports_a_command_module():
     offenders = sorted((module, imported) for module, imports in graph.items() for imported in imports
                        if imported.rsplit(".", 1)[-1] == "command" and module != "colonslam.cli")
     assert offenders == []
+
+
+# docs/architecture.md names modules and functions; a newcomer follows them, so each must exist.
+DOC = ROOT / "docs" / "architecture.md"
+
+
+def _defined(path: Path) -> dict[str, set[str]]:
+    """Top-level names of a module (functions, classes, assignments), each class with its own names."""
+    names: dict[str, set[str]] = {}
+    for node in ast.parse(path.read_text()).body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names[node.name] = {n.name for n in node.body if isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))} | {
+                t.id for n in node.body if isinstance(n, (ast.Assign, ast.AnnAssign))
+                for t in (n.targets if isinstance(n, ast.Assign) else [n.target]) if isinstance(t, ast.Name)}
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            for target in node.targets if isinstance(node, ast.Assign) else [node.target]:
+                names.update({t.id: set() for t in ast.walk(target) if isinstance(t, ast.Name)})
+    return names
+
+
+def _resolves(name: str, files: list[Path]) -> bool:
+    head, _, member = name.partition(".")
+    for path in files:
+        defined = _defined(path)
+        if head in defined and (not member or member in defined[head]):
+            return True
+    return False
+
+
+def _table_rows(text: str) -> list[tuple[str, list[str], list[str]]]:
+    """(concept, files, names) of each row of the concept table: ``| concept | `a/b.py`, `c.py` | `f`, `C.m` |``;
+    a bare file name lives in the folder of the row's first path."""
+    rows = []
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 3 or not cells[1].startswith("`colonslam/"):
+            continue
+        files, folder = [], None
+        for token in re.findall(r"`([^`]+)`", cells[1]):
+            folder = Path(token).parent if "/" in token else folder
+            files.append(token if "/" in token else str(folder / token))
+        rows.append((cells[0], files, re.findall(r"`([^`]+)`", cells[2])))
+    return rows
+
+
+def test_the_architecture_table_names_only_what_exists():
+    rows = _table_rows(DOC.read_text())
+    assert len(rows) >= 25, "the concept table was not found in docs/architecture.md"
+    missing_files = [(concept, f) for concept, files, _ in rows for f in files if not (ROOT / f).is_file()]
+    assert missing_files == []
+    unresolved = [(concept, name) for concept, files, names in rows for name in names
+                  if not _resolves(name, [ROOT / f for f in files])]
+    assert unresolved == []
+
+
+def test_the_architecture_doc_names_only_modules_that_exist():
+    text = DOC.read_text()
+    sources = {p.name for folder in ("colonslam", "explorer", "tests", "bench", "tools") for p in (ROOT / folder).rglob("*.py")}
+    assert sorted({m for m in re.findall(r"\b(\w+\.py)\b", text) if m not in sources}) == []
+    for dotted in re.findall(r"`(colonslam\.[\w.]+)`", text):
+        module, _, attr = dotted.rpartition(".")
+        path = ROOT / (module.replace(".", "/") + ".py")
+        assert path.is_file() and attr in _defined(path), dotted
+
+
+def test_the_table_check_sees_a_name_that_does_not_exist():
+    (concept, files, names), = _table_rows("| ground truth | `colonslam/sim/groundtruth.py` | `overlap_matrix`, "
+                                           "`labels_from_places` |")
+    assert files == ["colonslam/sim/groundtruth.py"] and names == ["overlap_matrix", "labels_from_places"]
+    assert not _resolves("overlap_matrix", [ROOT / files[0]]) and _resolves("labels_from_places", [ROOT / files[0]])
+    assert _resolves("ColonSLAM.process", [ROOT / "colonslam/topo/slam.py"])
+    assert not _resolves("ColonSLAM.nothing", [ROOT / "colonslam/topo/slam.py"])
