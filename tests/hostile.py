@@ -157,3 +157,15 @@ def assert_refused(case: Case, tmp: Path, capfd) -> str:
     assert "Traceback" not in err and out == ""
     assert snapshot(tmp) == before
     return lines[0]
+
+
+def assert_refused_before_models(case: Case, tmp: Path, capfd, monkeypatch) -> str:
+    """``assert_refused``, with model loading made a failure: a bad option or path must be refused
+    before any model loads (which costs seconds to minutes on a CPU)."""
+    import pytest
+
+    import colonslam.topo.models
+
+    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
+                        lambda self, config: pytest.fail("a hostile case reached model loading"))
+    return assert_refused(case, tmp, capfd)

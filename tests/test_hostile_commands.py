@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, fifo, sequence, tiny_map
+from hostile import Case, assert_refused_before_models, fifo, sequence, tiny_map
 
 from colonslam.io.images import write_image
 
@@ -123,11 +123,7 @@ CASES = {
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
-    import colonslam.topo.models
-
-    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
-                        lambda self, config: pytest.fail("a hostile case reached model loading"))
-    assert_refused(CASES[name], tmp_path, capfd)
+    assert_refused_before_models(CASES[name], tmp_path, capfd, monkeypatch)
 
 
 def test_a_failed_batch_input_is_named_once(tmp_path, capfd):

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, edited_map, fifo, other_map, sequence, tiny_map
+from hostile import Case, assert_refused_before_models, edited_map, fifo, other_map, sequence, tiny_map
 from test_colmap_import import _write_model
 
 from colonslam.cli import main
@@ -236,11 +236,7 @@ CASES = {
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
-    import colonslam.topo.models
-
-    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
-                        lambda self, config: pytest.fail("a hostile case reached model loading"))
-    assert_refused(CASES[name], tmp_path, capfd)
+    assert_refused_before_models(CASES[name], tmp_path, capfd, monkeypatch)
 
 
 def test_num_submaps_is_honoured_for_one_sequence_profiles():
