@@ -1,5 +1,5 @@
-"""What each LightGlue matcher is, as plain data: no torch, so that checking a configuration (topo,
-the front end) reads the same table the matcher is built from.
+"""What each LightGlue matcher is, as plain data: no torch, so that checking a configuration
+(``topo.config``) reads the same table the matcher is built from without loading a model stack.
 
 ``TH_LG`` is the paper's trigger threshold: an image pair shows the same place when LightGlue finds
 more than this many matches. Both matchers use it (XFeat's own value is not calibrated); a profile
