@@ -16,7 +16,6 @@ import urllib.request
 from pathlib import Path
 
 import pytest
-from explorer_synthetic import write_synthetic_sequence
 
 from colonslam.cli import main
 from colonslam.io.sequence import read_sequence
@@ -25,6 +24,7 @@ from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import load_map
 from colonslam.topo.models import Models
 from colonslam.topo.slam import map_sequence
+from colonslam.topo.synthetic import write_synthetic_sequence
 
 REPO = Path(__file__).resolve().parents[1]
 COLONSLAM = [sys.executable, "-m", "colonslam.cli", "--threads", "1"]
