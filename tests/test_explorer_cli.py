@@ -14,6 +14,7 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import http_status
 
 from colonslam.cli import main
 from colonslam.io.ply import read_points_ply
@@ -91,14 +92,6 @@ def _raw_get(port: int, path: str) -> bytes:
     return b"".join(chunks)
 
 
-def _status(url: str) -> int:
-    try:
-        with urllib.request.urlopen(url, timeout=10) as response:
-            return response.status
-    except urllib.error.HTTPError as exc:
-        return exc.code
-
-
 def _stop(proc: subprocess.Popen) -> None:
     proc.send_signal(signal.SIGINT)
     proc.wait(timeout=20)
@@ -111,8 +104,8 @@ def test_explore_serves_with_a_token_and_says_where_and_to_whom(tiny_map):
         assert len(token) >= 24
         with urllib.request.urlopen(f"http://127.0.0.1:{port}/?token={token}", timeout=10) as response:
             assert response.status == 200 and b"<html" in response.read().lower()
-        assert _status(f"http://127.0.0.1:{port}/") == 403
-        assert _status(f"http://127.0.0.1:{port}/?token=x{token}") == 403
+        assert http_status(f"http://127.0.0.1:{port}/") == 403
+        assert http_status(f"http://127.0.0.1:{port}/?token=x{token}") == 403
         for path in ("/../../../../etc/passwd", "/%2e%2e/%2e%2e/%2e%2e/%2e%2e/etc/passwd",
                      f"/../../../../etc/passwd?token={token}", f"/%2e%2e/%2e%2e/%2e%2e/etc/passwd?token={token}"):
             assert b"root:" not in _raw_get(port, path)  # the page serves its own files only
@@ -138,7 +131,7 @@ def test_explore_token_from_option_or_environment_and_localhost_is_local(tiny_ma
     try:
         assert token == "from-the-environment-42" and "WARNING" not in out
         assert f"open http://localhost:{port}/?token=" in out
-        assert _status(f"http://127.0.0.1:{port}/?token={token}") == 200
+        assert http_status(f"http://127.0.0.1:{port}/?token={token}") == 200
     finally:
         _stop(proc)
     assert "WARNING" not in proc.stderr.read()
@@ -154,8 +147,8 @@ def test_explore_on_all_interfaces_warns(tiny_map):
     proc, out, port, token = _serve([str(tiny_map), "--host", "0.0.0.0", "--port", "0"])
     try:
         assert f"from another computer: http://{socket.gethostname()}:{port}/?token={token}" in out
-        assert _status(f"http://127.0.0.1:{port}/?token={token}") == 200
-        assert _status(f"http://127.0.0.1:{port}/") == 403
+        assert http_status(f"http://127.0.0.1:{port}/?token={token}") == 200
+        assert http_status(f"http://127.0.0.1:{port}/") == 403
     finally:
         _stop(proc)
     err = proc.stderr.read()

@@ -11,11 +11,10 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 
 import pytest
+from conftest import http_status
 
 from colonslam.cli import main
 from colonslam.io.sequence import read_sequence
@@ -88,14 +87,6 @@ def test_ctrl_c_then_resume_gives_the_map_of_run(synthetic, offline, tmp_path):
     assert f"{len(offline.decisions)} submaps -> {len(offline.nodes)} nodes" in done.stdout
 
 
-def _status(url: str) -> int:
-    try:
-        with urllib.request.urlopen(url, timeout=10) as response:
-            return response.status
-    except urllib.error.HTTPError as exc:
-        return exc.code
-
-
 def _wait(predicate, timeout: float = 180.0, what: str = "condition"):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
@@ -115,15 +106,15 @@ def test_the_explorer_serves_the_growing_map_and_outlives_a_killed_mapping_proce
         match = _wait(lambda: (lines.append(proc.stdout.readline()) or
                                re.search(r"open http://127\.0\.0\.1:(\d+)/\?token=(\S+)", lines[-1])), what="the URL")
         port, token = int(match.group(1)), match.group(2)
-        assert "only" in "".join(lines) and _status(f"http://127.0.0.1:{port}/") == 403
-        assert _status(f"http://127.0.0.1:{port}/?token={token}") == 200
+        assert "only" in "".join(lines) and http_status(f"http://127.0.0.1:{port}/") == 403
+        assert http_status(f"http://127.0.0.1:{port}/?token={token}") == 200
         _wait(lambda: (out / "map" / "map.json").is_file(), what="the first map")
         worker = int(Path(f"/proc/{proc.pid}/task/{proc.pid}/children").read_text().split()[0])
         _wait(lambda: len(load_map(out / "map").decisions) >= 2, what="two decisions")
         os.kill(worker, signal.SIGKILL)
         notice = _wait(lambda: (line := proc.stdout.readline()) and "killed" in line and line, what="the notice")
         assert "the mapping process was killed (signal 9)" in notice and "still serving" in notice
-        assert _status(f"http://127.0.0.1:{port}/?token={token}") == 200 and proc.poll() is None
+        assert http_status(f"http://127.0.0.1:{port}/?token={token}") == 200 and proc.poll() is None
         assert len(load_map(out / "map").decisions) >= 2  # whole
     finally:
         proc.send_signal(signal.SIGINT)
