@@ -46,14 +46,11 @@ def tiny_sequence(tmp_path_factory) -> Path:
 
 
 def random_rigid(rng: np.random.Generator) -> np.ndarray:
-    q = rng.normal(size=4)
-    q /= np.linalg.norm(q)
-    w, x, y, z = q
-    rotation = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    """A random rotation (the simulator's) and a unit-scale translation, as a 4x4 pose."""
+    from colonslam.sim.geometry import random_rotation
+
     pose = np.eye(4)
-    pose[:3, :3] = rotation
+    pose[:3, :3] = random_rotation(rng)
     pose[:3, 3] = rng.normal(size=3)
     return pose
 
@@ -67,3 +64,15 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def http_status(url: str) -> int:
+    """The HTTP status a GET of ``url`` answers (an error status too, not an exception)."""
+    import urllib.error
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=10) as response:
+            return response.status
+    except urllib.error.HTTPError as exc:
+        return exc.code

@@ -32,7 +32,8 @@ import numpy as np
 
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
-from colonslam.evaluation.tables import format_value
+from colonslam.evaluation.tables import format_value, table1_variants
+from colonslam.features.specs import TH_LG
 from colonslam.io.model import Keyframe, Sequence
 from colonslam.sim.groundtruth import (
     GroundTruth,
@@ -133,7 +134,7 @@ class GroundTruthMatcher:
     default ``PASS_RATE``), decided once per image pair by a seeded draw.
     """
 
-    def __init__(self, knowledge: Knowledge, level: Level = "submap", threshold: int = 100,
+    def __init__(self, knowledge: Knowledge, level: Level = "submap", threshold: int = TH_LG,
                  rates: Seq[tuple[float, float]] = PASS_RATE, seed: int = 0):
         if level not in LEVELS:
             raise ValueError(f"level must be one of {LEVELS}, got {level!r}")
@@ -176,12 +177,11 @@ class CeilingVariant:
     level: Level = "submap"
 
 
+# The Table 1 rows a perfect scorer or matcher can change (not retrieval's: it has no L), knowing the
+# place relation; then the image-level ones, knowing only which wall each image saw.
 CEILING_VARIANTS = (
-    CeilingVariant("L (network)", "network", False),
-    CeilingVariant("  + prior", "network", True),
-    CeilingVariant("LightGlue", "lightglue", False),
-    CeilingVariant("  + prior", "lightglue", True),
-    CeilingVariant("  + prior + LightGlue (full)", "full", True),
+    *(CeilingVariant(v.label, v.mode, v.prior) for v in
+      table1_variants("network", "network+prior", "lightglue", "lightglue+prior", "full+prior")),
     CeilingVariant("L per image (network)", "network", False, "keyframe"),
     CeilingVariant("  + prior", "network", True, "keyframe"),
     CeilingVariant("LightGlue per image", "lightglue", False, "keyframe"),
@@ -258,7 +258,7 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
             if variant.mode == "lightglue" and noise:
                 continue  # the matcher is exact: noise on the scorer does not reach this row
             scorer = GroundTruthScorer(knowledge, variant.level, noise, seed)
-            matcher = GroundTruthMatcher(knowledge, variant.level, 100 if base.th_lg is None else base.th_lg)
+            matcher = GroundTruthMatcher(knowledge, variant.level, TH_LG if base.th_lg is None else base.th_lg)
             config = dataclasses.replace(base, mode=variant.mode, prior=variant.prior)
             best, best_th, nodes = None, None, 0
             for th in threshold_grid(scorer.threshold) if config.uses_network else [None]:
