@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hostile import Case, assert_refused, edited_map, fifo, other_map, sequence, tiny_map
+from hostile import Case, assert_refused_before_models, edited_map, fifo, other_map, sequence, tiny_map
 from test_colmap_import import _write_model
 
 from colonslam.cli import main
@@ -118,6 +118,8 @@ CASES = {
                                 "submap 0 is listed in node 0 and in node 1"),
     "elapsed_ms fast": Case(lambda t: edited_map(t, lambda d: d["decisions"][0].update(elapsed_ms="fast")),
                             "map.json", "'elapsed_ms' must be a duration"),
+    "cpu_ms negative": Case(lambda t: edited_map(t, lambda d: d["decisions"][0].update(cpu_ms=-3)),
+                            "map.json", "'cpu_ms' must be a duration"),
     "new_node 1": Case(lambda t: edited_map(t, lambda d: d["decisions"][1].update(new_node=1)), "map.json",
                        "'new_node' must be true or false"),
     "submap placed twice": Case(lambda t: edited_map(t, lambda d: d["decisions"][2].update(submap=1)), "map.json",
@@ -165,7 +167,8 @@ CASES = {
                                       "nested too deeply"),
     "--set nested 5000 deep": Case(lambda t: _run(t, "--set", "m=" + "[" * 5000 + "]" * 5000), "--set",
                                    "nested too deeply"),
-    "--threads -1": Case(lambda t: ["--threads", "-1", *_run(t)], "--threads", "positive number of CPU threads"),
+    "--threads -1": Case(lambda t: ["--threads", "-1", *_run(t)], "--threads", "must be between 1 and"),
+    "--threads 400 digits": Case(lambda t: ["--threads", "9" * 400, *_run(t)], "--threads", "must be between 1 and"),
     "--set cache_dir= a file": Case(lambda t: _run(t, "--set", f"cache_dir=\"{_file(t)}\""), "a_file",
                                     "exists and is not a folder"),
     "--set matcher=bogus in retrieval mode": Case(lambda t: _run(t, "--set", "matcher=\"bogus\"", "--mode",
@@ -233,11 +236,7 @@ CASES = {
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_command_is_one_clear_line(name, tmp_path, capfd, monkeypatch):
-    import colonslam.topo.models
-
-    monkeypatch.setattr(colonslam.topo.models.Models, "for_config",
-                        lambda self, config: pytest.fail("a hostile case reached model loading"))
-    assert_refused(CASES[name], tmp_path, capfd)
+    assert_refused_before_models(CASES[name], tmp_path, capfd, monkeypatch)
 
 
 def test_num_submaps_is_honoured_for_one_sequence_profiles():

@@ -19,14 +19,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from browser import CHROMIUM, FLAGS
+from browser import sync_playwright as chromium_playwright
+
 from colonslam.errors import ColonSLAMError
 from colonslam_explorer import state
 from colonslam_explorer.data import ExplorerData, load_explorer_data
-
-CHROMIUM = Path("/usr/bin/chromium")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--enable-unsafe-swiftshader"]
 
 
 def default_node(data: ExplorerData) -> int:
@@ -50,14 +48,11 @@ def compact_png(path: Path) -> None:
 def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chain: bool = False,
                     size: tuple[int, int] = (1400, 900), settle_s: float = 3.0, compact: bool = True) -> int:
     """Save a PNG of the page with ``node`` selected; returns the node shown."""
-    from playwright.sync_api import sync_playwright
-
     from colonslam_explorer.access import AccessPolicy, new_token
     from colonslam_explorer.app import Explorer
     from colonslam_explorer.server import open_server
 
-    if not CHROMIUM.exists():
-        raise ColonSLAMError(CHROMIUM, "Debian's chromium is needed: apt-get install -y chromium")
+    sync_playwright = chromium_playwright()
     node = default_node(data) if node is None else node
     token = new_token()
     server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
@@ -72,15 +67,16 @@ def take_screenshot(data: ExplorerData, out: Path, node: int | None = None, chai
                 page.goto(f"http://127.0.0.1:{server.get_port()}/?token={token}")
                 page.wait_for_function("() => !document.body.innerText.includes('Connecting')", timeout=60000)
                 deadline = time.monotonic() + 30
-                while not server.get_clients() and time.monotonic() < deadline:
+                while not explorer.sessions and time.monotonic() < deadline:
                     time.sleep(0.1)
+                (view,) = explorer.sessions.values()  # the page's own view
                 close = page.locator(".mantine-Notification-closeButton")
                 if close.count():
                     close.first.click()
                 if chain:
-                    explorer.show_chain(True)
-                    explorer.panel.show_chain.value = True
-                explorer.select(node)
+                    view.set_layer("chain", True)
+                    view.panel.show_chain.value = True
+                view.select(node)
                 page.wait_for_function(f"() => document.body.innerText.includes('Node {node} —')", timeout=30000)
                 page.wait_for_timeout(int(settle_s * 1000))
                 out.parent.mkdir(parents=True, exist_ok=True)
