@@ -55,6 +55,20 @@ def random_rigid(rng: np.random.Generator) -> np.ndarray:
     return pose
 
 
+@pytest.fixture(scope="session")
+def tiny_video(tmp_path_factory) -> Path:
+    """Simulated once per run (read only by its users): the front end's and the live run's tests share it."""
+    import torch
+    from tiny_video import simulate_tiny_video
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        return simulate_tiny_video(tmp_path_factory.mktemp("tiny_video") / "sim")
+    finally:
+        torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="module")
 def one_torch_thread():
     """On a shared 2-core machine two torch threads spin against other processes (10x slower)."""

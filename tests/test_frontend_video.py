@@ -9,11 +9,11 @@ from itertools import pairwise
 
 import numpy as np
 import pytest
+from tiny_video import FPS, frontend_config
 
 from colonslam.cli import main
 from colonslam.errors import SequenceError
 from colonslam.evaluation.oracle import CeilingVariant, ceiling
-from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.evaluation import (
     boundary_score,
     predicted_gaps,
@@ -24,33 +24,12 @@ from colonslam.frontend.groundtruth import frontend_truth
 from colonslam.frontend.pipeline import build_matcher, run_frontend
 from colonslam.frontend.workdir import work_dir_for
 from colonslam.io import read_sequence
-from colonslam.sim.video import VideoConfig, read_video_truth, simulate_video
-
-FPS = 5.0
-
-
-def video_config():
-    from colonslam.sim.profiles import profile_config
-    from colonslam.sim.sequences import with_submaps
-
-    config = with_submaps(profile_config("tiny"), 3)
-    return dataclasses.replace(
-        config, render=dataclasses.replace(config.render, width=192, height=160, threads=1),
-        trajectory=dataclasses.replace(config.trajectory, explore_to_mm=170.0))
-
-
-def frontend_config(**source) -> FrontendConfig:
-    """Every frame of the 5-fps video; 256 keypoints (half the default) keep the test at a minute or so on 2 cores."""
-    config = FrontendConfig()
-    return dataclasses.replace(config, source=dataclasses.replace(config.source, fps=FPS, stride=1, **source),
-                               tracking=dataclasses.replace(config.tracking, max_keypoints=256))
+from colonslam.sim.video import read_video_truth
 
 
 @pytest.fixture(scope="module")
-def video(tmp_path_factory, one_torch_thread):
-    out = tmp_path_factory.mktemp("video") / "sim"
-    simulate_video(out, video_config(), seed=5, video=VideoConfig(fps=FPS, sequence=False))
-    return out
+def video(tiny_video):
+    return tiny_video
 
 
 @pytest.fixture(scope="module")

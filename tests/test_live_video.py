@@ -13,43 +13,23 @@ import json
 import threading
 
 import pytest
+from tiny_video import frontend_config
 
-from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.pipeline import build_matcher, run_frontend
 from colonslam.io.sequence import read_sequence
 from colonslam.live import LiveOptions, run_live
-from colonslam.sim.video import VideoConfig, simulate_video
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import load_map
 from colonslam.topo.models import Models
 from colonslam.topo.slam import map_sequence
 
 pytestmark = pytest.mark.slow
-FPS = 5.0
 CONFIG = SLAMConfig(mode="retrieval")
 
 
-def video_config():
-    from colonslam.sim.profiles import profile_config
-    from colonslam.sim.sequences import with_submaps
-
-    config = with_submaps(profile_config("tiny"), 3)
-    return dataclasses.replace(
-        config, render=dataclasses.replace(config.render, width=192, height=160, threads=1),
-        trajectory=dataclasses.replace(config.trajectory, explore_to_mm=170.0))
-
-
-def frontend_config() -> FrontendConfig:
-    config = FrontendConfig()
-    return dataclasses.replace(config, source=dataclasses.replace(config.source, fps=FPS, stride=1),
-                               tracking=dataclasses.replace(config.tracking, max_keypoints=256))
-
-
 @pytest.fixture(scope="module")
-def video(tmp_path_factory, one_torch_thread):
-    out = tmp_path_factory.mktemp("live_video") / "sim"
-    simulate_video(out, video_config(), seed=5, video=VideoConfig(fps=FPS, sequence=False))
-    return out
+def video(tiny_video):
+    return tiny_video
 
 
 @pytest.fixture(scope="module")
