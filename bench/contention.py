@@ -104,12 +104,14 @@ def run_once(sequence: Path, threads: str, policy: str, busy: int, extra: list[s
         time.sleep(1.0)
     try:
         start = time.perf_counter()
-        child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        log = work / "run.log"  # a file, not a pipe: a chatty child never blocks on a full pipe
+        with open(log, "w") as stderr:
+            child = subprocess.Popen(command, env=env, stdout=subprocess.DEVNULL, stderr=stderr)
         _, status, usage = os.wait4(child.pid, 0)
         wall = time.perf_counter() - start
-        child.returncode = os.waitstatus_to_exitcode(status)
-        if child.returncode != 0:
-            raise SystemExit(f"colonslam run failed ({child.returncode}): {child.stderr.read()[-2000:]}")
+        code = os.waitstatus_to_exitcode(status)
+        if code != 0:
+            raise SystemExit(f"colonslam run failed ({code}): {log.read_text()[-2000:]}")
     finally:
         for b in burners:
             b.terminate()
