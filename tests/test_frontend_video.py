@@ -112,6 +112,23 @@ def test_interrupted_run_writes_nothing_then_resumes_to_the_same_result(frontend
     json.loads((out / "frontend.json").read_text())
 
 
+def test_submaps_built_beside_the_tracker_are_those_built_inside_it(frontend, video, matcher, tmp_path):
+    """The default builds each submap in a thread of its own while tracking goes on, its extra keyframe
+    pairs matched ahead; built in the tracker's thread instead, every file of the sequence is the same."""
+    inline = run_frontend(video / "frames", tmp_path / "seq", frontend_config(), camera=video / "camera.json",
+                          matcher=matcher, builder_queue=0)
+    keys = ("first_frame", "last_frame", "keyframes", "posed", "points", "pairs", "dropped_keyframes")
+    assert [{k: s[k] for k in keys} for s in inline.report["submaps"]] \
+        == [{k: s[k] for k in keys} for s in frontend[1].report["submaps"]]
+    assert inline.report["frames"] == frontend[1].report["frames"] and inline.report["log"] == frontend[1].report["log"]
+    files = sorted(p.relative_to(frontend[0]) for p in frontend[0].rglob("*") if p.is_file() and p.name != "frontend.json")
+    assert files == sorted(p.relative_to(inline.out) for p in inline.out.rglob("*")
+                           if p.is_file() and p.name != "frontend.json")
+    assert any(f.name == "points.ply" for f in files)
+    for f in files:
+        assert (frontend[0] / f).read_bytes() == (inline.out / f).read_bytes(), f
+
+
 def test_restart_discards_an_unfinished_run(video, matcher, tmp_path):
     out = tmp_path / "seq"
     work = work_dir_for(out)

@@ -22,9 +22,9 @@ from typing import Protocol
 from colonslam import __version__
 from colonslam.config import to_dict
 from colonslam.errors import ColonSLAMError, SequenceError
+from colonslam.frontend.builder import MAX_WAITING, Finished, SubmapBuilder, finish_submap
 from colonslam.frontend.camera import fit_camera, guess_camera, read_camera
 from colonslam.frontend.config import FrontendConfig
-from colonslam.frontend.reconstruct import Reconstruction, reconstruct_submap
 from colonslam.frontend.source import Crop, Frame, FrameSource
 from colonslam.frontend.tracking import SubmapTrack, Tracker, Verifier
 from colonslam.frontend.triage import LATE, REASONS, Triage
@@ -35,11 +35,8 @@ from colonslam.frontend.workdir import (
     open_work,
     same_identity,
     save_state,
-    submap_folder,
-    write_submap,
 )
-from colonslam.io.images import write_image
-from colonslam.io.model import Camera, Keyframe
+from colonslam.io.model import Camera
 
 Progress = Callable[[int, int, dict], None]  # (frames done, frames total, facts so far)
 STAGES = ("decode", "triage", "features", "tracking", "pair_matching", "mapping", "writing")
@@ -127,7 +124,8 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
                  camera: str | Path | None = None, crop: Crop | None = None, overwrite: bool = False,
                  restart: bool = False, progress: Progress | None = None, matcher=None,
                  log: Callable[[str], None] | None = None, discard_other_runs: bool = False,
-                 pace: Pace | None = None, on_submap: SubmapDone | None = None) -> FrontendResult:
+                 pace: Pace | None = None, on_submap: SubmapDone | None = None,
+                 builder_queue: int = MAX_WAITING) -> FrontendResult:
     """Turn a video (or frame folder) into a sequence folder at ``out``; resumes an interrupted run.
 
     ``discard_other_runs``: an unfinished run of another input or other settings in the work folder
@@ -135,7 +133,9 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     ``pace``: frames are read at the video's own speed and those the run is too late for are skipped
     (triage reason ``late``) instead of waiting in a queue. ``on_submap`` sees each submap once it is
     finished and saved in the work folder (and a resumed run's earlier ones first), so a caller can
-    use submaps while the video goes on.
+    use submaps while the video goes on (it runs in the submap builder's thread, in submap order).
+    ``builder_queue``: finished submaps that may wait to be reconstructed while tracking goes on
+    (``builder``); 0 reconstructs each in this thread before the next frame, with the same result.
     """
     import pycolmap
 
@@ -161,39 +161,52 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     triage.counts, triage.usable = {r: 0 for r in REASONS} | counters["skipped"], counters["usable"]
     level = pycolmap.logging.minloglevel
     pycolmap.logging.minloglevel = 2  # COLMAP's per-step INFO lines would drown the progress bar
-    try:
+
+    def build(finished: Finished, pairs: dict) -> None:
+        summary = finish_submap(finished.track, state, work, cam, verify, config, clock.seconds, log, pairs)
+        _checkpoint(work, state, finished)
         if on_submap is not None:
-            for summary in state.submaps:
-                on_submap(summary, work / "submaps" / summary["name"])
-        for frame, reason in _prefetch(_triaged(source, triage, state.resume_at, clock, pace)):
-            before = _snapshot(triage, tracker)
-            if pace is not None and pace.late(frame.t):
-                triage.count(LATE)  # not handed to the tracker: as if the stride had skipped it
+            on_submap(summary, work / "submaps" / summary["name"])
+
+    builder: SubmapBuilder | None = None
+    try:
+        try:
+            if on_submap is not None:
+                for summary in state.submaps:
+                    on_submap(summary, work / "submaps" / summary["name"])
+            builder = SubmapBuilder(build, verify, config.reconstruction.window, builder_queue, clock.seconds)
+            tracker.on_keyframe = builder.keyframe_added
+            for frame, reason in _prefetch(_triaged(source, triage, state.resume_at, clock, pace)):
+                builder.check()
+                before = _snapshot(triage, tracker)
+                if pace is not None and pace.late(frame.t):
+                    triage.count(LATE)  # not handed to the tracker: as if the stride had skipped it
+                    if progress:
+                        progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state, frame.t))
+                    continue
+                triage.count(reason)
+                mark = time.perf_counter()
+                features = matcher.extractor.extract([frame.rgb])[0] if reason is None else None
+                mark = clock.add("features", mark)
+                closed = tracker.push(frame.index, frame.t, frame.rgb if reason is None else None, features, reason)
+                clock.add("tracking", mark)
+                if closed is not None:
+                    # a loss is detected on the frame that starts the next submap: resume from that frame
+                    resume, snapshot = (frame.position + 1, _snapshot(triage, tracker)) if closed.end == "split" \
+                        else (frame.position, before)
+                    builder.submit(_finished(closed, resume, snapshot, tracker))
                 if progress:
                     progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state, frame.t))
-                continue
-            triage.count(reason)
-            mark = time.perf_counter()
-            features = matcher.extractor.extract([frame.rgb])[0] if reason is None else None
-            mark = clock.add("features", mark)
-            closed = tracker.push(frame.index, frame.t, frame.rgb if reason is None else None, features, reason)
-            clock.add("tracking", mark)
+            closed = tracker.finish()
+            final = _finished(closed, source.num_frames, _snapshot(triage, tracker), tracker)
             if closed is not None:
-                # a loss is detected on the frame that starts the next submap: resume from that frame
-                resume, snapshot = (frame.position + 1, _snapshot(triage, tracker)) if closed.end == "split" \
-                    else (frame.position, before)
-                _finish_submap(closed, state, work, cam, verify, config, clock, log)
-                _checkpoint(work, state, resume, snapshot, tracker)
-                if on_submap is not None:
-                    on_submap(state.submaps[-1], work / "submaps" / state.submaps[-1]["name"])
-            if progress:
-                progress(frame.position + 1, source.num_frames, _facts(triage, tracker, state, frame.t))
-        closed = tracker.finish()
-        if closed is not None:
-            _finish_submap(closed, state, work, cam, verify, config, clock, log)
-        _checkpoint(work, state, source.num_frames, _snapshot(triage, tracker), tracker)
-        if closed is not None and on_submap is not None:
-            on_submap(state.submaps[-1], work / "submaps" / state.submaps[-1]["name"])
+                builder.submit(final)
+            builder.close(wait=True)
+            if closed is None:
+                _checkpoint(work, state, final)
+        finally:
+            if builder is not None:
+                builder.close(wait=False)  # after an error: the submap in progress completes, no further one
     except ColonSLAMError:
         if not state.submaps:  # nothing worth resuming
             shutil.rmtree(work, ignore_errors=True)
@@ -269,67 +282,19 @@ def _snapshot(triage: Triage, tracker: Tracker) -> dict:
             "lost": tracker.stats.lost, "log_length": len(tracker.stats.log)}
 
 
-def _checkpoint(work: Path, state: RunState, resume_at: int, snapshot: dict, tracker: Tracker) -> None:
+def _finished(track: SubmapTrack | None, resume_at: int, snapshot: dict, tracker: Tracker) -> Finished:
+    """A closed submap with the checkpoint it completes (taken now: the tracker moves on meanwhile)."""
     snapshot = copy.deepcopy(snapshot)
-    state.resume_at = resume_at
-    state.log = [list(e) for e in tracker.stats.log[:snapshot.pop("log_length")]]
-    state.counters = {"read": resume_at, **snapshot}
-    state.short_runs = [list(r) for r in tracker.stats.short_runs]
-    state.losses = tracker.stats.losses
+    log = [list(e) for e in tracker.stats.log[:snapshot.pop("log_length")]]
+    return Finished(track, resume_at, {"read": resume_at, **snapshot}, log,
+                    [list(r) for r in tracker.stats.short_runs], tracker.stats.losses)
+
+
+def _checkpoint(work: Path, state: RunState, finished: Finished) -> None:
+    state.resume_at = finished.resume_at
+    state.log, state.counters = finished.log, finished.counters
+    state.short_runs, state.losses = finished.short_runs, finished.losses
     save_state(work, state)
-
-
-def _finish_submap(track: SubmapTrack, state: RunState, work: Path, camera: Camera, verify: Verifier,
-                   config: FrontendConfig, clock: _Clock, log: Callable[[str], None]) -> None:
-    mark = time.perf_counter()
-    name = f"{len(state.submaps):03d}"
-    folder = submap_folder(work, name)
-    suffix = "." + config.image_format
-    names = [f"f_{kf.index:07d}{suffix}" for kf in track.keyframes]
-    for kf, image_name in zip(track.keyframes, names):
-        write_image(folder / "KeyFrames" / image_name, kf.rgb)
-    mark = clock.add("writing", mark)
-    result = reconstruct_submap(track, names, folder / "KeyFrames", camera, verify, config.reconstruction)
-    clock.seconds["pair_matching"] += result.matching_seconds
-    mark = clock.add("mapping", mark + result.matching_seconds)
-    keep, info = _posed_keyframes(track, result, config)
-    for i, image_name in enumerate(names):
-        if i not in keep:
-            (folder / "KeyFrames" / image_name).unlink()
-    keyframes = [Keyframe(image_path=folder / "KeyFrames" / names[i], frame=track.keyframes[i].index,
-                          timestamp=round(track.keyframes[i].t, 4),
-                          pose=result.poses.get(i) if info["posed"] else None) for i in keep]
-    posed = info["posed"]
-    write_submap(folder, keyframes, result.points if posed else None, result.colors if posed else None, info)
-    clock.add("writing", mark)
-    summary = {"name": name, "first_frame": track.keyframes[0].index, "last_frame": track.last_tracked,
-               "t_start": round(track.keyframes[0].t, 4), "t_end": round(track.keyframes[-1].t, 4),
-               "end": track.end, **info}
-    state.submaps.append(summary)
-    log(f"submap {name}: {len(keyframes)} keyframes, frames {summary['first_frame']}-{summary['last_frame']}, "
-        + (f"{len(result.points)} points" if posed else f"no poses ({info['status']})"))
-
-
-def _posed_keyframes(track: SubmapTrack, result: Reconstruction, config: FrontendConfig) -> tuple[list[int], dict]:
-    """Which keyframes the submap keeps, and whether it carries poses.
-
-    When most keyframes registered, the few COLMAP could not place are dropped (and listed), so
-    the submap is fully posed; otherwise every keyframe stays, without poses: never dropped silently.
-    """
-    n = len(track.keyframes)
-    registered = sorted(result.poses)
-    share = len(registered) / n
-    posed = result.ok and share >= config.reconstruction.min_registered \
-        and len(registered) >= config.tracking.min_keyframes
-    status = result.status if not result.ok or posed else f"only {len(registered)} of {n} keyframes registered"
-    keep = registered if posed else list(range(n))
-    info = {"posed": posed, "status": status if not posed else "reconstructed", "keyframes": len(keep),
-            "registered": len(registered), "tracked_keyframes": n, "points": len(result.points) if posed else 0,
-            "reprojection_px": None if result.reprojection_px is None else round(result.reprojection_px, 3),
-            "pairs": result.pairs, "seconds": round(result.seconds, 3),
-            "matching_seconds": round(result.matching_seconds, 3),
-            "dropped_keyframes": [track.keyframes[i].index for i in range(n) if i not in keep]}
-    return keep, info
 
 
 def _facts(triage: Triage, tracker: Tracker, state: RunState, t: float | None = None) -> dict:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import tempfile
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -43,14 +44,19 @@ class Reconstruction:
         return self.status == "reconstructed"
 
 
-def extra_pairs(track: SubmapTrack, verify: Verifier, window: int) -> dict[tuple[int, int], Verified]:
-    """Verified matches of each keyframe with the ``window`` keyframes after it (tracking gave i, i+1)."""
+def extra_pairs(track: SubmapTrack, verify: Verifier, window: int,
+                known: Mapping[tuple[int, int], Verified] | None = None) -> dict[tuple[int, int], Verified]:
+    """Verified matches of each keyframe with the ``window`` keyframes after it (tracking gave i, i+1).
+
+    ``known``: pairs matched already, by the two keyframes' input frame indices (the same result)."""
     pairs = dict(track.pairs)
-    n = len(track.keyframes)
-    for i in range(n):
-        for j in range(i + 1, min(n, i + 1 + window)):
+    known = known or {}
+    kfs = track.keyframes
+    for i in range(len(kfs)):
+        for j in range(i + 1, min(len(kfs), i + 1 + window)):
             if (i, j) not in pairs:
-                pairs[(i, j)] = verify(track.keyframes[i].features, track.keyframes[j].features)
+                found = known.get((kfs[i].index, kfs[j].index))
+                pairs[(i, j)] = found if found is not None else verify(kfs[i].features, kfs[j].features)
     return pairs
 
 
@@ -82,12 +88,15 @@ def mapper_options(config: ReconstructionConfig):
 
 
 def reconstruct_submap(track: SubmapTrack, names: list[str], image_dir: Path, camera: Camera, verify: Verifier,
-                       config: ReconstructionConfig) -> Reconstruction:
-    """Poses and points of one submap; ``names[i]`` is keyframe i's image file inside ``image_dir``."""
+                       config: ReconstructionConfig,
+                       known: Mapping[tuple[int, int], Verified] | None = None) -> Reconstruction:
+    """Poses and points of one submap; ``names[i]`` is keyframe i's image file inside ``image_dir``
+    (``known``: keyframe pairs matched ahead, as for ``extra_pairs``)."""
     import pycolmap
 
     start = time.perf_counter()
-    pairs = {k: v for k, v in extra_pairs(track, verify, config.window).items() if v.inliers >= config.min_inliers}
+    pairs = {k: v for k, v in extra_pairs(track, verify, config.window, known).items()
+             if v.inliers >= config.min_inliers}
     matching = time.perf_counter() - start
     empty = np.zeros((0, 3), np.float32)
     if not pairs:

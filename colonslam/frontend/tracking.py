@@ -14,6 +14,7 @@ short to initialise a map are dropped and reported, as a SLAM's failed initialis
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -102,8 +103,10 @@ class Verifier:
 class Tracker:
     """Feed frames in order with ``push``; it returns each submap as tracking of it ends."""
 
-    def __init__(self, verify: Verifier, config: TrackingConfig):
+    def __init__(self, verify: Verifier, config: TrackingConfig,
+                 on_keyframe: Callable[[list[TrackedFrame]], None] | None = None):
         self.verify, self.config = verify, config
+        self.on_keyframe = on_keyframe  # sees the keyframes each time one is added (but the first)
         self.stats = TrackingStats()
         self._reset()
 
@@ -190,6 +193,8 @@ class Tracker:
         self.keyframes.append(frame)
         self.candidate = None
         self.best = 0
+        if self.on_keyframe is not None:
+            self.on_keyframe(self.keyframes)
 
     def _close(self, end: str) -> SubmapTrack | None:
         if self.candidate is not None:
