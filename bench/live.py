@@ -105,6 +105,11 @@ def children(pid: int) -> list[int]:
         return []
 
 
+def code_env(code: Path) -> dict:
+    """The environment that runs the command from checkout ``code`` (a before/after comparison)."""
+    return {**os.environ, "PYTHONPATH": str(code)}
+
+
 def run(args, out: Path) -> tuple[list[dict], float, int]:
     command = [sys.executable, "-m", "colonslam.cli", *(["--threads", str(args.threads)] if args.threads else []),
                "live", str(args.input), "--out", str(out), "--overwrite", "--port", "0", "--quiet",
@@ -116,14 +121,15 @@ def run(args, out: Path) -> tuple[list[dict], float, int]:
     start = time.monotonic()
     log_path = out.parent / f"{out.name}.log"
     with open(log_path, "w") as log:
-        proc = subprocess.Popen(command, cwd=REPO, stdout=log, stderr=subprocess.STDOUT)
+        proc = subprocess.Popen(command, cwd=args.code, env=code_env(args.code), stdout=log, stderr=subprocess.STDOUT)
     samples, worker, status = [], None, None
     while True:
         worker = worker or next(iter(children(proc.pid)), None)
         status = _status(out)
         row = {"t": round(time.monotonic() - start, 1), "explorer": sample(proc.pid),
                "mapping": sample(worker) if worker else None, "decided": (status or {}).get("decided", 0),
-               "published": (status or {}).get("published", 0), "video_t": (status or {}).get("video_t")}
+               "published": (status or {}).get("published", 0), "video_t": (status or {}).get("video_t"),
+               "load": round(os.getloadavg()[0], 2)}
         samples.append(row)
         if status and status.get("state") in ("finished", "failed") and (worker is None or sample(worker) is None):
             break
@@ -164,7 +170,11 @@ def report(samples: list[dict], status: dict, wall: float) -> dict:
                    "mapping_end": last["mapping"][1] if last else None,
                    "mapping_max": max(s["mapping"][1] for s in mapping) if mapping else None,
                    "explorer_end": explorer[-1]["explorer"][1] if explorer else None},
+        "cpu_s": {name: round(rows[-1][name][0] - rows[0][name][0], 1)
+                  for name, rows in (("mapping", mapping), ("explorer", explorer)) if len(rows) > 1},
         "load_average": os.getloadavg(),
+        "load_during": {"median": quantile([s["load"] for s in samples], 0.5),
+                        "max": max(s["load"] for s in samples)},
     }
     r = result["rss_mb"]
     if r["mapping_after_first_decision"]:
@@ -197,7 +207,8 @@ def compare(out: Path, args) -> dict:
     threads = args.threads or default_threads()  # the live run's (other counts sum floats in another order)
     command = [sys.executable, "-m", "colonslam.cli", "--threads", str(threads), "run", str(out / "sequence"),
                "--out", str(offline), "--overwrite", *[x for s in args.set for x in ("--set", s)]]
-    subprocess.run(command, cwd=REPO, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(command, cwd=args.code, env=code_env(args.code), check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
 
     def strip(decisions):
         return [{k: v for k, v in d.to_dict().items() if k not in ("elapsed_ms", "cpu_ms")} for d in decisions]
@@ -223,6 +234,9 @@ def main() -> None:
     parser.add_argument("--compare", action="store_true", help="also run `colonslam run` on the same submaps")
     parser.add_argument("--set", action="append", default=[], help="a loop option, as for colonslam run")
     parser.add_argument("--video-set", action="append", default=[], help="a front-end option")
+    parser.add_argument("--code", type=Path, default=REPO,
+                        help="run the command from this checkout (before/after comparisons; default: this one)")
+    parser.add_argument("--tag", default="", help="appended to the run's folder and result names")
     args = parser.parse_args()
     configure_threads(args.threads)  # what the command's processes use, so the line below says it
     args.work.mkdir(parents=True, exist_ok=True)
@@ -232,8 +246,9 @@ def main() -> None:
         args.input = concatenate(args.concat, args.work / f"long-{len(args.concat)}")
     if args.input is None:
         parser.error("give --input or --simulate")
-    out = args.work / f"live-{args.input.parent.name if args.input.is_file() else args.input.name}"
-    print(f"colonslam live {args.input} on {machine_description()}", flush=True)
+    out = args.work / f"live-{args.input.parent.name if args.input.is_file() else args.input.name}{args.tag}"
+    args.code = args.code.resolve()
+    print(f"colonslam live {args.input} ({args.code}) on {machine_description()}", flush=True)
     samples, wall, code = run(args, out)
     status = _status(out)
     result = {"input": str(args.input), "returncode": code, **report(samples, status, wall), "samples": samples}
@@ -246,7 +261,9 @@ def main() -> None:
           f"({status['state']}{': ' + status['error'] if status.get('error') else ''}); lag median "
           f"{fmt(lag['median'])} s, p95 {fmt(lag['p95'])} s, max {fmt(lag['max'])} s")
     print(f"  frames: {result['frames']}; most submaps waiting for the loop: {result['most_waiting']}")
-    print(f"  CPU cores used: {result['cpu_cores']}; RSS MiB: {r}; load average {result['load_average']}")
+    print(f"  CPU cores used: {result['cpu_cores']}, CPU seconds {result['cpu_s']}; RSS MiB: {r}; "
+          f"1-min load average during the run: median {result['load_during']['median']}, "
+          f"max {result['load_during']['max']}")
     if args.compare:
         print(f"  colonslam run on the same submaps: {result['compare']}")
 
