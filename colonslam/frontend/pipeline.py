@@ -2,8 +2,8 @@
 
 ``run_frontend`` is the one entry point (the CLI and the tests call it). Decoding and triage run in
 a reader thread ahead of feature extraction and matching (OpenCV and torch release the GIL), each
-submap is reconstructed as soon as tracking of it ends, and the run can be interrupted and resumed
-at submap granularity (see ``workdir``).
+finished submap is reconstructed in a builder thread while tracking goes on (``builder``), and the
+run can be interrupted and resumed at submap granularity (see ``workdir``).
 """
 
 from __future__ import annotations
@@ -116,6 +116,10 @@ class Pace(Protocol):
     def late(self, t: float) -> bool:
         """Whether the frame of time ``t`` is too old to process now: it is skipped as ``late``."""
 
+    def abandon(self) -> None:
+        """The run ends early (an error, Ctrl-C): end every wait at once, the caller's too (a submap
+        being handed on from the builder's thread must not hold the run up)."""
+
 
 SubmapDone = Callable[[dict, Path], None]  # (the submap's summary, its finished folder in the work folder)
 
@@ -204,6 +208,10 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
             builder.close(wait=True)
             if closed is None:
                 _checkpoint(work, state, final)
+        except BaseException:
+            if pace is not None:
+                pace.abandon()
+            raise
         finally:
             if builder is not None:
                 builder.close(wait=False)  # after an error: the submap in progress completes, no further one

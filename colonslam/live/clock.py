@@ -66,6 +66,10 @@ class VideoClock:
         if self.stop.is_set():
             raise Stopped
 
+    def abandon(self) -> None:
+        """The source ends early: every wait ends now (``Stopped``), the mapping worker's too."""
+        self.stop.set()
+
     def late(self, t: float) -> bool:
         """A frame of time ``t`` handed over now is too late to be worth processing."""
         return self.paced and self.now() - t > self.max_delay_s * self.speed
