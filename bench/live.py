@@ -246,8 +246,10 @@ def main() -> None:
         args.input = concatenate(args.concat, args.work / f"long-{len(args.concat)}")
     if args.input is None:
         parser.error("give --input or --simulate")
+    args.code, args.work = args.code.resolve(), args.work.resolve()  # the command runs in args.code
+    args.input = args.input.resolve()
+    args.camera = args.camera.resolve() if args.camera else None
     out = args.work / f"live-{args.input.parent.name if args.input.is_file() else args.input.name}{args.tag}"
-    args.code = args.code.resolve()
     print(f"colonslam live {args.input} ({args.code}) on {machine_description()}", flush=True)
     samples, wall, code = run(args, out)
     status = _status(out)
