@@ -116,6 +116,7 @@ def run(args, out: Path) -> tuple[list[dict], float, int]:
                *(["--camera", str(args.camera)] if args.camera else []),
                *(["--crop", args.crop] if args.crop else []),
                *(["--as-fast-as-possible"] if args.as_fast_as_possible else []),
+               *(["--speed", str(args.speed)] if args.speed != 1.0 else []),
                *[x for s in args.set for x in ("--set", s)], *[x for s in args.video_set for x in ("--video-set", s)]]
     shutil.rmtree(out, ignore_errors=True)  # the bench's own folder: never read the status left there before
     start = time.monotonic()
@@ -231,6 +232,8 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=REPO / "runs" / "live-bench")
     parser.add_argument("--threads", type=int, help="torch threads per process (default: the command's)")
     parser.add_argument("--as-fast-as-possible", action="store_true")
+    parser.add_argument("--speed", type=float, default=1.0,
+                        help="video seconds per second (below 1: a busy machine given the time an idle one would have)")
     parser.add_argument("--compare", action="store_true", help="also run `colonslam run` on the same submaps")
     parser.add_argument("--set", action="append", default=[], help="a loop option, as for colonslam run")
     parser.add_argument("--video-set", action="append", default=[], help="a front-end option")
