@@ -85,7 +85,9 @@ def test_pairs_matched_ahead_are_the_pairs_reconstruction_needs_and_are_not_matc
     def build(item, pairs):
         seen.update(extra_pairs(item.track, verify, window=3, known=pairs))
 
-    builder = SubmapBuilder(build, verify, window=3, waiting=1)
+    builder = SubmapBuilder(build, verify, window=3, waiting=1, min_keyframes=4)
+    for n in range(2, 4):  # a run of 3 keyframes never becomes a submap: nothing matched ahead for it
+        builder.keyframe_added(frames([0, 1, 2])[:n])
     kfs = frames([3, 5, 8, 9, 12])
     for n in range(2, len(kfs) + 1):  # the tracker reports its keyframes as each is added
         builder.keyframe_added(kfs[:n])

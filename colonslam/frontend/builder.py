@@ -53,8 +53,9 @@ class SubmapBuilder:
     """
 
     def __init__(self, build: Callable[[Finished, dict[PairKey, Verified]], None], verify: Verifier,
-                 window: int, waiting: int = MAX_WAITING, seconds: dict | None = None):
+                 window: int, waiting: int = MAX_WAITING, seconds: dict | None = None, min_keyframes: int = 2):
         self.build, self.verify, self.window, self.waiting = build, verify, window, waiting
+        self.min_keyframes = min_keyframes  # shorter runs never become submaps: nothing matched ahead for them
         self.seconds = seconds if seconds is not None else {"pair_matching": 0.0}  # time matching ahead
         self.pairs: dict[PairKey, Verified] = {}  # matched ahead of the submap's end (builder thread only)
         self.failure: BaseException | None = None
@@ -67,11 +68,13 @@ class SubmapBuilder:
             self._thread.start()
 
     def keyframe_added(self, keyframes: list[TrackedFrame]) -> None:
-        """The tracker's newest keyframe: queue its matching with the keyframes before the last one."""
-        if self._thread is None:
+        """The tracker's newest keyframe: queue its matching with the keyframes before the last one
+        (from the ``min_keyframes``-th keyframe on, with the earlier ones' pairs then)."""
+        n = len(keyframes)
+        if self._thread is None or n < self.min_keyframes:
             return
-        j = len(keyframes) - 1
-        todo = [(keyframes[i], keyframes[j]) for i in range(max(0, j - self.window), j - 1)]
+        newest = range(2, n) if n == self.min_keyframes else (n - 1,)
+        todo = [(keyframes[i], keyframes[j]) for j in newest for i in range(max(0, j - self.window), j - 1)]
         if todo:
             self._tasks.put(("pairs", todo))
 

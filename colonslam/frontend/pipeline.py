@@ -178,7 +178,8 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
             if on_submap is not None:
                 for summary in state.submaps:
                     on_submap(summary, work / "submaps" / summary["name"])
-            builder = SubmapBuilder(build, verify, config.reconstruction.window, builder_queue, clock.seconds)
+            builder = SubmapBuilder(build, verify, config.reconstruction.window, builder_queue, clock.seconds,
+                                    config.tracking.min_keyframes)
             tracker.on_keyframe = builder.keyframe_added
             for frame, reason in _prefetch(_triaged(source, triage, state.resume_at, clock, pace)):
                 builder.check()
