@@ -18,6 +18,7 @@ end it reads the run's ``live.json`` and prints
         --camera runs/live-bench/video-905/camera.json --work runs/live-bench --compare
     .venv/bin/python bench/live.py --input SEQUENCE --as-fast-as-possible --work runs/live-bench   # replay
     .venv/bin/python bench/live.py --concat SEQ1 SEQ2 ... --as-fast-as-possible   # a long exploration: memory
+    .venv/bin/python bench/live.py --input VIDEO --code ../other-checkout --tag=-other --speed 0.3   # A/B, busy machine
 
 Seeds 900-999 are kept for measurement and never used to tune the front end or the loop.
 """
