@@ -1,0 +1,1 @@
+"""The ``colonslam`` subcommands: each module parses its options, calls one library function and prints."""
