@@ -33,7 +33,7 @@ SEED = 100  # benchmarks use seeds 100-199
 
 def simulate(data: Path, profile: str, n: int) -> list[Path]:
     """The bench's sequences, simulated once (through the executor: Ray when installed)."""
-    from colonslam.batch.executor import make_executor, map_ordered
+    from colonslam.executor import make_executor, map_ordered
 
     paths = [data / f"{profile}_{SEED + i}" for i in range(n)]
     todo = [p for p in paths if not (p / "labels.txt").exists()]
@@ -73,7 +73,7 @@ def run_batch(paths: list[Path], mode: str, extra: list[str], out: Path) -> tupl
 
 def ray_overhead(tasks: int = 200) -> tuple[float, float]:
     """(Ray start-up seconds, median milliseconds per empty task on a warm Ray, one at a time)."""
-    from colonslam.batch.executor import RayExecutor
+    from colonslam.executor import RayExecutor
 
     start = time.perf_counter()
     executor = RayExecutor(workers=1)

@@ -33,7 +33,7 @@ def _add_simulate(sub) -> None:
     p.add_argument("--seeds", metavar="A-B", help="one sequence per seed into OUT/seed_<n> (e.g. 1000-1049 or 1,5,7-9), "
                                                "on Ray when it is installed; existing ones are kept")
     _add_executor_flags(p, "the seeds")
-    p.set_defaults(entry="colonslam.sim.command:simulate_command")
+    p.set_defaults(entry="colonslam.commands.simulate:simulate_command")
 
 
 def _add_executor_flags(p, pieces: str, ray_by_default: bool = True) -> None:
@@ -52,7 +52,7 @@ def _add_relabel(sub) -> None:
     p.add_argument("--config", help="TOML file with ground-truth settings (a [ground_truth] table)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one ground-truth option, e.g. place_threshold=0.6")
-    p.set_defaults(entry="colonslam.sim.command:relabel_command")
+    p.set_defaults(entry="colonslam.commands.relabel:relabel_command")
 
 
 def _add_run(sub) -> None:
@@ -67,7 +67,7 @@ def _add_run(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one option")
     p.add_argument("--no-register", action="store_true",
                    help="do not place each node's submaps in one frame afterwards (registration.json)")
-    p.set_defaults(entry="colonslam.topo.command:run_command")
+    p.set_defaults(entry="colonslam.commands.run:run_command")
 
 
 def _add_register(sub) -> None:
@@ -77,7 +77,7 @@ def _add_register(sub) -> None:
     p.add_argument("--recompute", action="store_true", help="register every node again, reusing nothing")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one of the map's matcher options, e.g. cache_dir=runs/cache")
-    p.set_defaults(entry="colonslam.register.command:register_command")
+    p.set_defaults(entry="colonslam.commands.register:register_command")
 
 
 def _add_batch(sub) -> None:
@@ -102,7 +102,7 @@ def _add_batch(sub) -> None:
     v.add_argument("--video-set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one front-end option, e.g. tracking.max_keypoints=256")
     _add_executor_flags(p, "the sequences")
-    p.set_defaults(entry="colonslam.batch.command:batch_command")
+    p.set_defaults(entry="colonslam.commands.batch:batch_command")
 
 
 def _add_localize(sub) -> None:
@@ -113,7 +113,7 @@ def _add_localize(sub) -> None:
     p.add_argument("--start-node", type=int, help="node the second exploration starts in (default: search all)")
     p.add_argument("--config", help="TOML file overriding the map's recorded configuration")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.set_defaults(entry="colonslam.topo.command:localize_command")
+    p.set_defaults(entry="colonslam.commands.localize:localize_command")
 
 
 def _add_evaluate(sub) -> None:
@@ -135,7 +135,7 @@ def _add_evaluate(sub) -> None:
     p.add_argument("--out", help="folder for tables and figures")
     p.add_argument("--config", help="TOML file overriding configuration defaults")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    p.set_defaults(entry="colonslam.evaluation.command:evaluate_command")
+    p.set_defaults(entry="colonslam.commands.evaluate:evaluate_command")
 
 
 def _add_explore(sub) -> None:
@@ -176,7 +176,7 @@ def _add_train(sub) -> None:
     p.add_argument("--config", help="TOML file overriding training defaults ([train] table)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option, e.g. max_epochs=4 or backbone.pooling=\"avg\"")
-    p.set_defaults(entry="colonslam.training.command:train_command")
+    p.set_defaults(entry="colonslam.commands.train:train_command")
 
 
 def _add_import_colmap(sub) -> None:
@@ -186,7 +186,7 @@ def _add_import_colmap(sub) -> None:
     p.add_argument("out", help="sequence folder to write")
     p.add_argument("--link", action="store_true", help="hard-link images instead of copying")
     p.add_argument("--fps", type=float, help="video frame rate, for keyframe timestamps")
-    p.set_defaults(entry="colonslam.io.command:import_colmap_command")
+    p.set_defaults(entry="colonslam.commands.import_colmap:import_colmap_command")
 
 
 def _add_export(sub) -> None:
@@ -218,7 +218,7 @@ def _add_video(sub) -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override one option, e.g. tracking.max_keypoints=1024 or triage.min_sharpness=0.4")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(entry="colonslam.frontend.command:video_command")
+    p.set_defaults(entry="colonslam.commands.video:video_command")
 
 
 def _add_live(sub) -> None:
@@ -267,7 +267,7 @@ def _add_simulate_video(sub) -> None:
     p.add_argument("--config", help="TOML file overriding simulation defaults (a [sim] table or top level)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one simulation option")
     p.add_argument("--quiet", action="store_true", help="no progress lines")
-    p.set_defaults(entry="colonslam.frontend.command:simulate_video_command")
+    p.set_defaults(entry="colonslam.commands.simulate_video:simulate_video_command")
 
 
 def _add_snapshot(sub) -> None:
@@ -284,7 +284,7 @@ def _add_info(sub) -> None:
     p = sub.add_parser("info", help="summarise a sequence folder")
     p.add_argument("sequence")
     p.add_argument("--no-check-images", action="store_true", help="skip decoding every image")
-    p.set_defaults(entry="colonslam.io.command:info_command")
+    p.set_defaults(entry="colonslam.commands.info:info_command")
 
 
 def build_parser() -> argparse.ArgumentParser:

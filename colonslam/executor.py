@@ -261,15 +261,26 @@ def make_executor(address: str | None = None, workers: int | None = None, sequen
     return RayExecutor(address, workers, retries)
 
 
-def executor_from_args(args, ray_by_default: bool, log: Callable[[str], None] | None = None):
-    """The executor a command's ``--address`` / ``--workers`` / ``--sequential`` flags ask for.
+@dataclass(frozen=True)
+class ExecutorSettings:
+    """Where a loop's pieces run, as plain values (a command fills them from its flags).
 
-    Commands whose pieces are few and each needs all of a laptop's memory (training, the ablation)
-    stay sequential unless a flag asks for Ray (``ray_by_default=False``)."""
-    address, workers = getattr(args, "address", None), getattr(args, "workers", None)
-    if not ray_by_default and address is None and workers is None:
+    ``ray_by_default=False`` is for loops whose pieces are few and each needs all of a laptop's
+    memory (training, the ablation): they stay sequential unless an address or a worker count asks
+    for Ray."""
+
+    address: str | None = None
+    workers: int | None = None
+    sequential: bool = False
+    retries: int = DEFAULT_RETRIES
+    ray_by_default: bool = True
+
+
+def executor_for(settings: ExecutorSettings, log: Callable[[str], None] | None = None):
+    """The executor the settings ask for (see ``make_executor``)."""
+    if not settings.ray_by_default and settings.address is None and settings.workers is None:
         return SequentialExecutor()
-    return make_executor(address, workers, getattr(args, "sequential", False), log=log)
+    return make_executor(settings.address, settings.workers, settings.sequential, settings.retries, log=log)
 
 
 def map_ordered(executor, fn: Callable[[Any], Any], items: Sequence[Any], resources: Resources = Resources(),

@@ -288,7 +288,7 @@ def live_command(args) -> int:
     The mapping side runs in a process of its own: a crash of either side leaves the other's work
     intact (the map on disk is whole after every decision; the explorer keeps serving the last one).
     """
-    from colonslam.live.console import headless_command, live_settings, worker_argv
+    from colonslam.commands.live import headless_command, live_settings, worker_argv
     from colonslam.live.run import check_live
 
     if args.no_explorer:

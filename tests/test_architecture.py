@@ -1,6 +1,8 @@
-"""The import structure the architecture promises (docs/architecture.md): library modules never import a
-command module, and no two modules import each other, even through function-local imports."""
+"""The import structure the architecture promises (docs/architecture.md): every import, function-local ones
+included, goes down the layer order the document's table gives; library modules never import a command
+module; no two modules import each other."""
 import ast
+import math
 import re
 from pathlib import Path
 
@@ -86,12 +88,81 @@ def test_no_import_cycles():
     assert _cycles(_graph()) == []
 
 
-def test_no_module_imports_a_command_module():
+# The command layer: ``colonslam.commands`` and the explorer's own entry; everything else is library.
+COMMAND_MODULES = ("colonslam.commands", "colonslam_explorer.command")
+
+
+def _is_command(module: str) -> bool:
+    return any(module == c or module.startswith(c + ".") for c in COMMAND_MODULES)
+
+
+def test_no_library_module_imports_a_command_module():
     graph = _graph()
-    assert "colonslam.topo.command" in graph, "the module walk found no command modules"
+    assert "colonslam.commands.run" in graph, "the module walk found no command modules"
     offenders = sorted((module, imported) for module, imports in graph.items() for imported in imports
-                       if imported.rsplit(".", 1)[-1] == "command" and module != "colonslam.cli")
+                       if _is_command(imported) and not _is_command(module))
     assert offenders == []
+
+
+def unit(module: str) -> str:
+    """The layer table's unit of a module: its package under ``colonslam`` (``topo``), a top-level module
+    (``errors``), ``colonslam`` for the package root, ``explorer`` for ``colonslam_explorer``."""
+    parts = module.split(".")
+    if parts[0] == "colonslam_explorer":
+        return "explorer"
+    return parts[1] if len(parts) > 1 else "colonslam"
+
+
+def layer_table(text: str) -> dict[str, int]:
+    """unit -> layer from the rows ``| N | `a`, `b` | why |`` under the heading ``## Layers``."""
+    section = text.split("\n## Layers", 1)[1].split("\n## ", 1)[0]
+    layers: dict[str, int] = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 3 and cells[0].isdigit():
+            for name in re.findall(r"`([^`]+)`", cells[1]):
+                assert name not in layers, f"{name} is in two layers"
+                layers[name] = int(cells[0])
+    return layers
+
+
+def upward_edges(graph: dict[str, set[str]], layers: dict[str, int]) -> list[tuple[str, str]]:
+    """Imports from a module into a unit of a higher layer, and any import where either side has no layer."""
+    return sorted((module, imported) for module, imports in graph.items() for imported in imports
+                  if layers.get(unit(imported), math.inf) > layers.get(unit(module), -1))
+
+
+def test_the_layer_table_places_every_package():
+    layers = layer_table(DOC.read_text())
+    assert {"errors", "io", "topo", "batch", "commands", "cli"} <= set(layers)
+    unplaced = sorted({unit(m) for m in _graph()} - set(layers))
+    assert unplaced == [], "a package or top-level module that docs/architecture.md's layer table does not name"
+    assert sorted(set(layers) - {unit(m) for m in _graph()}) == [], "the layer table names a unit that is not there"
+
+
+def test_no_import_goes_up_the_layers():
+    assert upward_edges(_graph(), layer_table(DOC.read_text())) == []
+
+
+def test_the_layer_check_sees_an_upward_import():
+    layers = {"errors": 0, "topo": 4, "evaluation": 6, "commands": 11}
+    graph = {"colonslam.topo.slam": {"colonslam.errors", "colonslam.evaluation.metrics"},
+             "colonslam.evaluation.metrics": {"colonslam.topo.map"},
+             "colonslam.errors": set(), "colonslam.newpackage.x": {"colonslam.errors"},
+             "colonslam.commands.run": {"colonslam.topo.slam"}}
+    assert upward_edges(graph, layers) == [("colonslam.newpackage.x", "colonslam.errors"),
+                                           ("colonslam.topo.slam", "colonslam.evaluation.metrics")]
+    text = "x\n## Layers\n| layer | units | why |\n|---|---|---|\n| 0 | `errors`, `threads` | a |\n| 4 | `topo` | b |\n"
+    assert layer_table(text) == {"errors": 0, "threads": 0, "topo": 4}
+
+
+def test_imports_inside_functions_count(tmp_path):
+    path = tmp_path / "mod.py"
+    path.write_text("def f():\n    from colonslam.evaluation import maps\n    import colonslam.topo.slam\n\n\n"
+                    "class C:\n    def g(self):\n        from ..io.atomic import atomic_write_text\n")
+    known = {"colonslam.evaluation.maps": Path(), "colonslam.topo.slam": Path(), "colonslam.io.atomic": Path()}
+    found = _imports("colonslam.topo.mod", path, known)
+    assert found == {"colonslam.evaluation.maps", "colonslam.topo.slam", "colonslam.io.atomic"}
 
 
 # docs/architecture.md names modules and functions; a newcomer follows them, so each must exist.

@@ -17,10 +17,10 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
-from colonslam.batch.executor import RayExecutor, Resources, SequentialExecutor, TaskError, start_ray  # noqa: E402
 from colonslam.batch.runner import plan, run_batch  # noqa: E402
 from colonslam.batch.sequences import SequenceJob, fingerprint, map_job, previous_result  # noqa: E402
 from colonslam.cli import main  # noqa: E402
+from colonslam.executor import RayExecutor, Resources, SequentialExecutor, TaskError, start_ray  # noqa: E402
 from colonslam.topo.config import SLAMConfig  # noqa: E402
 
 MODE = ["--mode", "retrieval"]
@@ -236,8 +236,8 @@ def test_simulate_seeds_on_ray_equals_the_sequential_simulations(local_ray, sequ
 
 
 def test_parse_seeds():
-    from colonslam.batch.loops import parse_seeds
     from colonslam.errors import ConfigError
+    from colonslam.sim.seeds import parse_seeds
 
     assert parse_seeds("1000-1003") == [1000, 1001, 1002, 1003]
     assert parse_seeds("1,5,7-9,5") == [1, 5, 7, 8, 9]
@@ -249,12 +249,12 @@ def test_parse_seeds():
 def test_training_activations_cached_on_ray_equal_the_sequential_ones(local_ray, sequences, tmp_path):
     import numpy as np
 
-    from colonslam.batch.loops import prefilled_trunk_cache
     from colonslam.features.backbones import build_backbone
     from colonslam.features.cache import ArrayCache
     from colonslam.io.sequence import read_sequence
     from colonslam.training.data import trunk_features
     from colonslam.training.loop import TrainConfig
+    from colonslam.training.trunk import prefilled_trunk_cache
 
     config = TrainConfig()
     paths = sequences[1:]
@@ -274,8 +274,8 @@ def test_training_activations_cached_on_ray_equal_the_sequential_ones(local_ray,
 def test_ablation_on_ray_has_the_sequential_rows(local_ray):
     import test_evaluation_tables as tables
 
-    from colonslam.batch.loops import ablation_over
     from colonslam.evaluation.ablation import TABLE1, run_ablation
+    from colonslam.evaluation.ablation_tasks import ablation_over
 
     for module in {tables.__name__, tables.TableScorer.__module__}:
         ray.cloudpickle.register_pickle_by_value(sys.modules[module])

@@ -296,9 +296,9 @@ def test_map_folders_inside_a_sequence_that_it_ignores_are_accepted(tmp_path):
 def test_train_replaces_a_checkpoint_and_other_files_only_with_overwrite(tmp_path):
     import torch
 
+    from colonslam.commands.train import check_checkpoint_output
     from colonslam.errors import OutputError
     from colonslam.features.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
-    from colonslam.training.command import check_checkpoint_output
 
     torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION}, tmp_path / "L.pt")
     check_checkpoint_output(tmp_path / "L.pt")  # an earlier checkpoint: replaced

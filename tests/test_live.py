@@ -199,7 +199,7 @@ def test_resuming_a_finished_run_does_nothing(sequence, offline, tmp_path):
 
 def test_the_mapping_process_gets_the_same_options():
     from colonslam.cli import build_parser
-    from colonslam.live.console import worker_argv
+    from colonslam.commands.live import worker_argv
 
     argv = ["--threads", "3", "live", "in.mp4", "--out", "o", "--camera", "c.json", "--crop", "0,0,192,192",
             "--fps", "30", "--stride", "3", "--max-frames", "500", "--speed", "2", "--resume",

@@ -14,7 +14,6 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from colonslam.batch.executor import Resources, TaskError
 from colonslam.batch.inputs import BatchInput, classify
 from colonslam.batch.sequences import (
     FRONTEND_DIR,
@@ -26,6 +25,7 @@ from colonslam.batch.sequences import (
     previous_result,
 )
 from colonslam.errors import ColonSLAMError, ConfigError
+from colonslam.executor import Resources, TaskError
 from colonslam.io.atomic import atomic_write_text
 from colonslam.topo.config import SLAMConfig
 

@@ -27,7 +27,6 @@ from pathlib import Path
 from typing import IO, TYPE_CHECKING
 
 from colonslam.errors import ColonSLAMError
-from colonslam.io.atomic import atomic_directory, atomic_write_text
 from colonslam.topo.config import SLAMConfig
 
 if TYPE_CHECKING:
@@ -150,31 +149,6 @@ def previous_result(job: SequenceJob) -> SequenceResult | None:
     return result
 
 
-# Models loaded in this process, reused by every later task the process runs (one per worker).
-_MODELS: dict[tuple, object] = {}
-_LOADED: set[tuple] = set()
-
-
-def process_models(config: SLAMConfig):
-    """This process's ``Models`` for the config's model settings (each model loads on first use)."""
-    from colonslam.topo.models import Models
-
-    key = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
-           config.max_image_side, config.prefilter, config.lg_adaptive)
-    return _MODELS.setdefault(key, Models(config))
-
-
-def worker_models(config: SLAMConfig):
-    """(scorer, matcher, loaded_now) for the config, loading each model once per process."""
-    models = process_models(config)
-    need = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
-            config.max_image_side, config.prefilter, config.lg_adaptive, config.scorer_mode, config.uses_lightglue)
-    loaded_now = need not in _LOADED
-    scorer, matcher = models.for_config(config)
-    _LOADED.add(need)
-    return scorer, matcher, loaded_now
-
-
 # The front end's XFeat + LighterGlue, one per process and setting, like the models above.
 _FRONTEND_MATCHERS: dict[tuple, object] = {}
 
@@ -238,9 +212,10 @@ def map_job(job: SequenceJob) -> SequenceResult:
 
 
 def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: float) -> None:
+    from colonslam.evaluation.maps import map_and_score
     from colonslam.io.sequence import read_sequence
-    from colonslam.topo.map import export_graphml, save_map
-    from colonslam.topo.slam import map_sequence
+    from colonslam.topo.map import save_map
+    from colonslam.topo.models import worker_models
 
     config = job.config
     stamp = fingerprint(job)
@@ -250,28 +225,20 @@ def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: flo
     scorer, matcher, result.models_loaded = worker_models(config)
     log.write(f"{config.label()}: {len(sequence)} submaps, {sequence.num_keyframes} keyframes, {result.device}, "
               f"models {'loaded' if result.models_loaded else 'already loaded in this worker'}\n")
-    tmap = map_sequence(sequence, config, scorer, matcher, on_decision=lambda d: log.write(
+    mapped = map_and_score(sequence, config, scorer, matcher, on_decision=lambda d: log.write(
         f"submap {d.submap} -> node {d.node} ({d.trigger}, {d.elapsed_ms:.0f} ms)\n"))
+    tmap = mapped.tmap
     result.nodes, result.edges = len(tmap.nodes), len(tmap.edges)
-    report = None
-    if sequence.labels is not None:
-        from colonslam.evaluation.maps import evaluation_report
-        from colonslam.evaluation.metrics import evaluate_nodes
-
-        evaluation = evaluate_nodes(tmap.nodes, sequence.labels)
-        report = evaluation_report(tmap, evaluation)
-        s = evaluation.summary()
+    extra = {}
+    if mapped.evaluation is not None:
+        s = mapped.evaluation.summary()
         result.labelled = True
         result.precision, result.recall, result.f05 = s["precision"], s["recall"], s["f05"]
         result.tp, result.fp, result.tn, result.fn = s["TP"], s["FP"], s["TN"], s["FN"]
         log.write(f"against labels.txt: P {s['precision']:.3f} R {s['recall']:.3f} F0.5 {s['f05']:.3f}\n")
+        extra["evaluation.json"] = json.dumps({sequence.name: mapped.report()}, indent=1) + "\n"
     result.status = "done"
     result.seconds = time.perf_counter() - start  # recorded in batch.json
-    with atomic_directory(job.map_dir, overwrite=True) as tmp:
-        save_map(tmap, tmp)
-        export_graphml(tmap, tmp / "map.graphml")
-        if report is not None:
-            atomic_write_text(tmp / "evaluation.json", json.dumps({sequence.name: report}, indent=1) + "\n")
-        atomic_write_text(tmp / RECORD, json.dumps({"fingerprint": stamp, "result": result.to_dict()}, indent=1)
-                          + "\n")
+    extra[RECORD] = json.dumps({"fingerprint": stamp, "result": result.to_dict()}, indent=1) + "\n"
+    save_map(tmap, job.map_dir, extra=extra)
     log.write(f"{len(tmap.nodes)} nodes, {len(tmap.edges)} edges written to {job.map_dir}\n")

@@ -8,10 +8,11 @@ import sys
 import time
 from pathlib import Path
 
-from colonslam.batch.executor import Resources, make_executor
 from colonslam.batch.runner import plan, run_batch
 from colonslam.batch.sequences import SequenceResult, VideoOptions
+from colonslam.commands.common import executor_from_args
 from colonslam.errors import ConfigError, one_line
+from colonslam.executor import Resources
 from colonslam.io.paths import check_new_output
 
 # A GPU is shared by this many sequences when the cluster has GPUs (L and LightGlue need < 2 GB each).
@@ -153,7 +154,7 @@ def batch_command(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     log = lambda message: print(message, file=sys.stderr, flush=True)  # noqa: E731
     started = time.perf_counter()
-    executor = make_executor(args.address, args.workers, args.sequential, args.retries, log=log)
+    executor = executor_from_args(args, ray_by_default=True, log=log)
     resources = task_resources(args, executor)
     slots = executor.slots(resources)
     log(f"{len(batch_plan.jobs)} sequences, {config.label()}; {executor.describe()}; each task "

@@ -58,7 +58,7 @@ def evaluate_maps(args) -> int:
 def ablation(args) -> int:
     from rich.console import Console
 
-    from colonslam.batch.executor import executor_from_args
+    from colonslam.commands.common import executor_from_args
     from colonslam.evaluation.ablation import ablation_into, run_ablation
     from colonslam.evaluation.tables import machine_description, select_variants, table_rows
     from colonslam.progress import progress_bar
@@ -92,7 +92,7 @@ def ablation(args) -> int:
         return run_ablation(sequences, base, models, on_progress=on_progress, **callbacks)
 
     if executor.name != "sequential":  # each sequence's rows as one task (row runtimes then share the machine)
-        from colonslam.batch.loops import ablation_over
+        from colonslam.evaluation.ablation_tasks import ablation_over
 
         def runner(sequences, base, models, variants, **callbacks):
             return ablation_over(executor, sequences, base, variants, **callbacks)

@@ -1,6 +1,6 @@
 """``colonslam simulate``: profile + overrides -> one sequence folder, or a folder of sequences.
 
-The work is ``colonslam.sim.sequences`` (and ``colonslam.batch.loops.simulate_seeds`` for
+The work is ``colonslam.sim.sequences`` (and ``colonslam.sim.seeds.simulate_seeds`` for
 ``--seeds``); this module reads the options and prints what was written.
 """
 
@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from colonslam.config import load_config
+from colonslam.commands.common import executor_from_args
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.sim.sequences import check_seed, holds_sequences, simulate_sequences, simulation_config
 from colonslam.sim.simulate import SimulationResult
@@ -35,9 +35,8 @@ def simulate_command(args) -> int:
 
 
 def _simulate_seeds(args, config, config_of) -> int:
-    """``--seeds A-B``: one sequence per seed through the batch executor (Ray when installed)."""
-    from colonslam.batch.executor import executor_from_args
-    from colonslam.batch.loops import parse_seeds, simulate_seeds
+    """``--seeds A-B``: one sequence per seed through the executor (Ray when installed)."""
+    from colonslam.sim.seeds import parse_seeds, simulate_seeds
 
     seeds = parse_seeds(args.seeds)
     executor = executor_from_args(args, ray_by_default=True, log=lambda m: print(m, file=sys.stderr, flush=True))
@@ -60,15 +59,3 @@ def _report(result: SimulationResult) -> None:
           f"(rendering {result.render_seconds:.1f} s, {result.num_keyframes / max(result.render_seconds, 1e-9):.1f} "
           f"frames/s)")
     print(f"  labels: {s.format()}")
-
-
-def relabel_command(args) -> int:
-    from colonslam.sim.config import GroundTruthConfig
-    from colonslam.sim.relabel import recorded_world, relabel_sequence
-
-    ground_truth = load_config(GroundTruthConfig(), args.config, args.set, table="ground_truth")
-    root = Path(args.sequence)
-    statistics = relabel_sequence(root, ground_truth, recorded_world(root, args.mesh, args.centerline))
-    print(f"{root}: labels rewritten")
-    print(f"  labels: {statistics.format()}")
-    return 0

@@ -60,7 +60,7 @@ def check_checkpoint_output(out: Path, overwrite: bool = False) -> None:
 def train_command(args) -> int:
     from rich.console import Console
 
-    from colonslam.batch.executor import executor_from_args
+    from colonslam.commands.common import executor_from_args
     from colonslam.progress import progress_bar
 
     config = load_config(TrainConfig(), getattr(args, "config", None), getattr(args, "set", []) or [], table="train")

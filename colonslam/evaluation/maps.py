@@ -2,20 +2,24 @@
 
 The protocol is ``metrics.evaluate_nodes`` (docs/evaluation.md); this module finds each map's
 labels, builds the per-map report (summary, outcome per submap, false localizations per node)
-and writes the reports and the Fig. 3-style figures into a folder.
+and writes the reports and the Fig. 3-style figures into a folder. ``map_and_score`` is the one
+map-then-score step that ``colonslam run`` and every ``colonslam batch`` task share.
 """
 
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from colonslam.evaluation.metrics import Evaluation, evaluate_nodes
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.labels import labels_for_map
-from colonslam.io.model import CovisibilityLabels
-from colonslam.topo.map import TopologicalMap, load_map
+from colonslam.io.model import CovisibilityLabels, Sequence
+from colonslam.topo.config import SLAMConfig
+from colonslam.topo.map import Decision, TopologicalMap, load_map
+from colonslam.topo.slam import map_sequence
 
 
 @dataclass
@@ -42,6 +46,25 @@ def evaluation_report(tmap: TopologicalMap, evaluation: Evaluation) -> dict:
     return {"summary": evaluation.summary(), "outcome": {str(k): v for k, v in sorted(evaluation.outcome.items())},
             "false_localizations": {str(n): {"false": s, "members": tmap.nodes[n]}
                                     for n, s in evaluation.false_localizations(tmap.nodes).items()}}
+
+
+@dataclass
+class MappedSequence:
+    """A sequence's new map and, when the sequence has labels, the map's evaluation against them."""
+
+    tmap: TopologicalMap
+    evaluation: Evaluation | None
+
+    def report(self) -> dict | None:
+        return None if self.evaluation is None else evaluation_report(self.tmap, self.evaluation)
+
+
+def map_and_score(sequence: Sequence, config: SLAMConfig, scorer, matcher,
+                  on_decision: Callable[[Decision], None] | None = None) -> MappedSequence:
+    """Map ``sequence`` (``topo.slam.map_sequence``) and score it against its own labels, if any."""
+    tmap = map_sequence(sequence, config, scorer, matcher, on_decision=on_decision)
+    evaluation = evaluate_nodes(tmap.nodes, sequence.labels) if sequence.labels is not None else None
+    return MappedSequence(tmap, evaluation)
 
 
 def score_map(map_dir: str | Path, labels_path: str | Path | None = None) -> MapScore:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -185,8 +186,9 @@ def corrected(decisions: list[Decision], corrections: list[Correction], config: 
     return fixed
 
 
-def save_map(tmap: TopologicalMap, map_dir: str | Path) -> Path:
-    """Write map.json, results.txt and map.graphml as one folder that replaces ``map_dir`` whole.
+def save_map(tmap: TopologicalMap, map_dir: str | Path, extra: Mapping[str, str] | None = None) -> Path:
+    """Write map.json, results.txt and map.graphml (and ``extra``: file name -> text, e.g. a batch
+    task's record) as one folder that replaces ``map_dir`` whole.
 
     The folder is built beside ``map_dir`` and swapped in only when complete, so a crash at any
     point leaves either the previous map or the new one, never new map.json beside old results.
@@ -200,6 +202,8 @@ def save_map(tmap: TopologicalMap, map_dir: str | Path) -> Path:
         atomic_write_text(tmp / "map.json", document)
         atomic_write_text(tmp / "results.txt", tmap.results_text())
         export_graphml(tmap, tmp / "map.graphml")
+        for name, text in (extra or {}).items():
+            atomic_write_text(tmp / name, text)
     return map_dir
 
 

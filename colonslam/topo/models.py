@@ -61,3 +61,26 @@ class Models:
             line += (f"; score_rule {config.score_rule} with the checkpoint's th_sim, which was calibrated for the "
                      "vote: sweep it (colonslam evaluate --sweep SEQ --set score_rule=...)")
         return line
+
+
+# Models loaded in this process, reused by every later task the process runs (one per worker).
+_MODELS: dict[tuple, object] = {}
+_LOADED: set[tuple] = set()
+
+
+def process_models(config: SLAMConfig):
+    """This process's ``Models`` for the config's model settings (each model loads on first use)."""
+    key = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
+           config.max_image_side, config.prefilter, config.lg_adaptive)
+    return _MODELS.setdefault(key, Models(config))
+
+
+def worker_models(config: SLAMConfig):
+    """(scorer, matcher, loaded_now) for the config, loading each model once per process."""
+    models = process_models(config)
+    need = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
+            config.max_image_side, config.prefilter, config.lg_adaptive, config.scorer_mode, config.uses_lightglue)
+    loaded_now = need not in _LOADED
+    scorer, matcher = models.for_config(config)
+    _LOADED.add(need)
+    return scorer, matcher, loaded_now

@@ -134,11 +134,11 @@ def train_checkpoint(out: str | Path, train_paths: list[Path], val_paths: list[P
     """``colonslam train``: ``train_network`` (or, ``self_supervised``, ``adapt.train_self_supervised``
     from the checkpoint ``init`` on unlabelled ``train_paths``), then the checkpoint written to ``out``.
 
-    With a parallel ``executor`` (``colonslam.batch``) the trunk activations are computed first,
+    With a parallel ``executor`` (``colonslam.executor``) the trunk activations are computed first,
     one task per sequence, into ``cache_dir`` (or a scratch folder beside ``out``).
     """
-    from colonslam.batch.executor import SequentialExecutor
-    from colonslam.batch.loops import prefilled_trunk_cache
+    from colonslam.executor import SequentialExecutor
+    from colonslam.training.trunk import prefilled_trunk_cache
 
     check_splits(train_paths, val_paths)
     out = Path(out)
