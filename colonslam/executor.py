@@ -3,7 +3,8 @@
 Every heavy loop of the project (sequences of a batch, simulator seeds, training sequences whose
 trunk activations are cached, ablation sequences) hands a picklable function and its items to an
 ``Executor`` and gets results back as they finish. The sequential executor runs them in this
-process, in order, so it is also the reference the Ray path must reproduce.
+process, in order, so it is also the reference the Ray path must reproduce. This module knows no
+stage and no command line: a command turns its flags into ``ExecutorSettings``.
 
 Ray starts embedded on this machine unless an address is given. Embedded, it binds to the
 loopback interface only and never reports usage statistics: colonoscopy data stays on the

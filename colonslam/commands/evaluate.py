@@ -29,6 +29,18 @@ def _print_table(title: str, header: list[str], rows: list[list[str]]) -> None:
     Console().print(table)
 
 
+def need_out(args, message: str) -> None:
+    if not args.out:
+        raise ConfigError("--out", message)
+    check_output_folder(args.out)
+
+
+def loop_inputs(args, paths: list[str]) -> tuple[SLAMConfig, list]:
+    """The loop's configuration and every input sequence, each checked before the first loop runs."""
+    base = load_config(SLAMConfig(), args.config, args.set, table="slam")
+    return base, [read_sequence(path) for path in paths]
+
+
 def evaluate_maps(args) -> int:
     from colonslam.evaluation.maps import score_map, write_scores
 
@@ -64,12 +76,9 @@ def ablation(args) -> int:
     from colonslam.progress import progress_bar
     from colonslam.topo.models import Models
 
-    if not args.out:
-        raise ConfigError("--out", "the ablation needs --out DIR for its CSV and Markdown tables")
-    check_output_folder(args.out)
+    need_out(args, "the ablation needs --out DIR for its CSV and Markdown tables")
     variants = select_variants(args.rows)
-    base = load_config(SLAMConfig(), args.config, args.set, table="slam")
-    sequences = [read_sequence(path) for path in args.ablation]
+    base, sequences = loop_inputs(args, args.ablation)
     console = Console(stderr=True)
 
     def on_row(row) -> None:
@@ -112,12 +121,9 @@ def sweep(args) -> int:
     from colonslam.evaluation.sweep import sweep_into
     from colonslam.topo.models import Models
 
-    if not args.out:
-        raise ConfigError("--out", "the sweep needs --out DIR for its PNG and CSV")
-    check_output_folder(args.out)
+    need_out(args, "the sweep needs --out DIR for its PNG and CSV")
     modes = [m.strip() for m in args.sweep_modes.split(",") if m.strip()]
-    base = load_config(SLAMConfig(), args.config, args.set, table="slam")
-    sequences = [read_sequence(path) for path in args.sweep]
+    base, sequences = loop_inputs(args, args.sweep)
     png, table = sweep_into(args.out, sequences, base, modes, Models(base))
     print(f"PR sweep over th_sim written to {png} and {table}")
     return 0
