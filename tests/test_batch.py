@@ -71,7 +71,8 @@ def decisions(map_dir: Path) -> list[dict]:
 
 
 def assert_same_map(batch_map: Path, run_map: Path) -> None:
-    assert (batch_map / "results.txt").read_bytes() == (run_map / "results.txt").read_bytes()
+    for name in ("results.txt", "map.graphml"):
+        assert (batch_map / name).read_bytes() == (run_map / name).read_bytes(), name
     assert decisions(batch_map) == decisions(run_map)
 
 

@@ -170,3 +170,14 @@ def test_a_partial_folder_a_live_writer_holds_is_left_alone(tmp_path):
     save_map(a, map_dir)
     assert not busy.exists() and all(p.is_dir() for p in others)
     assert load_map(map_dir).nodes == a.nodes
+
+
+def test_extra_files_are_saved_in_the_same_folder_and_replaced_with_it(tmp_path):
+    a, b = _maps()
+    map_dir = tmp_path / "map"
+    save_map(a, map_dir, extra={"batch.json": "{}\n", "evaluation.json": "{\"s\": 1}\n"})
+    assert sorted(p.name for p in map_dir.iterdir()) == ["batch.json", "evaluation.json", "map.graphml", "map.json",
+                                                         "results.txt"]
+    assert (map_dir / "evaluation.json").read_text() == "{\"s\": 1}\n" and load_map(map_dir).nodes == a.nodes
+    save_map(b, map_dir)  # the whole folder is replaced: no record of the earlier map survives beside the new one
+    assert sorted(p.name for p in map_dir.iterdir()) == ["map.graphml", "map.json", "results.txt"]
