@@ -304,7 +304,7 @@ def _finish_submap(track: SubmapTrack, state: RunState, work: Path, camera: Came
     clock.add("writing", mark)
     summary = {"name": name, "first_frame": track.keyframes[0].index, "last_frame": track.last_tracked,
                "t_start": round(track.keyframes[0].t, 4), "t_end": round(track.keyframes[-1].t, 4),
-               "end": track.end, **info}
+               "end": track.end, "densified": track.densified, **info}
     state.submaps.append(summary)
     log(f"submap {name}: {len(keyframes)} keyframes, frames {summary['first_frame']}-{summary['last_frame']}, "
         + (f"{len(result.points)} points" if posed else f"no poses ({info['status']})"))

@@ -10,6 +10,12 @@ inserts a keyframe before it loses the map. Frames rejected by triage count as f
 Untracked for longer than ``lost_after_s`` (and ``min_lost_frames`` frames): tracking is lost,
 the submap ends at its last tracked frame and the next usable frame starts a new one. Runs too
 short to initialise a map are dropped and reported, as a SLAM's failed initialisations are.
+
+Keyframes come at most every ``keyframe_max_interval_s`` when the view changes slowly, so a short
+clip that tracks throughout (20 frames of 25 fps video) ends with two or three keyframes even when
+every frame matched with hundreds of inliers. Such a run is not a failed initialisation: while a run
+has fewer than ``min_keyframes`` keyframes its tracked frames are kept, and if it ends that way but
+tracked long enough, its keyframes are re-picked from them, spread evenly (``spread``).
 """
 
 from __future__ import annotations
@@ -52,6 +58,7 @@ class SubmapTrack:
     pairs: dict[tuple[int, int], Verified]  # verified matches between keyframe positions (i < j)
     end: str  # tracking_lost | end_of_input | split
     last_tracked: int  # input index of the last tracked frame
+    densified: bool = False  # keyframes re-picked from the tracked frames of a short, well-tracked run
 
     @property
     def span(self) -> tuple[float, float]:
@@ -115,6 +122,7 @@ class Tracker:
         self.last_tracked_t = -np.inf
         self.last_tracked_index = -1
         self.failures = 0
+        self.young: list[TrackedFrame] = []  # tracked frames while the run has too few keyframes
 
     @property
     def active(self) -> bool:
@@ -156,6 +164,7 @@ class Tracker:
         else:
             self.stats.log.append((frame.index, "start", 0))
         self.keyframes = [frame]
+        self.young = [frame]
         self.last_tracked_t, self.last_tracked_index = frame.t, frame.index
 
     def _ok(self, v: Verified) -> bool:
@@ -181,6 +190,7 @@ class Tracker:
         self.candidate = (frame, v)
         if new_keyframe:
             self._promote()
+        self._remember(frame)
         self.stats.log.append((frame.index, "keyframe" if new_keyframe else "tracked", v.inliers))
         return v
 
@@ -191,19 +201,42 @@ class Tracker:
         self.candidate = None
         self.best = 0
 
+    def _remember(self, frame: TrackedFrame) -> None:
+        """Keep the young run's tracked frames (thinned to every other one when many), none once it has
+        enough keyframes: memory stays bounded by ``4 * min_keyframes`` frames."""
+        if len(self.keyframes) >= self.config.min_keyframes:
+            self.young = []
+            return
+        self.young.append(frame)
+        if len(self.young) > 4 * self.config.min_keyframes:
+            self.young = self.young[:-1:2] + [self.young[-1]]
+
     def _close(self, end: str) -> SubmapTrack | None:
         if self.candidate is not None:
             self._promote()
-        keyframes, pairs, last = self.keyframes, self.pairs, self.last_tracked_index
+        keyframes, pairs, last, young = self.keyframes, self.pairs, self.last_tracked_index, self.young
         self._reset()
         duration = keyframes[-1].t - keyframes[0].t
+        densified = len(keyframes) < self.config.min_keyframes <= len(young)
+        if densified:
+            keyframes, pairs = spread(young, self.config.min_keyframes + 1), {}  # reconstruction matches them
         if len(keyframes) < self.config.min_keyframes or duration < self.config.min_submap_s:
             self.stats.short_runs.append((keyframes[0].index, last))
             return None
-        return SubmapTrack(keyframes, pairs, end, last)
+        return SubmapTrack(keyframes, pairs, end, last, densified)
 
     def split_if_long(self) -> SubmapTrack | None:
         """A submap that reached ``max_keyframes`` ends here (no loss); the next frame starts the next one."""
         if len(self.keyframes) >= self.config.max_keyframes and self.candidate is None:
             return self._close("split")
         return None
+
+
+def spread(frames: list[TrackedFrame], count: int) -> list[TrackedFrame]:
+    """``count`` of ``frames`` (all when fewer), evenly spaced in time, the first and the last included."""
+    if len(frames) <= count:
+        return list(frames)
+    times = np.array([f.t for f in frames])
+    targets = np.linspace(times[0], times[-1], count)
+    picks = sorted({int(np.argmin(np.abs(times - t))) for t in targets})
+    return [frames[i] for i in picks]
