@@ -49,6 +49,26 @@ class TriageConfig:
 
 
 @dataclass
+class OverlayConfig:
+    """Finding a capture card's burnt-in text and boxes (``overlay.py``); sizes at a 384-pixel long side."""
+
+    enabled: bool = True
+    stroke_px: int = 3  # opening radius: strokes thinner than about twice this are overlay, not the view
+    min_blob: float = 0.1  # bright blobs at least this share of the largest belong to the view
+    margin_px: int = 3  # the view's hull is widened by this much: its rim is never blanked
+    min_outside: float = 0.001  # share of the frame steady and bright outside the view for an overlay
+    static_range: int = 32  # grey levels: a pixel spanning fewer across the samples is steady (compression
+    # noise on the letters' edges spans about 20; tissue moves, highlights move with the light)
+    static_white: int = 180  # overlay over the view: steady, at least this bright ...
+    static_grey: int = 40  # ... and this colourless (max - min of R, G, B)
+    min_samples: int = 6  # fewer samples cannot tell steady from slow
+
+    def __post_init__(self) -> None:
+        at_least(self, stroke_px=1, margin_px=0, static_range=1, min_samples=2)
+        within(self, min_blob=(0, 1), min_outside=(0, 1))
+
+
+@dataclass
 class TrackingConfig:
     matcher: str = "xfeat+lighterglue"  # or aliked+lightglue (slower, for the paper's features)
     max_keypoints: int = 512
@@ -105,6 +125,7 @@ class ReconstructionConfig:
 class FrontendConfig:
     source: SourceConfig = field(default_factory=SourceConfig)
     triage: TriageConfig = field(default_factory=TriageConfig)
+    overlay: OverlayConfig = field(default_factory=OverlayConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     reconstruction: ReconstructionConfig = field(default_factory=ReconstructionConfig)
     default_fov_deg: float = 140.0  # field of view (diagonal) assumed without --camera: a fisheye guess

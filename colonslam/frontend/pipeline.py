@@ -154,7 +154,7 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
     tracker = Tracker(verify, config.tracking)
     tracker.stats.short_runs = [tuple(r) for r in state.short_runs]
     tracker.stats.losses = state.losses
-    triage = Triage(config.triage, source.sample(s.fov_frames))
+    triage = Triage(config.triage, source.mask_overlay(source.sample(s.fov_frames), config.overlay))
     counters = state.counters or {"read": 0, "usable": 0, "skipped": {r: 0 for r in REASONS}, "tracked": 0, "lost": 0}
     tracker.stats.tracked, tracker.stats.lost = counters["tracked"], counters["lost"]
     tracker.stats.log = [tuple(e) for e in state.log]
@@ -175,6 +175,8 @@ def run_frontend(input_path: str | Path, out: str | Path, config: FrontendConfig
             triage.count(reason)
             mark = time.perf_counter()
             features = matcher.extractor.extract([frame.rgb])[0] if reason is None else None
+            if features is not None and source.overlay is not None:
+                features = source.overlay.keep(features)
             mark = clock.add("features", mark)
             closed = tracker.push(frame.index, frame.t, frame.rgb if reason is None else None, features, reason)
             clock.add("tracking", mark)
@@ -360,6 +362,7 @@ def _report(source: FrameSource, config: FrontendConfig, camera: Camera, guessed
             "input": source.path.name, "input_kind": source.kind, "fps": source.fps, "crop": source.crop,
             "duration_s": round(source.duration, 3), "stride": source.stride,
             "camera": camera.to_dict(), "camera_guessed": guessed, "config": to_dict(config),
+            "overlay": source.overlay.summary() if source.overlay is not None else None,
             "frames": {"input": source.num_frames, "processed": c.get("usable", 0) + sum(c.get("skipped", {}).values()),
                        "usable": c.get("usable", 0), "skipped": c.get("skipped", {}), "tracked": c.get("tracked", 0),
                        "lost": c.get("lost", 0)},

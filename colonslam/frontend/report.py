@@ -28,6 +28,10 @@ def format_report(report: dict, out: Path, resumed: bool = False) -> str:
     t = report["timings"]
     lines.append(f"  time: {report['seconds']:.1f} s ({report['seconds'] / max(duration, 1e-9):.2f}x the video's "
                  f"duration): " + ", ".join(f"{k} {v:.1f} s" for k, v in t.items()))
+    overlay = report.get("overlay")
+    if overlay:
+        lines.append(f"  overlay: burnt-in text and boxes masked ({100 * overlay['border']:.1f} % of the frame in the "
+                     f"border, {100 * overlay['over_view']:.1f} % over the view)")
     if report.get("camera_guessed"):
         lines.append("  camera: guessed (a fisheye of the default field of view); pass --camera for metric accuracy")
     return "\n".join(lines)

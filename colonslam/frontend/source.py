@@ -17,6 +17,8 @@ import cv2
 import numpy as np
 
 from colonslam.errors import SequenceError
+from colonslam.frontend.config import OverlayConfig
+from colonslam.frontend.overlay import Overlay, find_overlay
 from colonslam.io.images import IMAGE_SUFFIXES, read_image
 from colonslam.io.sequence import frame_from_name, natural_key
 
@@ -77,6 +79,7 @@ class FrameSource:
             if x + w > size[0] or y + h > size[1]:
                 raise SequenceError(self.path, f"crop {x},{y},{w},{h} does not fit the {size[0]}x{size[1]} frames")
         self.size = (crop[2], crop[3]) if crop else size
+        self.overlay: Overlay | None = None  # a capture card's burnt-in text, blanked in every frame
         self.stride = stride or max(1, round(self.image_rate / (process_fps or self.image_rate)))
 
     @property
@@ -110,11 +113,17 @@ class FrameSource:
                         bytes=sum(f.stat().st_size for f in self._files))
         return info
 
+    def mask_overlay(self, samples: list[np.ndarray], config: OverlayConfig | None = None) -> list[np.ndarray]:
+        """Find the burnt-in overlay in frames spread over the input (``sample``); from now on every
+        frame comes without it. Returns the samples without it."""
+        self.overlay = find_overlay(samples, config)
+        return [self.overlay.clean(s) for s in samples] if self.overlay is not None else samples
+
     def _cropped(self, rgb: np.ndarray) -> np.ndarray:
-        if self.crop is None:
-            return rgb
-        x, y, w, h = self.crop
-        return np.ascontiguousarray(rgb[y:y + h, x:x + w])
+        if self.crop is not None:
+            x, y, w, h = self.crop
+            rgb = np.ascontiguousarray(rgb[y:y + h, x:x + w])
+        return rgb if self.overlay is None else self.overlay.clean(rgb)
 
     def frames(self, start: int = 0) -> Iterator[Frame]:
         """Frames at positions ``start``, ``start + stride``, ... (positions count every input frame)."""
