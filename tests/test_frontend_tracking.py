@@ -77,3 +77,42 @@ def test_a_long_stretch_is_split_at_max_keyframes():
     submaps, _ = run([0] * 200, max_keyframes=10)
     assert len(submaps) >= 3 and all(len(s.keyframes) <= 10 for s in submaps)
     assert submaps[0].end == "split"
+
+
+class SlowVerifier(ScriptedVerifier):
+    """A slowly moving view: every frame matches the keyframe with many inliers and little flow."""
+
+    def __call__(self, a: LocalFeatures, b: LocalFeatures) -> Verified:
+        v = super().__call__(a, b)
+        return Verified(v.matches, v.num_matches, v.parallax / 10)
+
+
+def test_a_short_clip_tracked_throughout_gets_its_keyframes_from_its_tracked_frames():
+    """20 frames of 25 fps video, all tracked: the keyframe interval alone gives 3 keyframes, too few for a map."""
+    tracker = Tracker(SlowVerifier(per_frame_loss=2), TrackingConfig())
+    for index in range(20):
+        assert tracker.push(index, (index + 1) / 25, None, features(0, index)) is None
+        assert len(tracker.young) <= 4 * tracker.config.min_keyframes + 1
+    submap = tracker.finish()
+    assert submap is not None and submap.densified and tracker.stats.short_runs == []
+    picked = [kf.index for kf in submap.keyframes]
+    assert len(picked) == 5 and picked[0] == 0 and picked[-1] == 19
+    assert min(np.diff(picked)) >= 3  # spread over the run, not bunched at its end
+    assert submap.pairs == {}  # the reconstruction verifies the new keyframe pairs itself
+
+
+def test_runs_with_enough_keyframes_keep_them_and_keep_no_frames():
+    tracker = Tracker(SlowVerifier(per_frame_loss=2), TrackingConfig())
+    for index in range(40):
+        tracker.push(index, index / 8, None, features(0, index))
+    assert len(tracker.keyframes) >= 4 and tracker.young == []
+    submap = tracker.finish()
+    assert not submap.densified and all((i, i + 1) in submap.pairs for i in range(len(submap.keyframes) - 1))
+
+
+def test_spread_picks_evenly_in_time():
+    from colonslam.frontend.tracking import TrackedFrame, spread
+
+    frames = [TrackedFrame(i, t, None, None) for i, t in enumerate([0.0, 0.1, 0.2, 0.3, 0.35, 0.4, 0.8])]
+    assert [f.index for f in spread(frames, 3)] == [0, 5, 6]
+    assert [f.index for f in spread(frames, 10)] == list(range(7))
