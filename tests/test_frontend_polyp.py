@@ -100,3 +100,21 @@ def test_twenty_frames_of_a_real_capture_give_one_posed_submap(polyp_clip, tmp_p
     assert image.shape == (288, 384, 3) and text.sum() > 300 and image[text].max() == 0  # no patient data copied
     assert json.loads((tmp_path / "seq" / "frontend.json").read_text())["overlay"] == report["overlay"]
 
+
+
+def test_a_dark_capture_is_not_taken_for_lumen_once_the_text_is_masked(tmp_path):
+    """The text's hull took in the black border: triage saw a mostly dark view (the lumen)."""
+    if not REAL_CLIP.is_file():
+        pytest.skip(f"real endoscopy clip not found at {REAL_CLIP} (set COLONSLAM_SHARED)")
+    from colonslam.frontend.config import TriageConfig
+    from colonslam.frontend.source import FrameSource
+    from colonslam.frontend.triage import Triage
+
+    source = FrameSource(write_polyp_clip(REAL_CLIP, tmp_path / "frames", first=250, count=20))
+    dark = [(0.8 * f).astype(np.uint8) for f in source.sample(24)]  # a dimmer light: 80 % of the level
+    with_text = Triage(TriageConfig(), dark)
+    masked = source.mask_overlay(dark)
+    without = Triage(TriageConfig(), masked)
+    assert sum(with_text(f)[0] == "lumen_only" for f in dark) >= 15
+    assert [without(f)[0] for f in masked] == [None] * 20
+    assert without.fov.mean() < 0.65 < with_text.fov.mean()
