@@ -66,7 +66,7 @@ def write_polyp_clip(video: Path, out: Path, first: int = 200, count: int = 20, 
     """A frame folder ``out/frame_NNN.png`` of ``count`` consecutive capture-card frames."""
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(first)
-    for i, view in enumerate(source_frames(video, first, count)):
-        image = capture_card(view, i, fps, rng)
-        cv2.imwrite(str(out / f"frame_{i + 1:03d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+    for number, view in enumerate(source_frames(video, first, count), start=1):
+        image = capture_card(view, number - 1, fps, rng)
+        cv2.imwrite(str(out / f"frame_{number:03d}.png"), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
     return out
