@@ -128,23 +128,93 @@ def _partials(map_dir: Path) -> list[Path]:
                   and p.name.endswith(".partial"))
 
 
-def test_the_next_save_removes_what_killed_saves_left(tmp_path):
-    """Every kill point, including the one after the swap where the partial folder holds the whole old map."""
+def _leftovers(map_dir: Path) -> list[Path]:
+    """Everything a save of ``map_dir`` puts beside it: partial folders, a previous folder."""
+    return sorted(p for p in map_dir.parent.iterdir() if p.name.startswith(f".{map_dir.name}."))
+
+
+@pytest.mark.parametrize("swap", [True, False], ids=["atomic swap", "two renames"])
+def test_the_next_save_removes_what_killed_saves_left(tmp_path, swap):
+    """Every kill point, including the one after the swap where the partial folder holds the whole old
+    map and, without an atomic swap, the ones between and after the two renames (a previous folder)."""
     a, b = _maps()
-    held_old_map = False
+    held_old_map = previous_left = False
     for kill_at in range(1, 100):
         map_dir = tmp_path / f"map_{kill_at}"
         save_map(a, map_dir)
-        if not _killed_save(map_dir, b, kill_at, after=True, swap=True):
+        if not _killed_save(map_dir, b, kill_at, after=True, swap=swap):
             break
-        left = _partials(map_dir)
+        left = _leftovers(map_dir)
         held_old_map = held_old_map or any((p / "map.json").is_file() for p in left)
+        previous_left = previous_left or any(".previous-" in p.name for p in left)
         save_map(b, map_dir)
-        assert _partials(map_dir) == [], kill_at
+        assert _leftovers(map_dir) == [], kill_at
         assert load_map(map_dir).nodes == b.nodes
     else:
         pytest.fail("the save never ended")
-    assert held_old_map
+    assert held_old_map and previous_left == (not swap)
+
+
+def _killed_write(path: Path, text: str) -> None:
+    """A forked child writes ``path`` through ``atomic_path`` and is killed (SIGKILL) halfway."""
+    pid = os.fork()
+    if pid == 0:
+        try:
+            with atomic.atomic_path(path) as tmp:
+                tmp.write_text(text[: len(text) // 2])
+                os.kill(os.getpid(), signal.SIGKILL)
+        finally:
+            os._exit(3)
+    _, status = os.waitpid(pid, 0)
+    assert os.WIFSIGNALED(status)
+
+
+def _temporaries(folder: Path, stem: str) -> list[Path]:
+    return sorted(p for p in folder.iterdir() if p.name.startswith(f".{stem}.") and ".tmp" in p.name)
+
+
+@pytest.mark.skipif(atomic.fcntl is None, reason="no flock on this system: nothing is cleaned")
+def test_the_next_write_of_a_file_removes_the_temporaries_killed_writes_left(tmp_path):
+    """A killed file write leaves its ``.STEM.XXXXXXXX.HOST.tmpSUFFIX``; the next write of the same file
+    removes it, and leaves alone a live writer's temporary and those of other files."""
+    target = tmp_path / "labels.txt"
+    atomic.atomic_write_text(target, "0-2\n1\n")
+    _killed_write(target, "0-1-2\n" * 100)
+    _killed_write(tmp_path / "notes.txt", "kept\n")
+    old_format = tmp_path / ".labels.abcd1234.tmp.txt"  # written before temporaries named their machine
+    old_format.write_text("half")
+    stale, others = _temporaries(tmp_path, "labels"), _temporaries(tmp_path, "notes")
+    assert target.read_text() == "0-2\n1\n" and len(stale) == 2 and len(others) == 1
+    with atomic.atomic_path(target) as busy:  # a live writer of the same file, mid-write
+        busy.write_text("0\n1-2\n")
+        atomic.atomic_write_text(target, "0-1\n2\n")
+        assert _temporaries(tmp_path, "labels") == [busy] and busy.read_text() == "0\n1-2\n"
+    assert target.read_text() == "0\n1-2\n" and _temporaries(tmp_path, "labels") == []
+    assert _temporaries(tmp_path, "notes") == others  # another file's: its own next write removes it
+    atomic.atomic_write_text(tmp_path / "notes.txt", "new\n")
+    assert _temporaries(tmp_path, "notes") == []
+
+
+@pytest.mark.skipif(atomic.fcntl is None, reason="no flock on this system: nothing is cleaned")
+def test_the_feature_cache_sweeps_its_folder_once(tmp_path):
+    """The cache writes thousands of entries into one folder: its killed writes are swept on its first
+    write, not by listing the folder at every write; a FIFO named like an entry is refused, not opened."""
+    import numpy as np
+    from hostile import deadline, fifo
+
+    from colonslam.errors import OutputError
+    from colonslam.features.cache import ArrayCache
+
+    cache = ArrayCache("trunk", disk_dir=tmp_path)
+    _killed_write(tmp_path / "trunk" / "k1.npz", "x" * 100)
+    assert len(_temporaries(tmp_path / "trunk", "k1")) == 1
+    cache.put("k2", {"a": np.arange(3)})
+    assert _temporaries(tmp_path / "trunk", "k1") == []
+    assert sorted(p.name for p in (tmp_path / "trunk").iterdir()) == ["k2.npz"]
+    fifo(tmp_path / "trunk" / "k3.npz")
+    with deadline(20), pytest.raises(OutputError, match="k3.npz: is a FIFO, not a regular feature cache entry"):
+        ArrayCache("trunk", disk_dir=tmp_path).get("k3")
+    assert ArrayCache("trunk", disk_dir=tmp_path).get("k2")["a"].tolist() == [0, 1, 2]
 
 
 @pytest.mark.skipif(atomic.fcntl is None, reason="no flock on this system: nothing is cleaned")
@@ -155,18 +225,24 @@ def test_a_partial_folder_a_live_writer_holds_is_left_alone(tmp_path):
     map_dir = save_map(a, tmp_path / "map")
     host = atomic._host()
     busy, stale = tmp_path / f".map.abcd1234.{host}.partial", tmp_path / ".map.efgh5678.partial"  # (an older name)
-    others = [tmp_path / ".map2.abcd1234.partial", tmp_path / ".map.previous-123", tmp_path / ".map.x.partial",
+    previous = tmp_path / ".map.previous-123"  # a save killed between its two renames (no atomic swap)
+    others = [tmp_path / ".map2.abcd1234.partial", tmp_path / ".map.x.partial", tmp_path / ".map.previous-x",
               tmp_path / ".map.abcd1234.another-machine.partial"]  # its lock may only be held over there
-    for folder in [busy, stale, *others]:
+    for folder in [busy, stale, previous, *others]:
         folder.mkdir()
         (folder / "map.json").write_text("{}")
-    holder = os.open(busy, os.O_RDONLY)  # flock is per open file: this is what another process's writer holds
-    fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    busy_previous = tmp_path / f".map.previous-{os.getpid()}.{host}"  # a live two-rename swap's old folder
+    busy_previous.mkdir()
+    holders = [os.open(folder, os.O_RDONLY) for folder in (busy, busy_previous)]  # flock is per open file:
+    for holder in holders:  # this is what another process's writer holds
+        fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
     try:
         save_map(b, map_dir)
-        assert busy.is_dir() and not stale.exists() and all(p.is_dir() for p in others)
+        assert busy.is_dir() and busy_previous.is_dir() and not stale.exists() and not previous.exists()
+        assert all(p.is_dir() for p in others)
     finally:
-        os.close(holder)  # the writer ends (or dies): its folder is stale from now on
+        for holder in holders:
+            os.close(holder)  # the writer ends (or dies): its folder is stale from now on
     save_map(a, map_dir)
-    assert not busy.exists() and all(p.is_dir() for p in others)
+    assert not busy.exists() and not busy_previous.exists() and all(p.is_dir() for p in others)
     assert load_map(map_dir).nodes == a.nodes

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from colonslam.io.atomic import atomic_path
+from colonslam.errors import OutputError
+from colonslam.io.atomic import atomic_path, remove_stale_temporaries
+from colonslam.io.paths import check_regular_file
 
 Arrays = dict[str, np.ndarray]
 
@@ -47,6 +49,7 @@ class ArrayCache:
         self.hits = 0
         self.misses = 0
         self.disk_hits = 0
+        self._swept = False  # the disk folder's leftovers of killed writes removed (once: it may hold 100k entries)
 
     def __len__(self) -> int:
         return len(self._items)
@@ -60,6 +63,7 @@ class ArrayCache:
         if self.disk_dir is not None:
             path = self.disk_dir / f"{key}.npz"
             if path.exists():
+                check_regular_file(path, OutputError, "feature cache entry")  # np.load of a FIFO never returns
                 try:
                     with np.load(path) as data:
                         arrays = {k: data[k] for k in data.files}
@@ -78,7 +82,10 @@ class ArrayCache:
         self._remember(key, arrays)
         if self.disk_dir is not None:
             self.disk_dir.mkdir(parents=True, exist_ok=True)
-            with atomic_path(self.disk_dir / f"{key}.npz") as tmp:
+            if not self._swept:
+                remove_stale_temporaries(self.disk_dir)
+                self._swept = True
+            with atomic_path(self.disk_dir / f"{key}.npz", clean=False) as tmp:
                 np.savez(tmp, **arrays)
 
     def _remember(self, key: str, arrays: Arrays) -> None:

@@ -9,6 +9,7 @@ import os
 import re
 import shutil
 import socket
+import stat
 import sys
 import tempfile
 from collections.abc import Iterator
@@ -21,22 +22,27 @@ except ImportError:  # pragma: no cover - Windows: no flock, so no cleaning of s
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
+def atomic_path(path: str | Path, clean: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success it replaces ``path`` in one rename.
 
     The temporary keeps the target's suffix so that writers which dispatch on it (PLY, NPZ) work.
+    It is locked while the write lasts, like a partial folder, and the temporaries that killed
+    writes of ``path`` left are removed first (``clean``; a caller writing many files into one
+    large folder, the feature cache, cleans that folder once with ``remove_stale_temporaries``).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=path.parent)
-    os.close(fd)
-    tmp_path = Path(tmp)
+    if clean:
+        remove_stale_temporaries(path.parent, path.name)
+    tmp_path, lock = _new_temporary(path)
     try:
         yield tmp_path
         os.replace(tmp_path, path)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
+        if lock is not None:
+            os.close(lock)
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
@@ -84,11 +90,16 @@ def _replace_folder(tmp: Path, path: Path) -> None:
         _remove(tmp)  # tmp now holds the previous folder (or the link that pointed at it)
         return
     # No atomic swap here: two renames, with a short window in which ``path`` is missing and the
-    # previous folder waits beside it under a name that says so.
-    old = path.with_name(f".{path.name}.previous-{os.getpid()}")
-    os.replace(path, old)
-    os.replace(tmp, path)
-    _remove(old)
+    # previous folder waits beside it under a name that says so, locked until it is removed.
+    old = path.with_name(f".{path.name}.previous-{os.getpid()}.{_host()}")
+    lock, _ = _lock(path)
+    try:
+        os.replace(path, old)
+        os.replace(tmp, path)
+        _remove(old)
+    finally:
+        if lock is not None:
+            os.close(lock)
 
 
 def _remove(path: Path) -> None:
@@ -98,17 +109,23 @@ def _remove(path: Path) -> None:
         shutil.rmtree(path, ignore_errors=True)
 
 
-def _lock(folder: Path) -> tuple[int | None, str]:
-    """Try to lock ``folder`` (flock on the folder itself): ``(fd, "locked")``, or ``(None, why not)``:
-    "busy" (a live process holds it), "gone", or "unsupported" (this file system cannot tell)."""
+def _lock(target: Path, folder: bool = True) -> tuple[int | None, str]:
+    """Try to lock ``target``, a folder or (``folder`` False) a regular file, by an flock on itself:
+    ``(fd, "locked")``, or ``(None, why not)``: "busy" (a live process holds it), "gone", "other" (a
+    file that is not a regular one, never opened in a way that could block) or "unsupported" (this
+    file system cannot tell)."""
     if fcntl is None:
         return None, "unsupported"
+    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0)
     try:
-        fd = os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0))
+        fd = os.open(target, flags | (getattr(os, "O_DIRECTORY", 0) if folder else 0))
     except FileNotFoundError:
         return None, "gone"
     except OSError:
         return None, "unsupported"
+    if not folder and not stat.S_ISREG(os.fstat(fd).st_mode):
+        os.close(fd)
+        return None, "other"
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -150,6 +167,61 @@ def _new_partial(path: Path) -> tuple[Path, int | None]:
     raise OSError(f"cannot create a temporary folder beside {path} that stays (removed 100 times)")
 
 
+def _new_temporary(path: Path) -> tuple[Path, int | None]:
+    """A new, empty ``.STEM.XXXXXXXX.HOST.tmpSUFFIX`` file beside ``path``, locked as ``_new_partial``'s folder."""
+    for _ in range(100):
+        fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".{_host()}.tmp{path.suffix}", dir=path.parent)
+        tmp = Path(name)
+        try:
+            if fcntl is not None:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # a cleaner took it for stale in this instant, and removes it
+            os.close(fd)
+            continue
+        except OSError:  # this file system has no flock: nothing is ever cleaned, nothing to hold
+            os.close(fd)
+            return tmp, None
+        if fcntl is None:
+            os.close(fd)
+            return tmp, None
+        if _still_there(tmp, fd):
+            return tmp, fd
+        os.close(fd)
+    raise OSError(f"cannot create a temporary file beside {path} that stays (removed 100 times)")
+
+
+def _remove_unowned(folder: Path, pattern: re.Pattern, kind: str) -> list[Path]:
+    """Remove the entries of ``folder`` whose names ``pattern`` matches and that no live process
+    holds locked (``kind`` "folder" or "file"; links and other kinds of entries are left alone)."""
+    try:
+        with os.scandir(folder) as entries:
+            candidates = [folder / e.name for e in entries if pattern.fullmatch(e.name)]
+    except OSError:
+        return []
+    removed = []
+    for candidate in candidates:
+        if candidate.is_symlink() or not (candidate.is_dir() if kind == "folder" else candidate.is_file()):
+            continue
+        fd, state = _lock(candidate, folder=kind == "folder")
+        if state != "locked":
+            continue
+        try:
+            if _still_there(candidate, fd):
+                if kind == "folder":
+                    shutil.rmtree(candidate, ignore_errors=True)
+                else:
+                    candidate.unlink(missing_ok=True)
+                removed.append(candidate)
+        finally:
+            os.close(fd)
+    return removed
+
+
+def _ours(name: str) -> str:
+    """The part of a leftover's name after the target's: 8 random characters, this machine's name or none."""
+    return re.escape(name) + r"\.[a-z0-9_]{8}(\." + re.escape(_host()) + ")?"
+
+
 def remove_stale_partials(path: Path) -> list[Path]:
     """Remove the ``.NAME.XXXXXXXX.HOST.partial`` folders of ``path`` that no running process writes.
 
@@ -164,25 +236,29 @@ def remove_stale_partials(path: Path) -> list[Path]:
     those of versions that wrote no machine name are judged; where the file system cannot lock a
     folder at all (some network file systems), nothing is removed.
     """
-    pattern = re.compile(re.escape(f".{path.name}.") + r"[a-z0-9_]{8}(\." + re.escape(_host()) + r")?\.partial")
-    try:
-        candidates = [p for p in path.parent.iterdir() if pattern.fullmatch(p.name)]
-    except OSError:
-        return []
-    removed = []
-    for candidate in candidates:
-        if candidate.is_symlink() or not candidate.is_dir():
-            continue
-        fd, state = _lock(candidate)
-        if state != "locked":
-            continue
-        try:
-            if _still_there(candidate, fd):
-                shutil.rmtree(candidate, ignore_errors=True)
-                removed.append(candidate)
-        finally:
-            os.close(fd)
-    return removed
+    return _remove_unowned(path.parent, re.compile(r"\." + _ours(path.name) + r"\.partial"), "folder")
+
+
+def remove_stale_previous(path: Path) -> list[Path]:
+    """Remove the ``.NAME.previous-PID.HOST`` folders of ``path`` left by saves killed between their
+    two renames (systems without an atomic swap), by ``remove_stale_partials``' rule: the writer
+    holds the old folder locked until it has removed it. Called once a new ``path`` is in place,
+    since before that such a folder may be the only copy of the previous output."""
+    host = re.escape(_host())
+    return _remove_unowned(path.parent, re.compile(re.escape(f".{path.name}.previous-") + rf"[0-9]+(\.{host})?"),
+                           "folder")
+
+
+def remove_stale_temporaries(folder: Path, name: str | None = None) -> list[Path]:
+    """Remove the ``.STEM.XXXXXXXX.HOST.tmpSUFFIX`` files of killed ``atomic_path`` writes of
+    ``folder / name`` (of every file of ``folder`` when ``name`` is None), by ``remove_stale_partials``'
+    rule: a writer holds its temporary locked until it is renamed into place or removed."""
+    if name is None:
+        pattern = r"\..+\.[a-z0-9_]{8}(\." + re.escape(_host()) + r")?\.tmp(\.[^.]*)?"
+    else:
+        stem, suffix = Path(name).stem, Path(name).suffix
+        pattern = r"\." + _ours(stem) + r"\.tmp" + re.escape(suffix)
+    return _remove_unowned(Path(folder), re.compile(pattern), "file")
 
 
 @contextlib.contextmanager
@@ -192,7 +268,8 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     An existing ``path`` is replaced only when ``overwrite`` is set, and only after the new one
     is finished (in one atomic swap where the system allows it), so a failed or killed run never
     destroys the previous output nor leaves a mix of old and new files. The partial folders that
-    killed earlier writes of ``path`` left are removed first (``remove_stale_partials``).
+    killed earlier writes of ``path`` left are removed first (``remove_stale_partials``), and the
+    previous folders that killed two-rename swaps left once the new folder is in place.
     """
     path = Path(os.path.abspath(path))  # "." or "out/" must still have a name and a parent
     if path.is_symlink():  # a link to the output folder (e.g. on another disk): write where it points
@@ -206,6 +283,8 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
     try:
         yield tmp
         _replace_folder(tmp, path)
+        if overwrite:
+            remove_stale_previous(path)
     finally:
         if os.path.lexists(tmp):
             _remove(tmp)
