@@ -24,6 +24,7 @@ from colonslam.io.atomic import atomic_write_text
 from colonslam.io.jsonfile import read_json
 from colonslam.io.labels import format_labels, is_pairs_text, read_labels
 from colonslam.io.model import CovisibilityLabels
+from colonslam.io.paths import check_regular_file
 
 try:
     import fcntl
@@ -139,6 +140,7 @@ class LabelStore:
             return
         self.path.parent.mkdir(parents=True, exist_ok=True)
         created = not self.lock_path.exists()
+        check_regular_file(self.lock_path, SequenceError, "lock file")  # opening a FIFO to write waits forever
         with open(self.lock_path, "a") as handle:
             fcntl.flock(handle, fcntl.LOCK_EX)
             try:

@@ -26,6 +26,7 @@ import viser
 
 from colonslam.errors import ColonSLAMError, one_line
 from colonslam.io.model import Sequence, Submap
+from colonslam.io.paths import check_regular_file
 from colonslam.io.sequence import read_sequence, read_submap
 from colonslam.live.folder import LiveFolder, published
 from colonslam.topo.map import Decision, load_map
@@ -167,8 +168,9 @@ class LiveMap:
 
 def read_status(folder: LiveFolder) -> dict | None:
     try:
+        check_regular_file(folder.status)  # read again and again while following: a FIFO must not block it
         data = json.loads(folder.status.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    except (OSError, ValueError, ColonSLAMError):
         return None
     return data if isinstance(data, dict) else None
 

@@ -83,10 +83,29 @@ CASES = {
     "batch --retries -1": Case(lambda t: _batch(t, "--retries", "-1"), "--retries", "must be >= 0"),
     "batch --cpus-per-task 0": Case(lambda t: _batch(t, "--cpus-per-task", "0"), "--cpus-per-task", "must be > 0"),
     "batch --gpus-per-task -1": Case(lambda t: _batch(t, "--gpus-per-task", "-1"), "--gpus-per-task", "must be >= 0"),
+    "batch --out SEQ/03, named like a submap": Case(lambda t: _batch(t, out=t / "seq" / "03"), "03",
+                                                    "03 is named like its submap folders"),
+    "batch --out inside a submap folder": Case(lambda t: _batch(t, out=t / "seq" / "01" / "b"), "01/b",
+                                               "01 is one of its submap folders"),
+    "batch of a folder of sequences, --out inside one": Case(
+        lambda t: (sequence(t / "all" / "seq_a"), sequence(t / "all" / "seq_b"),
+                   ["batch", str(t / "all"), "--out", str(t / "all" / "seq_b" / "7"), "--sequential"])[-1],
+        "seq_b/7", "7 is named like its submap folders"),
     "batch of one missing folder": Case(lambda t: ["batch", str(t / "nope"), "--out", str(t / "o"), "--sequential"],
                                         "nope", "does not exist"),
     "train --val a file": Case(lambda t: ["train", "--sequences", str(sequence(t / "seq")), "--val", str(_file(t)),
                                           "--out", str(t / "L.pt")], "a_file", "is a file, not a sequence folder"),
+    # localize: its output folder is no submap of either sequence
+    "localize --out SEQ/03, named like a submap": Case(
+        lambda t: ["localize", str(tiny_map(t)), str(t / "seq"), "--out", str(t / "seq" / "03")], "03",
+        "03 is named like its submap folders"),
+    "localize --out inside a submap of the query": Case(
+        lambda t: (tiny_map(t), sequence(t / "query"),
+                   ["localize", str(t / "map"), str(t / "query"), "--out", str(t / "query" / "01" / "loc")])[-1],
+        "01/loc", "01 is one of its submap folders"),
+    "localize --out SEQ/notes/keyframes": Case(
+        lambda t: ["localize", str(tiny_map(t)), str(t / "seq"), "--out", str(t / "seq" / "notes" / "keyframes")],
+        "keyframes", "would make notes look like a submap"),
     # snapshot, export: never into the map folder, never over a file of another kind
     "snapshot --out the map.json": Case(lambda t: ["snapshot", str(tiny_map(t)), "--out", str(t / "map" / "map.json")],
                                         "map.json", "is inside the input folder"),

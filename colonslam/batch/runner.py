@@ -25,8 +25,10 @@ from colonslam.batch.sequences import (
     map_job,
     previous_result,
 )
-from colonslam.errors import ColonSLAMError, ConfigError
+from colonslam.errors import ColonSLAMError, ConfigError, OutputError
 from colonslam.io.atomic import atomic_write_text
+from colonslam.io.layout import check_outside_submaps
+from colonslam.io.paths import check_regular_file
 from colonslam.topo.config import SLAMConfig
 
 RESERVED_NAMES = {FRONTEND_DIR, LOG_DIR}  # folders of ``out`` that are not maps
@@ -85,6 +87,9 @@ def plan(paths: Sequence[str | Path], out: str | Path, config: SLAMConfig, video
         video = VideoOptions(FrontendConfig())
     jobs = [SequenceJob(str(item.path), name, str(out), config, video if item.needs_frontend else None)
             for item, name in zip(found, names)]
+    check_outside_submaps(out, [item.path for item in found if not item.needs_frontend], "batch output")
+    for job in jobs:
+        check_regular_file(job.log_path, OutputError, "log file")  # opened for writing: a FIFO would block
     return Plan(jobs, rejected, repeated)
 
 

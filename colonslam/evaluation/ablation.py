@@ -16,11 +16,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from colonslam.errors import MapError, SequenceError, warn
+from colonslam.errors import MapError, OutputError, SequenceError, warn
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.tables import TABLE1, AblationResult, Row, Variant, machine_description, to_csv, to_markdown
 from colonslam.io.atomic import atomic_write_text
 from colonslam.io.model import Sequence
+from colonslam.io.paths import check_regular_file
 from colonslam.topo.config import SLAMConfig, config_from_map
 from colonslam.topo.map import Decision, TopologicalMap, load_map, save_map
 from colonslam.topo.scoring import sample_indices
@@ -168,6 +169,7 @@ def _same_json(recorded, value) -> bool:
 
 def read_warmup(path: Path) -> dict:
     """Warm-up times already recorded in this folder; a damaged file only loses them."""
+    check_regular_file(path, OutputError, "warm-up record")
     try:
         known = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {}
     except (OSError, UnicodeDecodeError, ValueError, RecursionError):

@@ -18,6 +18,7 @@ import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.io.images import IMAGE_SUFFIXES, read_image
+from colonslam.io.paths import check_regular_file
 from colonslam.io.sequence import frame_from_name, natural_key
 
 DEFAULT_FOLDER_FPS = 25.0
@@ -68,6 +69,7 @@ class FrameSource:
             self.num_frames = len(self._files)
         else:
             self.kind = "video"
+            check_regular_file(self.path, SequenceError, "video file")  # OpenCV would wait on a FIFO
             self.fps, self.num_frames, size = _probe_video(self.path, fps)
         if max_frames is not None:
             self.num_frames = min(self.num_frames, max_frames)
@@ -197,8 +199,10 @@ def _scan_folder(folder: Path) -> tuple[list[Path], list[int], tuple[int, int]]:
     """Images in natural order, their frame numbers, and the common size (header reads only)."""
     from PIL import Image
 
-    files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
-                   key=lambda p: natural_key(p.name))
+    named = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+    for path in named:  # a FIFO would block the reader; skipping it would drop a frame without a word
+        check_regular_file(path, SequenceError, "frame image")
+    files = sorted((p for p in named if p.is_file()), key=lambda p: natural_key(p.name))
     if not files:
         raise SequenceError(folder, "folder holds no frames (*.png, *.jpg)")
     numbers = [frame_from_name(p.name) for p in files]

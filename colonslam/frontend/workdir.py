@@ -20,7 +20,9 @@ import numpy as np
 
 from colonslam.errors import SequenceError
 from colonslam.io.atomic import atomic_directory, atomic_write_text
+from colonslam.io.jsonfile import read_json
 from colonslam.io.model import Camera, Keyframe, Sequence, Submap
+from colonslam.io.paths import check_regular_file
 from colonslam.io.ply import read_points_ply, write_points_ply
 from colonslam.io.sequence import KEYFRAME_DIR, keyframes_json, write_sequence_metadata
 
@@ -61,6 +63,7 @@ def open_work(out: Path, identity: dict, overwrite: bool, restart: bool,
         shutil.rmtree(work)
     state_path = work / "state.json"
     if work.exists():
+        check_regular_file(state_path, SequenceError, "run state file")
         try:
             data = json.loads(state_path.read_text(encoding="utf-8"))
             ok = data.get("format") == WORK_FORMAT and data.get("version") == WORK_VERSION
@@ -121,7 +124,7 @@ def write_submap(folder: Path, keyframes: list[Keyframe], points: np.ndarray | N
 
 
 def _load_submap(folder: Path, sid: int, fps: float) -> Submap:
-    entries = json.loads((folder / "keyframes.json").read_text(encoding="utf-8"))
+    entries = read_json(folder / "keyframes.json")
     keyframes = [Keyframe(image_path=folder / KEYFRAME_DIR / e["image"], frame=e["frame"], timestamp=e.get("t"),
                           pose=np.asarray(e["T_submap_cam"], float) if "T_submap_cam" in e else None)
                  for e in entries]

@@ -19,6 +19,7 @@ import numpy as np
 from PIL import Image, UnidentifiedImageError
 
 from colonslam.errors import SequenceError
+from colonslam.io.paths import check_regular_file
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
 # A keyframe larger than this is refused before decoding: 40 megapixels (e.g. 8000x5000) is far
@@ -62,6 +63,7 @@ def _open(data: bytes, path: Path) -> Image.Image:
 
 def _read_bytes(path: Path, limit: int | None = None, from_end: bool = False) -> bytes:
     """The file, or its first (``from_end``: last) ``limit`` bytes, with one-line errors."""
+    check_regular_file(path, SequenceError, "image file")
     try:
         with open(path, "rb") as handle:
             if limit is None:

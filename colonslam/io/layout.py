@@ -12,7 +12,7 @@ import os
 import re
 from pathlib import Path
 
-from colonslam.errors import SequenceError
+from colonslam.errors import OutputError, SequenceError
 from colonslam.io.images import IMAGE_SUFFIXES
 
 KEYFRAME_DIR = "KeyFrames"
@@ -134,6 +134,22 @@ def submap_clash(root: Path, folder: Path) -> str | None:
     if any(_looks_like_keyframes(part) for part in parts[1:2]):
         return f"a folder named {parts[1]} would make {parts[0]} look like a submap"
     return None
+
+
+def check_outside_submaps(out: str | Path, roots, what: str = "output") -> None:
+    """Refuse an output folder ``out`` that a sequence among ``roots`` would read as (part of) a submap
+    (``submap_clash``): the sequence would no longer load. Roots that are no readable sequence are
+    skipped; reading them reports their own problem."""
+    for root in roots:
+        if root is None or not is_sequence_folder(Path(root)):
+            continue
+        try:
+            clash = submap_clash(Path(root), Path(out))
+        except (SequenceError, OSError):
+            continue
+        if clash:
+            raise OutputError(out, f"is inside the sequence {Path(root)}, where {clash}: the {what} would be read "
+                                   f"as a submap and the sequence would no longer load (write the {what} elsewhere)")
 
 
 def keyframe_images(submap_dir: Path) -> dict[str, Path]:

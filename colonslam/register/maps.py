@@ -10,8 +10,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
-from colonslam.errors import ColonSLAMError, warn
+from colonslam.errors import ColonSLAMError, MapError, warn
 from colonslam.io.model import Sequence
+from colonslam.io.paths import check_regular_file
 from colonslam.register.node import MapRegistration, register_nodes
 from colonslam.register.pair import FeatureMatcher, RegisterConfig
 from colonslam.register.store import RegistrationFile, read_registration_file, registration_path, write_registration
@@ -25,7 +26,9 @@ def registration_settings(config: RegisterConfig, matcher: dict, sequence: Seque
 
 
 def previous_registration(map_dir: str | Path) -> RegistrationFile | None:
-    """What the map folder holds now, to reuse; a damaged file is reported and recomputed, never trusted."""
+    """What the map folder holds now, to reuse; a damaged file is reported and recomputed, never trusted.
+    A FIFO, a socket or a device in its place is no damaged file but someone else's: refused, not replaced."""
+    check_regular_file(registration_path(map_dir), MapError, "registration file")
     try:
         return read_registration_file(map_dir)
     except ColonSLAMError as error:

@@ -7,8 +7,8 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from colonslam.errors import ColonSLAMError, MapError, OutputError, warn
-from colonslam.io.layout import submap_clash
+from colonslam.errors import ColonSLAMError, MapError, warn
+from colonslam.io.layout import check_outside_submaps
 from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
@@ -31,11 +31,9 @@ def run_command(args) -> int:
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
-    clash = submap_clash(sequence.root, out)
-    if clash:
-        raise OutputError(out, f"is inside the sequence {sequence.root}, where {clash}: the map would be read as a "
-                               f"submap and the sequence would no longer load (write the map elsewhere)")
     check_cache_dir(config)
+    register = not getattr(args, "no_register", False)
+    previous = previous_registration(out) if register and is_map_folder(out) else None  # (refused before the work)
     models = Models(config)
     print(models.describe(config), file=sys.stderr)
     scorer, matcher = models.for_config(config)
@@ -50,8 +48,6 @@ def run_command(args) -> int:
                                                     f"({d.trigger}, {d.elapsed_ms:.0f} ms)")
 
         tmap = map_sequence(sequence, config, scorer, matcher, on_decision=show)
-    register = not getattr(args, "no_register", False)
-    previous = previous_registration(out) if register and is_map_folder(out) else None
     save_map(tmap, out)
     triggers = Counter(d.trigger for d in tmap.decisions)
     print(f"{sequence.name}: {len(sequence)} submaps -> {len(tmap.nodes)} nodes, {len(tmap.edges)} edges in "
@@ -89,6 +85,7 @@ def localize_command(args) -> int:
         raise MapError(args.map, "the map does not name its sequence; map reuse needs the map's keyframes")
     mapped = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
+    check_outside_submaps(out, [mapped.root, query.root], "localization")
     config = slam_config(args.config, args.set, base=config_for_reuse(tmap.config))
     check_cache_dir(config)
     start_node = getattr(args, "start_node", None)
