@@ -74,18 +74,15 @@ def check_new_output(out: str | Path, overwrite: bool = False, inputs: Iterable[
                      is_ours: Callable[[Path], bool] | None = None, what: str = "output") -> None:
     """A folder that will be written whole (a map, a sequence): checked before the work starts.
 
-    It must not be, nor contain, any input, nor lie inside an input sequence where that sequence would
-    read it as a submap; an existing folder is replaced only with ``overwrite`` and only when it is
-    empty or ``is_ours`` recognises it (an earlier output of the same kind).
+    It must not be, nor contain, any input; an existing folder is replaced only with ``overwrite``
+    and only when it is empty or ``is_ours`` recognises it (an earlier output of the same kind).
+    Where it may lie inside an input sequence, ``layout.check_outside_submaps`` is the other half.
     """
-    from colonslam.io.layout import check_outside_submaps  # (layout reads images, which use these checks)
-
-    out, inputs = Path(out), list(inputs)
+    out = Path(out)
     for source in inputs:
         if source is not None and Path(source).exists() and _same_or_inside(Path(source), out):
             raise OutputError(out, f"is the input {Path(source)} or a folder holding it; writing the {what} "
                                    f"there would replace the input (choose another folder)")
-    check_outside_submaps(out, inputs, what)
     if os.path.lexists(out):
         if not out.is_dir():
             raise OutputError(out, "exists and is not a folder")

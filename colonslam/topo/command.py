@@ -31,6 +31,7 @@ def run_command(args) -> int:
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
+    check_outside_submaps(out, [sequence.root], "map")
     check_cache_dir(config)
     register = not getattr(args, "no_register", False)
     previous = previous_registration(out) if register and is_map_folder(out) else None  # (refused before the work)
