@@ -199,6 +199,9 @@ CASES = {
                                              "01 is one of its submap folders"),
     "run --out SEQ/notes/keyframes": Case(lambda t: _run(t, out=t / "seq" / "notes" / "keyframes"), "keyframes",
                                           "would make notes look like a submap"),
+    "run --overwrite of a map whose registration.json is a FIFO": Case(
+        lambda t: (fifo(tiny_map(t) / "registration.json"), _run(t, "--overwrite"))[-1], "registration.json",
+        "is a FIFO, not a regular registration file"),
     "run with a truncated keyframe in its last submap": Case(lambda t: (sequence(t / "seq"), _truncate(
         t / "seq" / "02" / "KeyFrames" / "f_0003.png"), _run(t))[-1], "f_0003.png", "cannot be decoded"),
     "run --out under a file": Case(lambda t: _run(t, out=_file(t) / "map"), "a_file", "is a file, not a folder"),
