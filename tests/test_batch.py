@@ -59,7 +59,7 @@ def reference(sequences, tmp_path_factory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("batch_reference")
     maps = {}
     for path in sequences:
-        assert main(["--threads", "1", "run", str(path), "--out", str(root / path.name), *MODE]) == 0
+        assert main(["--threads", "1", "run", str(path), "--out", str(root / path.name), *MODE, "--no-register"]) == 0
         maps[path.name] = root / path.name
     return maps
 

@@ -191,7 +191,7 @@ def test_batch_cuts_a_video_then_maps_it_and_skips_it_the_second_time(video, tmp
     record = json.loads((out / "frames" / "batch.json").read_text())["result"]
     assert record["status"] == "done" and record["submaps"] == len(sequence)
     assert main(["--threads", "1", "run", str(out / "sequences" / "frames"), "--out", str(tmp_path / "run"),
-                 "--mode", "retrieval"]) == 0
+                 "--mode", "retrieval", "--no-register"]) == 0
     assert (out / "frames" / "results.txt").read_bytes() == (tmp_path / "run" / "results.txt").read_bytes()
     capsys.readouterr()
     assert main(argv) == 0

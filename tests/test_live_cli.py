@@ -47,7 +47,7 @@ def synthetic(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def offline(synthetic, tmp_path_factory):
     out = tmp_path_factory.mktemp("live_cli_run") / "map"
-    assert subprocess.run([*COLONSLAM, "run", str(synthetic), "--out", str(out), *RETRIEVAL], cwd=REPO,
+    assert subprocess.run([*COLONSLAM, "run", str(synthetic), "--out", str(out), *RETRIEVAL, "--no-register"], cwd=REPO,
                           capture_output=True).returncode == 0
     return load_map(out)
 

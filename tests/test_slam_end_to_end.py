@@ -31,7 +31,7 @@ def maps(tiny_sequence, tmp_path_factory):
         # node reaches the cpu profile's two pairs over th_LG, so that row would localize nothing
         paper_rule = ["--set", "lg_min_pairs=1"] if mode == "lightglue" else []
         assert main(["--threads", "2", "run", str(tiny_sequence), "--out", str(out / mode), "--mode", mode,
-                     *FAST, *paper_rule]) == 0
+                     *FAST, *paper_rule, "--no-register"]) == 0
     return out
 
 
@@ -90,7 +90,8 @@ def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_pa
         root.mkdir()
         for folder in part:
             shutil.copytree(folder, root / folder.name)
-    assert main(["--threads", "2", "run", str(first), "--out", str(tmp_path / "map"), "--mode", "full", *FAST]) == 0
+    assert main(["--threads", "2", "run", str(first), "--out", str(tmp_path / "map"), "--mode", "full", *FAST,
+                 "--no-register"]) == 0
     assert main(["localize", str(tmp_path / "map"), str(second), "--out", str(tmp_path / "loc")]) == 0
     _, decisions = load_localization(tmp_path / "loc")
     tmap = load_map(tmp_path / "map")
