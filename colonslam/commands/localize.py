@@ -7,6 +7,7 @@ from pathlib import Path
 
 from colonslam.commands.common import check_cache_dir
 from colonslam.errors import MapError
+from colonslam.io.layout import check_outside_submaps
 from colonslam.io.paths import check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
@@ -24,6 +25,7 @@ def localize_command(args) -> int:
         raise MapError(args.map, "the map does not name its sequence; map reuse needs the map's keyframes")
     mapped = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
+    check_outside_submaps(out, [mapped.root, query.root], "localization")
     config = slam_config(args.config, args.set, base=config_for_reuse(tmap.config))
     check_cache_dir(config)
     start_node = getattr(args, "start_node", None)

@@ -8,10 +8,10 @@ from collections import Counter
 from pathlib import Path
 
 from colonslam.commands.common import check_cache_dir
-from colonslam.errors import ColonSLAMError, OutputError, warn
+from colonslam.errors import ColonSLAMError, warn
 from colonslam.evaluation.maps import map_and_score
 from colonslam.io.labels import own_labels_path
-from colonslam.io.layout import submap_clash
+from colonslam.io.layout import check_outside_submaps
 from colonslam.io.paths import check_new_output
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
@@ -27,11 +27,10 @@ def run_command(args) -> int:
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
-    clash = submap_clash(sequence.root, out)
-    if clash:
-        raise OutputError(out, f"is inside the sequence {sequence.root}, where {clash}: the map would be read as a "
-                               f"submap and the sequence would no longer load (write the map elsewhere)")
+    check_outside_submaps(out, [sequence.root], "map")
     check_cache_dir(config)
+    register = not getattr(args, "no_register", False)
+    previous = previous_registration(out) if register and is_map_folder(out) else None  # (refused before the work)
     models = Models(config)
     print(models.describe(config), file=sys.stderr)
     scorer, matcher = models.for_config(config)
@@ -47,8 +46,6 @@ def run_command(args) -> int:
 
         mapped = map_and_score(sequence, config, scorer, matcher, on_decision=show)
     tmap = mapped.tmap
-    register = not getattr(args, "no_register", False)
-    previous = previous_registration(out) if register and is_map_folder(out) else None
     save_map(tmap, out)
     triggers = Counter(d.trigger for d in tmap.decisions)
     print(f"{sequence.name}: {len(sequence)} submaps -> {len(tmap.nodes)} nodes, {len(tmap.edges)} edges in "

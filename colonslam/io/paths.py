@@ -76,6 +76,7 @@ def check_new_output(out: str | Path, overwrite: bool = False, inputs: Iterable[
 
     It must not be, nor contain, any input; an existing folder is replaced only with ``overwrite``
     and only when it is empty or ``is_ours`` recognises it (an earlier output of the same kind).
+    Where it may lie inside an input sequence, ``layout.check_outside_submaps`` is the other half.
     """
     out = Path(out)
     for source in inputs:
