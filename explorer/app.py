@@ -94,7 +94,7 @@ class Explorer(SharedMap):
     def set_labels(self, labels: CovisibilityLabels | None, labelled: set[int] | None = None) -> None:
         """New ground truth (an annotation changed it): every tab recolours."""
         with self.lock:
-            self.labels, self.labelled = labels, labelled
+            self._labels_changed(labels, labelled)
             for session in list(self.sessions.values()):
                 session.refresh()
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 from colonslam.errors import ColonSLAMError, MapError, SequenceError
@@ -18,19 +19,26 @@ from colonslam_explorer.state import evaluate
 
 @dataclass
 class ExplorerData:
+    """A loaded map with its sequence and labels. ``tmap`` is the map after its decisions and
+    corrections, replayed once by ``load_map``; the explorer's end-of-replay view and its
+    evaluation are taken from it (``shared.SharedMap``), not computed again."""
+
     tmap: TopologicalMap
     sequence: Sequence
     labels: CovisibilityLabels | None = None
     labels_source: Path | None = None
     registrations: dict[int, NodeRegistration] = field(default_factory=dict)
     registration_note: str = ""  # why a registration file that exists cannot be used
-    evaluation: Evaluation | None = field(init=False, default=None)
     decision_of: dict[int, Decision] = field(init=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         check_compatible(self.tmap, self.sequence)
-        self.evaluation = evaluate(self.tmap, self.labels)
         self.decision_of = {d.submap: d for d in self.tmap.decisions}
+
+    @cached_property
+    def evaluation(self) -> Evaluation | None:
+        """The whole map against its labels, worked out the first time it is asked for, then kept."""
+        return evaluate(self.tmap, self.labels)
 
     @property
     def outcome(self) -> dict[int, str] | None:

@@ -115,6 +115,14 @@ def replay_view(decisions: list[Decision], k: int | None = None,
                       last=last, decisions=min(k, len(decisions)))
 
 
+def final_view(tmap: TopologicalMap) -> ReplayView:
+    """``replay_view`` at the last step, read off a map already replayed (a loaded map is)."""
+    decisions, corrections = tmap.decisions, tmap.corrections
+    last = corrections[-1] if corrections else (decisions[-1] if decisions else None)
+    return ReplayView(k=len(decisions) + len(corrections), nodes=[list(m) for m in tmap.nodes], edges=tmap.edges,
+                      position=tmap.position, last=last, decisions=len(decisions))
+
+
 # ----------------------------------------------------------------------------------- filter
 
 def nodes_with_false_localizations(nodes: list[list[int]], outcome: dict[int, str] | None) -> list[int]:

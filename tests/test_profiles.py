@@ -41,8 +41,9 @@ def test_explicit_options_win_over_the_profile():
     assert (s.matcher, e.max_keypoints, e.resize, s.th_lg, s.config.prefilter.enabled) == \
         ("aliked+lightglue", 512, None, 80, False)
     assert s.config.depth_confidence > 0 and s.config.width_confidence > 0
-    # another matcher than the profile's takes that matcher's own measured th_LG, not the profile's
-    assert matcher_settings("paper", CPU, matcher="xfeat+lighterglue").config.threshold is None
+    # every matcher under every profile takes the paper's th_LG unless one is given
+    assert {matcher_settings(p, CPU, matcher=m).config.threshold for p in ("paper", "cpu", "gpu")
+            for m in ("xfeat+lighterglue", "aliked+lightglue")} == {100}
 
 
 @pytest.mark.parametrize("sets, message", [
@@ -73,24 +74,24 @@ def test_cpu_profile_caps_lightglue_pairs_and_the_config_wins():
     assert cpu.config.max_pairs == 6 and paper.config.max_pairs is None
     assert "at most 6 LightGlue pairs" in cpu.describe() and "all LightGlue pairs" in paper.describe()
 
-    def budget(lg_max_pairs, settings):
-        matcher = SimpleNamespace(name=settings.matcher, threshold=settings.th_lg, config=settings.config,
-                                  device=CPU)
-        return ColonSLAM(SLAMConfig(mode="lightglue", lg_max_pairs=lg_max_pairs), None, matcher).lg_max_pairs
+    matcher = SimpleNamespace(name="table", device=CPU)  # the loop reads its budgets from its settings only
 
-    assert budget(None, cpu) == 6 and budget(None, paper) is None  # the profile's
-    assert budget(3, cpu) == 3 and budget(0, cpu) is None  # the config's; 0 = every pair
+    def budget(lg_max_pairs, profile):
+        return ColonSLAM(SLAMConfig(mode="lightglue", profile=profile, lg_max_pairs=lg_max_pairs), None,
+                         matcher).lg_max_pairs
 
-    def screened(lg_max_screened, settings, mode="full"):
-        matcher = SimpleNamespace(name=settings.matcher, threshold=settings.th_lg, config=settings.config,
-                                  device=CPU)
+    assert budget(None, "cpu") == 6 and budget(None, "paper") is None  # the profile's
+    assert budget(3, "cpu") == 3 and budget(0, "cpu") is None  # the config's; 0 = every pair
+
+    def screened(lg_max_screened, profile, mode="full"):
         scorer = SimpleNamespace(threshold=0.9)
-        return ColonSLAM(SLAMConfig(mode=mode, lg_max_screened=lg_max_screened), scorer, matcher).lg_max_screened
+        return ColonSLAM(SLAMConfig(mode=mode, profile=profile, lg_max_screened=lg_max_screened), scorer,
+                         matcher).lg_max_screened
 
     assert cpu.config.max_screened == 128 and paper.config.max_screened is None
     assert "the 128 most similar pairs screened" in cpu.describe()
-    assert screened(None, cpu) == 128 and screened(None, paper) is None and screened(0, cpu) is None
-    assert screened(None, cpu, mode="lightglue") is None  # nothing ranks its pairs
+    assert screened(None, "cpu") == 128 and screened(None, "paper") is None and screened(0, "cpu") is None
+    assert screened(None, "cpu", mode="lightglue") is None  # nothing ranks its pairs
 
 
 def test_a_plain_run_on_a_cpu_says_what_it_uses(monkeypatch):
@@ -120,11 +121,11 @@ def test_cpu_profile_asks_two_pairs_per_node_and_the_paper_one():
     assert cpu.to_dict()["min_pairs"] == 2
     assert matcher_settings("cpu", CPU, min_pairs=1).config.min_pairs == 1
 
-    def needed(lg_min_pairs, settings):
-        matcher = SimpleNamespace(name=settings.matcher, threshold=settings.th_lg, config=settings.config,
-                                  device=CPU)
-        return ColonSLAM(SLAMConfig(mode="lightglue", lg_min_pairs=lg_min_pairs), None, matcher).lg_min_pairs
+    def needed(lg_min_pairs, profile):
+        matcher = SimpleNamespace(name="table", device=CPU)
+        return ColonSLAM(SLAMConfig(mode="lightglue", profile=profile, lg_min_pairs=lg_min_pairs), None,
+                         matcher).lg_min_pairs
 
-    assert needed(None, cpu) == 2 and needed(None, paper) == 1 and needed(1, cpu) == 1
+    assert needed(None, "cpu") == 2 and needed(None, "paper") == 1 and needed(1, "cpu") == 1
     with pytest.raises(ConfigError, match="lg_min_pairs"):
         SLAMConfig(lg_min_pairs=0)

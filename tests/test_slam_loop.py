@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from topo_fakes import TableMatcher, TableScorer, make_submap
@@ -18,6 +20,7 @@ from colonslam.topo.scoring import (
     vote,
     voting_scores,
 )
+from colonslam.topo.settings import unbudgeted
 from colonslam.topo.slam import ColonSLAM
 from colonslam.topo.store import MatchMemo, SimilarityMemo
 
@@ -28,7 +31,8 @@ def places_sim(place_of: dict[int, int], same: float = 0.99, other: float = 0.1)
 
 
 def run(config, scorer, matcher=None, n=None, sizes=None):
-    slam = ColonSLAM(config, scorer, matcher)
+    """The loop over made-up submaps; a table matcher is asked every pair (no profile's budgets)."""
+    slam = ColonSLAM(dataclasses.replace(config, **unbudgeted(config)), scorer, matcher)
     n = n if n is not None else len(sizes)
     for i in range(n):
         slam.process(make_submap(i, sizes[i] if sizes else 5))
@@ -306,7 +310,8 @@ def test_memos_reproduce_decisions_and_save_work():
     maps = []
     for _ in range(2):
         matcher.pairs.clear()
-        again = ColonSLAM(SLAMConfig(mode="lightglue"), None, matcher, match_memo=shared)
+        again = ColonSLAM(SLAMConfig(mode="lightglue", lg_max_pairs=0, lg_min_pairs=1), None, matcher,
+                          match_memo=shared)
         for i in range(8):
             again.process(make_submap(i))
         maps.append(again.map.nodes)

@@ -79,7 +79,6 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
     """A CPU-built map localized into on a GPU machine (or after a profile's defaults moved) must be
     verified with the matcher, th_LG and pair rule it was built with, not the new profile's."""
     import json
-    from types import SimpleNamespace
 
     import torch
     from topo_fakes import TableMatcher, TableScorer
@@ -88,19 +87,19 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
     from colonslam.topo.config import config_for_reuse
     from colonslam.topo.slam import ColonSLAM
 
-    matcher = TableMatcher(lambda a, b: 0, threshold=60)
-    matcher.config = SimpleNamespace(max_pairs=6, min_pairs=2, max_screened=128)
+    matcher = TableMatcher(lambda a, b: 0)
     matcher.settings = lambda: {"matcher": "xfeat+lighterglue", "max_keypoints": 1024, "max_image_side": 640,
-                                "prefilter": True, "th_lg": 60}
+                                "prefilter": True, "th_lg": 100}
     scorer = TableScorer(lambda a, b: 0.0)
 
     def recorded(config):
         return json.loads(json.dumps(ColonSLAM(config, scorer, matcher).recorded_config()))
 
-    pinned = config_for_reuse(recorded(SLAMConfig(mode="full")))
+    # the cpu profile's choices were left to it (None in the options), so the map pins what they came to
+    pinned = config_for_reuse(recorded(SLAMConfig(mode="full", profile="cpu")))
     assert (pinned.matcher, pinned.max_keypoints, pinned.max_image_side, pinned.prefilter, pinned.th_lg,
             pinned.lg_max_pairs, pinned.lg_min_pairs, pinned.lg_max_screened) == (
-        "xfeat+lighterglue", 1024, 640, True, 60, 6, 2, 128)
+        "xfeat+lighterglue", 1024, 640, True, 100, 6, 2, 128)
     on_gpu = matcher_settings("gpu", torch.device("cpu"), pinned.matcher, pinned.max_keypoints, pinned.max_image_side,
                               pinned.prefilter, max_pairs=pinned.lg_max_pairs, min_pairs=pinned.lg_min_pairs)
     assert (on_gpu.matcher, on_gpu.config.extractor.max_keypoints, on_gpu.config.min_pairs) == (
@@ -108,10 +107,9 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
 
     assert config_for_reuse(recorded(SLAMConfig(mode="full", lg_min_pairs=1, th_lg=80))).lg_min_pairs == 1
     assert config_for_reuse(recorded(SLAMConfig(mode="full", lg_min_pairs=1, th_lg=80))).th_lg == 80
-    unlimited = SimpleNamespace(max_pairs=None, min_pairs=1)
-    matcher.config = unlimited
-    assert config_for_reuse(recorded(SLAMConfig(mode="full"))).lg_max_pairs == 0  # no cap stays no cap
-    assert config_for_reuse(recorded(SLAMConfig(mode="full"))).lg_max_screened == 0
+    paper = recorded(SLAMConfig(mode="full", profile="paper"))
+    assert config_for_reuse(paper).lg_max_pairs == 0  # no cap stays no cap
+    assert config_for_reuse(paper).lg_max_screened == 0
     older = {k: v for k, v in recorded(SLAMConfig(mode="full")).items() if k != "lg_max_screened_used"}
     assert config_for_reuse(older).lg_max_screened == 0  # built before the cap existed: screened every pair
     network_only = recorded(SLAMConfig(mode="network"))

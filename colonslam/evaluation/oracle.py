@@ -41,6 +41,7 @@ from colonslam.sim.groundtruth import (
     read_ground_truth,
 )
 from colonslam.topo.config import SLAMConfig
+from colonslam.topo.settings import resolve, unbudgeted
 from colonslam.topo.slam import map_sequence
 
 Level = Literal["submap", "keyframe"]
@@ -258,8 +259,9 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
             if variant.mode == "lightglue" and noise:
                 continue  # the matcher is exact: noise on the scorer does not reach this row
             scorer = GroundTruthScorer(knowledge, variant.level, noise, seed)
-            matcher = GroundTruthMatcher(knowledge, variant.level, TH_LG if base.th_lg is None else base.th_lg)
-            config = dataclasses.replace(base, mode=variant.mode, prior=variant.prior)
+            # the exact matcher is asked every pair: a ceiling measures the rules, not a profile's budgets
+            config = dataclasses.replace(base, mode=variant.mode, prior=variant.prior, **unbudgeted(base))
+            matcher = GroundTruthMatcher(knowledge, variant.level, resolve(config).th_lg)
             best, best_th, nodes = None, None, 0
             for th in threshold_grid(scorer.threshold) if config.uses_network else [None]:
                 evaluation, n = run_loop(sequence, dataclasses.replace(config, th_sim=th), scorer, matcher)

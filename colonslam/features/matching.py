@@ -33,27 +33,24 @@ from colonslam.features.local import (
     load_state,
 )
 from colonslam.features.prefilter import PrefilterConfig, mutual_counts, screen
-from colonslam.features.specs import MATCHERS, MatcherSpec
+from colonslam.features.specs import MATCHERS, TH_LG, MatcherSpec
 from colonslam.io.model import Keyframe
 
 
 @dataclass
 class MatcherConfig:
-    threshold: int | None = None  # th_LG: the same place when matches > threshold (None: the matcher's)
+    threshold: int = TH_LG  # th_LG: the same place when matches > threshold
     extractor: ExtractorConfig = field(default_factory=ExtractorConfig)
     depth_confidence: float = -1.0  # LightGlue early stopping; -1 = off (paper)
     width_confidence: float = -1.0  # LightGlue point pruning; -1 = off (paper)
     filter_threshold: float = 0.1  # match confidence LightGlue keeps (its default)
     half: bool = True  # LightGlue in mixed precision on CUDA (never on a CPU: no fast fp16 kernels there)
     batch_pairs: int = 1  # pairs per LightGlue call in match_batch (see presets: more on a GPU)
-    # LightGlue pairs the loop tries per submap when the SLAM config does not say (lg_max_pairs);
-    # None: every candidate pair, as in the paper. The cpu profile sets it.
+    # The loop's pair budgets as resolved for the run (topo.settings: the SLAM config's, else the
+    # profile's), kept here so that the matcher's settings() record says what it was run under; the
+    # loop reads them from its settings, never from the matcher. None: no cap (the paper's).
     max_pairs: int | None = None
-    # Image pairs over th_LG one node needs when the SLAM config does not say (lg_min_pairs); the
-    # paper: 1. The cpu profile sets 2 (measured: bench/place_rule.py, docs/matching.md).
     min_pairs: int = 1
-    # Candidate pairs per submap the loop screens when the SLAM config does not say
-    # (lg_max_screened), the most similar first; None: all, as in the paper. The cpu profile sets it.
     max_screened: int | None = None
     cache_items: int = 4096  # keyframes whose features stay in memory
     # Mutual-neighbour screen before LightGlue; off by default (the paper matches every pair).
@@ -131,7 +128,7 @@ class LightGlueMatcher:
         self.name = name
         self.config = config or MatcherConfig()
         self.spec = MATCHERS[name]
-        self.threshold = self.config.threshold if self.config.threshold is not None else self.spec.th_lg
+        self.threshold = self.config.threshold
         self.device = resolve_device(device)
         self.extractor = LocalExtractor(self.spec.extractor, self.config.extractor, self.device)
         self.half = self.config.half and half_precision_ok(self.device)

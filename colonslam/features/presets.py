@@ -1,7 +1,7 @@
 """Matcher settings per machine: the paper's, and what fits a laptop CPU or a GPU.
 
 ``paper`` is the published setting (ALIKED + LightGlue, 2048 keypoints, long side 1024 px,
-th_LG = 100, every candidate pair matched, no early stopping). ``cpu`` is what keeps a run near
+th_LG = 100 (every profile's), every candidate pair matched, no early stopping). ``cpu`` is what keeps a run near
 real time on two CPU cores: XFeat + LighterGlue with 1024 keypoints at a 640-px long side, the
 mutual-neighbour pre-filter, at most 6 LightGlue pairs per submap (the most promising ones), and
 two pairs over th_LG for a node, not one (one often means only a shared strip of wall; measured by
@@ -31,7 +31,6 @@ class Preset:
     max_keypoints: int
     resize: int | None  # long side in pixels; None: native size
     prefilter: bool
-    th_lg: int | None  # None: the matcher's threshold
     batch_pairs: int = 1  # LightGlue pairs per call
     max_pairs: int | None = None  # LightGlue pairs tried per submap (None: every candidate pair)
     min_pairs: int = 1  # image pairs over th_LG one node needs (the paper: 1)
@@ -39,10 +38,9 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=TH_LG),
-    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, th_lg=None, max_pairs=6, min_pairs=2,
-                  max_screened=128),
-    "gpu": Preset("aliked+lightglue", 2048, 1024, prefilter=False, th_lg=None, batch_pairs=8),
+    "paper": Preset("aliked+lightglue", 2048, 1024, prefilter=False),
+    "cpu": Preset("xfeat+lighterglue", 1024, 640, prefilter=True, max_pairs=6, min_pairs=2, max_screened=128),
+    "gpu": Preset("aliked+lightglue", 2048, 1024, prefilter=False, batch_pairs=8),
 }
 PROFILES = ("auto", *PRESETS)
 
@@ -59,7 +57,7 @@ class MatcherSettings:
 
     @property
     def th_lg(self) -> int:
-        return self.config.threshold if self.config.threshold is not None else MATCHERS[self.matcher].th_lg
+        return self.config.threshold
 
     def describe(self) -> str:
         e = self.config.extractor
@@ -96,7 +94,7 @@ def matcher_settings(profile: str, device: torch.device, matcher: str | None = N
                      max_pairs: int | None = None, min_pairs: int | None = None,
                      max_screened: int | None = None) -> MatcherSettings:
     """The profile's settings with every explicitly given one put over them (``max_pairs`` and
-    ``max_screened`` 0: no cap)."""
+    ``max_screened`` 0: no cap; ``th_lg`` None: the paper's TH_LG, which every profile keeps)."""
     from colonslam.features.matching import MatcherConfig
 
     name, reason = resolve_profile(profile, device)
@@ -106,7 +104,7 @@ def matcher_settings(profile: str, device: torch.device, matcher: str | None = N
         raise ConfigError("matcher", f"unknown matcher {chosen!r} (known: {', '.join(MATCHERS)})")
     side = p.resize if max_image_side is None else (max_image_side or None)
     config = MatcherConfig(
-        threshold=th_lg if th_lg is not None else (p.th_lg if chosen == p.matcher else None),
+        threshold=TH_LG if th_lg is None else th_lg,
         extractor=ExtractorConfig(max_keypoints=max_keypoints or p.max_keypoints, resize=side),
         prefilter=PrefilterConfig(enabled=p.prefilter if prefilter is None else prefilter),
         batch_pairs=p.batch_pairs, max_pairs=p.max_pairs if max_pairs is None else (max_pairs or None),

@@ -7,9 +7,10 @@ from pathlib import Path
 from colonslam.errors import MapError
 from colonslam.io.sequence import read_sequence
 from colonslam.register.maps import register_map, summary
-from colonslam.topo.config import config_for_reuse, slam_config
+from colonslam.topo.config import config_for_reuse
 from colonslam.topo.map import load_map
 from colonslam.topo.models import Models
+from colonslam.topo.settings import resolve_settings
 
 
 def register_command(args) -> int:
@@ -23,7 +24,7 @@ def register_command(args) -> int:
     if len(sequence) < tmap.num_submaps:
         raise MapError(args.map, f"holds {tmap.num_submaps} submaps, but the sequence {sequence.root} has only "
                                  f"{len(sequence)}: not this map's sequence")
-    config = slam_config(None, getattr(args, "set", None) or (), base=config_for_reuse(tmap.config))
+    config = resolve_settings(None, getattr(args, "set", None) or (), base=config_for_reuse(tmap.config))
     models = Models(config)
     result = register_map(map_dir, tmap.nodes, sequence, models.matcher, models.settings.to_dict(),
                           recompute=getattr(args, "recompute", False))

@@ -13,21 +13,22 @@ from colonslam.io.paths import check_new_output, check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
 from colonslam.register.maps import previous_registration, register_map, summary
-from colonslam.topo.config import SLAMConfig, config_for_reuse, slam_config
+from colonslam.topo.config import SLAMConfig, config_for_reuse
 from colonslam.topo.map import Decision, is_map_folder, load_map, save_map
 from colonslam.topo.models import Models
 from colonslam.topo.reuse import localize, save_localization
+from colonslam.topo.settings import Settings, resolve_settings
 from colonslam.topo.slam import map_sequence
 
 
-def check_cache_dir(config: SLAMConfig) -> None:
+def check_cache_dir(config: Settings | SLAMConfig) -> None:
     if config.cache_dir:
         check_output_folder(config.cache_dir)
 
 
 def run_command(args) -> int:
     out = Path(args.out)
-    config = slam_config(args.config, args.set, args.mode, args.no_prior)
+    config = resolve_settings(args.config, args.set, mode=args.mode, no_prior=args.no_prior)
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
@@ -89,7 +90,7 @@ def localize_command(args) -> int:
         raise MapError(args.map, "the map does not name its sequence; map reuse needs the map's keyframes")
     mapped = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
-    config = slam_config(args.config, args.set, base=config_for_reuse(tmap.config))
+    config = resolve_settings(args.config, args.set, base=config_for_reuse(tmap.config))
     check_cache_dir(config)
     start_node = getattr(args, "start_node", None)
     scorer, matcher = Models(config).for_config(config)

@@ -3,28 +3,23 @@
 The features package owns the models; this module only picks which ones a mode needs, so that
 an ablation over seven variants loads the network, the retrieval baseline and LightGlue once
 and shares their per-keyframe caches across all rows. The device and the matcher's settings are
-resolved here once (the profile for the machine, with explicit options over it), so a run can
-say which it used.
+those of the run's resolved settings (``topo.settings``), so a run can say which it used.
 """
 
 from __future__ import annotations
 
-from colonslam.topo.config import SLAMConfig, resolved_acceptance
+from colonslam.topo.config import SLAMConfig
+from colonslam.topo.settings import Settings, resolve
 
 
 class Models:
-    def __init__(self, config: SLAMConfig):
-        from colonslam.features.device import resolve_device
-        from colonslam.features.presets import matcher_settings
-
-        self.checkpoint = config.checkpoint
-        self.acceptance = resolved_acceptance(config)
-        self.cache_dir = config.cache_dir
-        self.device = resolve_device(config.device)
-        self.settings = matcher_settings(config.profile, self.device, config.matcher, config.max_keypoints,
-                                         config.max_image_side, config.prefilter, config.lg_adaptive,
-                                         max_pairs=config.lg_max_pairs, min_pairs=config.lg_min_pairs,
-                                         max_screened=config.lg_max_screened)
+    def __init__(self, config: Settings | SLAMConfig):
+        resolved = resolve(config)
+        self.checkpoint = resolved.loop.checkpoint
+        self.acceptance = resolved.loop.acceptance  # picks the scorer's calibration (network@best, ...)
+        self.cache_dir = resolved.loop.cache_dir
+        self.device = resolved.device
+        self.settings = resolved.matcher
         self._scorers: dict[str, object] = {}
         self._matcher = None
 
@@ -44,13 +39,13 @@ class Models:
                                          device=self.device)
         return self._matcher
 
-    def for_config(self, config: SLAMConfig):
+    def for_config(self, config: Settings | SLAMConfig):
         """(scorer or None, matcher or None) for the config's mode."""
         scorer = self.scorer(config.scorer_mode) if config.scorer_mode else None
         matcher = self.matcher() if config.uses_lightglue else None
         return scorer, matcher
 
-    def describe(self, config: SLAMConfig) -> str:
+    def describe(self, config: Settings | SLAMConfig) -> str:
         """One line for the console: the device, and the matcher settings when the mode uses LightGlue."""
         from colonslam.features.device import describe_device
 

@@ -29,6 +29,7 @@ from colonslam.io.model import Sequence
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap, corrected
 from colonslam.topo.rules import search_window
+from colonslam.topo.settings import Settings
 from colonslam.topo.slam import ColonSLAM
 
 LOCALIZATION_FORMAT = "colonslam-localization"
@@ -64,16 +65,16 @@ def check_map_matches_sequence(tmap: TopologicalMap, sequence: Sequence, source:
 
 
 def localize(tmap: TopologicalMap, map_sequence: Sequence, query: Sequence, scorer=None, matcher=None,
-             config: SLAMConfig | None = None, start_node: int | None = None,
+             config: Settings | SLAMConfig | None = None, start_node: int | None = None,
              on_decision: Callable[[Decision], None] | None = None) -> ReuseResult:
     """The second exploration's decisions against a copy of ``tmap`` (which is left as it was)."""
-    config = config or SLAMConfig()
     check_map_matches_sequence(tmap, map_sequence, map_sequence.root)
     if start_node is not None and not 0 <= start_node < len(tmap.nodes):
         raise MapError(None, f"start node {start_node} is not in the map (it has {len(tmap.nodes)} nodes)")
     working = corrected(tmap.decisions, tmap.corrections, config=tmap.config)  # a person's corrections count
     working.position = start_node
     engine = ColonSLAM(config, scorer, matcher, tmap=working)
+    config = engine.config
     for members in working.nodes:
         for s in members:
             keyframes, descriptors = engine.admit(map_sequence[s])

@@ -20,9 +20,8 @@ import numpy as np
 
 from colonslam.config import to_dict
 from colonslam.errors import ConfigError, SequenceError
-from colonslam.features.specs import TH_LG
 from colonslam.io.model import Keyframe, Sequence, Submap
-from colonslam.topo.config import SLAMConfig, resolved_acceptance, validate
+from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap
 from colonslam.topo.rules import (
     Window,
@@ -34,6 +33,7 @@ from colonslam.topo.rules import (
     trigger_b,
 )
 from colonslam.topo.scoring import largest_covisible_set, sample_indices, segment_offsets, voting_ranking, voting_scores
+from colonslam.topo.settings import Settings, resolve
 from colonslam.topo.store import DescriptorStore, MatchMemo, SimilarityMemo, window_similarity
 
 NUM_CANDIDATES_RECORDED = 5
@@ -60,15 +60,19 @@ class Localization:
 
 
 class ColonSLAM:
-    def __init__(self, config: SLAMConfig | None = None, scorer=LOAD, matcher=LOAD, *,
+    """The loop over one map. ``config`` is a resolved ``Settings`` or a SLAMConfig, resolved here by
+    the same function (``topo.settings.resolve``); ``scorer`` and ``matcher`` default to the models
+    those settings name. Only th_sim, when not given, comes from the scorer: its calibration."""
+
+    def __init__(self, config: Settings | SLAMConfig | None = None, scorer=LOAD, matcher=LOAD, *,
                  memo: SimilarityMemo | None = None, match_memo: MatchMemo | None = None,
                  tmap: TopologicalMap | None = None):
-        self.config = config or SLAMConfig()
-        validate(self.config)
+        self.settings = resolve(config)
+        self.config = self.settings.loop
         if scorer is LOAD or matcher is LOAD:
             from colonslam.topo.models import Models
 
-            models = Models(self.config)
+            models = Models(self.settings)
             if scorer is LOAD:
                 scorer = models.scorer(self.config.scorer_mode) if self.config.scorer_mode else None
             if matcher is LOAD:
@@ -82,19 +86,11 @@ class ColonSLAM:
         self.th_sim = self.config.th_sim if self.config.th_sim is not None else (
             float(getattr(scorer, "loop_thresholds", {}).get(self.config.mode, scorer.threshold))
             if scorer is not None else None)
-        self.th_lg = self.config.th_lg if self.config.th_lg is not None else int(getattr(matcher, "threshold", TH_LG))
-        # the pair budget: the config's (0: none), else the matcher profile's (cpu: a few), else none
-        budget = self.config.lg_max_pairs if self.config.lg_max_pairs is not None else getattr(
-            getattr(matcher, "config", None), "max_pairs", None)
-        self.lg_max_pairs = budget or None
-        # image pairs over th_LG one node needs: the config's, else the matcher profile's (paper: 1)
-        # candidate pairs screened per submap (full/voting): the config's (0: all), else the profile's
-        screened = self.config.lg_max_screened if self.config.lg_max_screened is not None else getattr(
-            getattr(matcher, "config", None), "max_screened", None)
-        self.lg_max_screened = (screened or None) if self.config.uses_network else None
-        self.lg_min_pairs = self.config.lg_min_pairs if self.config.lg_min_pairs is not None else int(getattr(
-            getattr(matcher, "config", None), "min_pairs", 1))
-        self.acceptance = resolved_acceptance(self.config) if self.config.mode != "voting" else "best"
+        self.th_lg = self.config.th_lg
+        self.lg_max_pairs = self.settings.lg_max_pairs
+        self.lg_max_screened = self.settings.lg_max_screened
+        self.lg_min_pairs = self.config.lg_min_pairs
+        self.acceptance = self.settings.acceptance
         self.place_th = self.config.place_th if self.config.place_th is not None else self.th_sim
         self.map = tmap if tmap is not None else TopologicalMap(config=self.recorded_config())
         self.store = DescriptorStore()
@@ -105,7 +101,7 @@ class ColonSLAM:
 
     def recorded_config(self) -> dict:
         """Every parameter of the run, with the thresholds actually used (what map.json keeps)."""
-        recorded = to_dict(self.config)
+        recorded = to_dict(self.settings.requested)
         recorded["th_sim_used"] = self.th_sim
         recorded["scorer"] = getattr(self.scorer, "name", None)
         recorded["scorer_id"] = getattr(self.scorer, "identity", None)
@@ -340,7 +336,7 @@ class ColonSLAM:
         """
         if self.match_memo is not None:
             return self.match_memo.counter(self.matcher)
-        step = getattr(getattr(self.matcher, "config", None), "batch_pairs", 1)
+        step = self.settings.matcher.config.batch_pairs
         if step <= 1 or not hasattr(self.matcher, "count_batch"):
             return self.matcher.count_matches
         keys = [(str(a.image_path), str(b.image_path)) for a, b in images]
@@ -358,7 +354,7 @@ class ColonSLAM:
         return count
 
 
-def map_sequence(sequence: Sequence, config: SLAMConfig, scorer=LOAD, matcher=LOAD, *,
+def map_sequence(sequence: Sequence, config: Settings | SLAMConfig, scorer=LOAD, matcher=LOAD, *,
                  memo: SimilarityMemo | None = None, match_memo: MatchMemo | None = None,
                  on_decision: Callable[[Decision], None] | None = None) -> TopologicalMap:
     """The topological map of a whole sequence (the map records the sequence it was built from)."""
