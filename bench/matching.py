@@ -29,6 +29,7 @@ import torch
 from colonslam.features.device import describe_device, resolve_device
 from colonslam.features.local import ExtractorConfig
 from colonslam.features.matching import MATCHERS, LightGlueMatcher, MatcherConfig, build_lightglue
+from colonslam.features.specs import TH_LG
 from colonslam.io import read_sequence
 from colonslam.io.model import Keyframe
 
@@ -184,7 +185,7 @@ def main() -> int:
                 print(attention_row(name, source, pairs, args.resize), flush=True)
 
         if not args.no_mask_table:
-            threshold = MATCHERS[args.matchers[0]].th_lg  # both matchers: 100, the paper's
+            threshold = TH_LG  # both matchers: the paper's
             print(f"\n| matcher (defaults) | frames | masking | consecutive keyframes: matches | different places: "
                   f"matches | different places > th_LG={threshold} |")
             print("|---|---|---|---|---|---|")

@@ -21,8 +21,9 @@ from colonslam.features import weights as weights_module
 from colonslam.features.api import Matcher
 from colonslam.features.local import ExtractorConfig, LocalExtractor
 from colonslam.features.masks import texture_mask
-from colonslam.features.matching import MATCHERS, LightGlueMatcher, MatcherConfig, lightglue_state, load_matcher
+from colonslam.features.matching import LightGlueMatcher, MatcherConfig, lightglue_state, load_matcher
 from colonslam.features.presets import matcher_config
+from colonslam.features.specs import TH_LG
 from colonslam.io import read_sequence
 from colonslam.io.images import write_image
 from colonslam.io.model import Keyframe
@@ -72,7 +73,7 @@ def scene(tmp_path) -> dict[str, Keyframe]:
 def test_matcher_satisfies_the_contract(fast_matcher):
     assert isinstance(fast_matcher, Matcher)
     assert fast_matcher.name == "xfeat+lighterglue"
-    assert fast_matcher.threshold == MATCHERS["xfeat+lighterglue"].th_lg  # measured for the matcher
+    assert fast_matcher.threshold == TH_LG  # the paper's, for either matcher
 
 
 def test_paper_defaults():

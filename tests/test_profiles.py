@@ -71,7 +71,7 @@ def test_cpu_profile_caps_lightglue_pairs_and_the_config_wins():
     from colonslam.topo.slam import ColonSLAM
 
     cpu, paper = matcher_settings("cpu", CPU), matcher_settings("paper", CPU)
-    assert cpu.config.max_pairs == 6 and paper.config.max_pairs is None
+    assert cpu.max_pairs == 6 and paper.max_pairs is None
     assert "at most 6 LightGlue pairs" in cpu.describe() and "all LightGlue pairs" in paper.describe()
 
     matcher = SimpleNamespace(name="table", device=CPU)  # the loop reads its budgets from its settings only
@@ -88,7 +88,7 @@ def test_cpu_profile_caps_lightglue_pairs_and_the_config_wins():
         return ColonSLAM(SLAMConfig(mode=mode, profile=profile, lg_max_screened=lg_max_screened), scorer,
                          matcher).lg_max_screened
 
-    assert cpu.config.max_screened == 128 and paper.config.max_screened is None
+    assert cpu.max_screened == 128 and paper.max_screened is None
     assert "the 128 most similar pairs screened" in cpu.describe()
     assert screened(None, "cpu") == 128 and screened(None, "paper") is None and screened(0, "cpu") is None
     assert screened(None, "cpu", mode="lightglue") is None  # nothing ranks its pairs
@@ -116,10 +116,10 @@ def test_cpu_profile_asks_two_pairs_per_node_and_the_paper_one():
     from colonslam.topo.slam import ColonSLAM
 
     cpu, paper, gpu = (matcher_settings(p, CPU) for p in ("cpu", "paper", "gpu"))
-    assert (cpu.config.min_pairs, paper.config.min_pairs, gpu.config.min_pairs) == (2, 1, 1)
+    assert (cpu.min_pairs, paper.min_pairs, gpu.min_pairs) == (2, 1, 1)
     assert "a node needs 2 pairs over th_LG" in cpu.describe() and "needs" not in paper.describe()
     assert cpu.to_dict()["min_pairs"] == 2
-    assert matcher_settings("cpu", CPU, min_pairs=1).config.min_pairs == 1
+    assert matcher_settings("cpu", CPU, min_pairs=1).min_pairs == 1
 
     def needed(lg_min_pairs, profile):
         matcher = SimpleNamespace(name="table", device=CPU)

@@ -43,8 +43,8 @@ def test_resolved_settings_leave_nothing_to_a_later_default(profile, mode):
     assert nones(settings.loop) <= UNSET_ON_PURPOSE
     assert settings.loop.profile in ("cpu", "gpu", "paper") and settings.loop.device == "cpu"
     matcher_nones = nones(settings.matcher.config)
-    assert "threshold" not in matcher_nones and matcher_nones <= {"max_pairs", "max_screened", "prefilter.min_similarity",
-                                                                   "prefilter.ratio"}
+    assert matcher_nones == set()  # the pre-filter's bound too: the matcher's measured one
+    assert settings.matcher.th_lg == settings.loop.th_lg
     assert settings.requested.profile == profile  # the record keeps what was asked for
     assert resolve(settings.loop).loop == settings.loop  # resolving again changes nothing
     with pytest.raises(dataclasses.FrozenInstanceError):
@@ -54,7 +54,7 @@ def test_resolved_settings_leave_nothing_to_a_later_default(profile, mode):
 def test_the_matcher_the_loop_and_the_record_read_the_same_values():
     settings = resolve_settings(None, ["th_lg=150", "lg_max_pairs=3", "profile=cpu"])
     assert settings.matcher.th_lg == settings.loop.th_lg == 150
-    assert settings.matcher.config.max_pairs == settings.lg_max_pairs == 3
+    assert settings.matcher.max_pairs == settings.lg_max_pairs == 3
     fake = TableMatcher(lambda a, b: 0, threshold=7)  # the loop never asks the matcher for its rules
     slam = ColonSLAM(settings, TableScorer(lambda a, b: 0.0), fake)
     assert (slam.th_lg, slam.lg_max_pairs, slam.lg_min_pairs, slam.lg_max_screened) == (150, 3, 2, 128)
@@ -86,7 +86,7 @@ def test_the_cpu_profile_and_explicit_options_over_it():
     assert (cpu.loop.profile, cpu.loop.matcher, cpu.lg_max_pairs, cpu.loop.lg_min_pairs, cpu.lg_max_screened,
             cpu.acceptance, cpu.loop.th_lg) == ("cpu", "xfeat+lighterglue", 6, 2, 128, "majority", 100)
     mine = resolve_settings(None, ["lg_min_pairs=1", "max_keypoints=512", "lg_max_screened=0"], mode="lightglue")
-    assert (mine.loop.lg_min_pairs, mine.matcher.config.min_pairs, mine.loop.max_keypoints) == (1, 1, 512)
+    assert (mine.loop.lg_min_pairs, mine.matcher.min_pairs, mine.loop.max_keypoints) == (1, 1, 512)
     assert mine.lg_max_screened is None and mine.loop.mode == "lightglue"
     assert resolve_settings(None, no_prior=True).prior is False  # options read through: settings.prior
     assert resolve_settings(None, mode="voting").acceptance == "best"  # the public code's loop
@@ -128,3 +128,13 @@ def test_a_run_from_settings_decides_as_one_from_its_options():
         for i in range(3):
             slam.process(make_submap(i))
     assert runs[0].map.nodes == runs[1].map.nodes == [[0, 2], [1]]
+
+
+def test_settings_travel_to_worker_processes_whole():
+    import pickle
+
+    settings = resolve_settings(None, ["m=3"])
+    again = pickle.loads(pickle.dumps(settings))
+    assert again == settings and again.m == 3 and again.label() == "full+prior"
+    with pytest.raises(AttributeError):
+        _ = settings.no_such_option

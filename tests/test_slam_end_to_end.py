@@ -15,7 +15,7 @@ import pytest
 from colonslam.cli import main
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.reuse import evaluate_reuse
-from colonslam.features.matching import MATCHERS
+from colonslam.features.specs import TH_LG
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import load_map, save_map
 from colonslam.topo.reuse import load_localization
@@ -67,7 +67,7 @@ def test_map_records_everything_and_reloads_identically(maps, tiny_sequence, tmp
     assert tmap.config["mode"] == "full" and tmap.config["m"] == 5 and tmap.config["th_lg"] is None
     assert tmap.config["matcher"] == "xfeat+lighterglue" and 0 < tmap.config["th_sim_used"] < 1
     settings = tmap.config["matcher_settings"]  # what the run actually used, with the device
-    assert tmap.config["th_lg_used"] == settings["th_lg"] == MATCHERS["xfeat+lighterglue"].th_lg
+    assert tmap.config["th_lg_used"] == settings["th_lg"] == TH_LG
     assert tmap.config["device_used"] == settings["device"] == "cpu" and settings["prefilter"]  # cpu profile
     assert [d.submap for d in tmap.decisions] == list(range(10))
     assert all(d.elapsed_ms > 0 for d in tmap.decisions) and tmap.decisions[0].trigger == "first"

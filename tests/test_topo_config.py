@@ -102,7 +102,7 @@ def test_localizing_into_a_map_keeps_the_matcher_rules_it_was_built_with():
         "xfeat+lighterglue", 1024, 640, True, 100, 6, 2, 128)
     on_gpu = matcher_settings("gpu", torch.device("cpu"), pinned.matcher, pinned.max_keypoints, pinned.max_image_side,
                               pinned.prefilter, max_pairs=pinned.lg_max_pairs, min_pairs=pinned.lg_min_pairs)
-    assert (on_gpu.matcher, on_gpu.config.extractor.max_keypoints, on_gpu.config.min_pairs) == (
+    assert (on_gpu.matcher, on_gpu.config.extractor.max_keypoints, on_gpu.min_pairs) == (
         "xfeat+lighterglue", 1024, 2)  # the pins win over the profile a later machine picks
 
     assert config_for_reuse(recorded(SLAMConfig(mode="full", lg_min_pairs=1, th_lg=80))).lg_min_pairs == 1

@@ -46,12 +46,6 @@ class MatcherConfig:
     filter_threshold: float = 0.1  # match confidence LightGlue keeps (its default)
     half: bool = True  # LightGlue in mixed precision on CUDA (never on a CPU: no fast fp16 kernels there)
     batch_pairs: int = 1  # pairs per LightGlue call in match_batch (see presets: more on a GPU)
-    # The loop's pair budgets as resolved for the run (topo.settings: the SLAM config's, else the
-    # profile's), kept here so that the matcher's settings() record says what it was run under; the
-    # loop reads them from its settings, never from the matcher. None: no cap (the paper's).
-    max_pairs: int | None = None
-    min_pairs: int = 1
-    max_screened: int | None = None
     cache_items: int = 4096  # keyframes whose features stay in memory
     # Mutual-neighbour screen before LightGlue; off by default (the paper matches every pair).
     # Its bound's None fields take the matcher's measured values (MatcherSpec).
@@ -150,7 +144,7 @@ class LightGlueMatcher:
                 "th_lg": self.threshold, "prefilter": self.prefilter.enabled,
                 "prefilter_similarity": self.prefilter.min_similarity, "prefilter_ratio": self.prefilter.ratio,
                 "adaptive": c.depth_confidence > 0 or c.width_confidence > 0, "device": str(self.device),
-                "fp16": self.half, "batch_pairs": c.batch_pairs, "max_pairs": c.max_pairs, "min_pairs": c.min_pairs}
+                "fp16": self.half, "batch_pairs": c.batch_pairs}
 
     @property
     def extractions(self) -> int:

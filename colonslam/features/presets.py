@@ -54,6 +54,10 @@ class MatcherSettings:
     matcher: str
     config: object  # MatcherConfig
     device: torch.device
+    # the loop's LightGlue budgets under this profile (topo.settings puts them in the run's settings)
+    max_pairs: int | None  # pairs per submap; None: every candidate pair
+    min_pairs: int  # pairs over th_LG one node needs
+    max_screened: int | None  # candidate pairs per submap, most similar first; None: all
 
     @property
     def th_lg(self) -> int:
@@ -63,9 +67,9 @@ class MatcherSettings:
         e = self.config.extractor
         size = f"{e.resize} px" if e.resize else "native size"
         adaptive = ", adaptive LightGlue" if self.config.depth_confidence > 0 else ""
-        cap = f"at most {self.config.max_pairs}" if self.config.max_pairs else "all"
-        screened = f", the {self.config.max_screened} most similar pairs screened" if self.config.max_screened else ""
-        need = f", a node needs {self.config.min_pairs} pairs over th_LG" if self.config.min_pairs > 1 else ""
+        cap = f"at most {self.max_pairs}" if self.max_pairs else "all"
+        screened = f", the {self.max_screened} most similar pairs screened" if self.max_screened else ""
+        need = f", a node needs {self.min_pairs} pairs over th_LG" if self.min_pairs > 1 else ""
         return (f"profile {self.profile} ({self.reason}): {self.matcher}, {e.max_keypoints} keypoints, {size}, "
                 f"th_LG {self.th_lg}, pre-filter {'on' if self.config.prefilter.enabled else 'off'}, "
                 f"{cap} LightGlue pairs per submap{screened}{need}{adaptive}")
@@ -74,8 +78,8 @@ class MatcherSettings:
         e = self.config.extractor
         return {"profile": self.profile, "matcher": self.matcher, "max_keypoints": e.max_keypoints,
                 "max_image_side": e.resize or 0, "th_lg": self.th_lg, "prefilter": self.config.prefilter.enabled,
-                "adaptive": self.config.depth_confidence > 0, "max_pairs": self.config.max_pairs,
-                "min_pairs": self.config.min_pairs, "max_screened": self.config.max_screened,
+                "adaptive": self.config.depth_confidence > 0, "max_pairs": self.max_pairs,
+                "min_pairs": self.min_pairs, "max_screened": self.max_screened,
                 "device": str(self.device)}
 
 
@@ -106,13 +110,16 @@ def matcher_settings(profile: str, device: torch.device, matcher: str | None = N
     config = MatcherConfig(
         threshold=TH_LG if th_lg is None else th_lg,
         extractor=ExtractorConfig(max_keypoints=max_keypoints or p.max_keypoints, resize=side),
-        prefilter=PrefilterConfig(enabled=p.prefilter if prefilter is None else prefilter),
-        batch_pairs=p.batch_pairs, max_pairs=p.max_pairs if max_pairs is None else (max_pairs or None),
-        min_pairs=p.min_pairs if min_pairs is None else min_pairs,
-        max_screened=p.max_screened if max_screened is None else (max_screened or None))
+        prefilter=PrefilterConfig(enabled=p.prefilter if prefilter is None else prefilter,
+                                  min_similarity=MATCHERS[chosen].prefilter_similarity,
+                                  ratio=MATCHERS[chosen].prefilter_ratio),
+        batch_pairs=p.batch_pairs)
     if adaptive:
         config = dataclasses.replace(config, depth_confidence=0.95, width_confidence=0.99)
-    return MatcherSettings(name, reason, chosen, config, device)
+    return MatcherSettings(name, reason, chosen, config, device,
+                           max_pairs=p.max_pairs if max_pairs is None else (max_pairs or None),
+                           min_pairs=p.min_pairs if min_pairs is None else min_pairs,
+                           max_screened=p.max_screened if max_screened is None else (max_screened or None))
 
 
 def matcher_config(preset: str, adaptive: bool = False):

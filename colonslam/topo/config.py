@@ -1,7 +1,8 @@
 """Configuration of the topological SLAM loop, with the paper's defaults (docs/algorithm.md).
 
 Everything a run depends on lives here so that ``map.json`` can record it whole and a TOML file
-or ``--set slam.m=3`` can change it (through ``colonslam.config.load_config``).
+or ``--set slam.m=3`` can change it (through ``colonslam.config.load_config``). An option left at
+None is the profile's to decide; ``topo.settings.resolve`` decides it, once, for the whole run.
 """
 
 from __future__ import annotations
@@ -31,7 +32,7 @@ class SLAMConfig:
     prior: bool = True  # search only nodes within m hops of the previous position
     m: int = 5  # window radius in hops
     th_sim: float | None = None  # None: the scorer's calibrated threshold (0.95 in the paper)
-    th_lg: int | None = None  # LightGlue: same place when matches > th_lg (None: the matcher's, features.specs.TH_LG)
+    th_lg: int | None = None  # LightGlue: same place when matches > th_lg (None: the paper's, features.specs.TH_LG)
     top_k: int = 3  # a keyframe's score against a submap = mean of its top-k similarities
     # How keyframe scores become score_L: "votes" (the paper's: the most-voted node, median of its
     # votes) or "coverage" (a submap scores what coverage_fraction of the query's keyframes and of

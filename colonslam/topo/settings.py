@@ -64,7 +64,11 @@ def unbudgeted(config: SLAMConfig) -> dict:
     """The options that ask for the paper's LightGlue budgets, whatever the profile: every candidate
     pair tried and one pair over th_LG enough (for a ``dataclasses.replace``; options already given
     stay). An exact matcher (the ceilings) or a test's table of match counts is run so."""
-    budgets = {"lg_max_pairs": 0, "lg_min_pairs": 1, "lg_max_screened": 0}
+    from colonslam.features.presets import PRESETS
+
+    paper = PRESETS["paper"]
+    budgets = {"lg_max_pairs": paper.max_pairs or 0, "lg_min_pairs": paper.min_pairs,
+               "lg_max_screened": paper.max_screened or 0}
     return {k: v for k, v in budgets.items() if getattr(config, k) is None}
 
 
@@ -85,8 +89,8 @@ def resolve(config: SLAMConfig | Settings | None = None) -> Settings:
     loop = dataclasses.replace(
         requested, profile=matcher.profile, device=str(device), matcher=matcher.matcher,
         max_keypoints=m.extractor.max_keypoints, max_image_side=m.extractor.resize or 0,
-        prefilter=m.prefilter.enabled, th_lg=m.threshold, lg_max_pairs=m.max_pairs or 0,
-        lg_min_pairs=m.min_pairs, lg_max_screened=(m.max_screened or 0) if requested.uses_network else 0,
+        prefilter=m.prefilter.enabled, th_lg=m.threshold, lg_max_pairs=matcher.max_pairs or 0,
+        lg_min_pairs=matcher.min_pairs, lg_max_screened=(matcher.max_screened or 0) if requested.uses_network else 0,
         acceptance=resolved_acceptance(requested))
     return Settings(requested, loop, matcher)
 

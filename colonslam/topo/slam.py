@@ -114,8 +114,9 @@ class ColonSLAM:
         recorded["place_th_used"] = self.place_th if self.acceptance == "majority" else None
         recorded["device_used"] = str(_device_of(self.scorer, self.matcher))
         settings = getattr(self.matcher, "settings", None)
-        if callable(settings):
-            recorded["matcher_settings"] = settings()
+        if callable(settings):  # the matcher's own, and the budgets its profile gave the loop
+            m = self.settings.matcher
+            recorded["matcher_settings"] = {**settings(), "max_pairs": m.max_pairs, "min_pairs": m.min_pairs}
         return recorded
 
     # --- the online API
