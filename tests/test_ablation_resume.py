@@ -3,6 +3,7 @@ and the table comes out the same. Models are the constructed fakes, so only the 
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -86,7 +87,9 @@ def test_a_row_is_run_again_when_what_its_options_resolve_to_changed(tmp_path, m
     assert main(argv) == 0
     assert reused() == {"retrieval", "retrieval+prior", "lightglue", "lightglue+prior"}
 
-    fakes.lightglue.config = type("MatcherConfig", (), {"max_pairs": None, "min_pairs": 2})()  # the profile's rule
+    from colonslam.features import presets  # the profile's pair rule moved (this machine's: cpu)
+
+    monkeypatch.setitem(presets.PRESETS, "cpu", dataclasses.replace(presets.PRESETS["cpu"], min_pairs=3))
     assert main(argv) == 0
     assert reused() == {"retrieval", "retrieval+prior", "network", "network+prior"}
 
