@@ -78,7 +78,7 @@ def test_matcher_satisfies_the_contract(fast_matcher):
 
 def test_paper_defaults():
     config = MatcherConfig()
-    assert (config.threshold, config.depth_confidence, config.width_confidence) == (None, -1.0, -1.0)
+    assert (config.threshold, config.depth_confidence, config.width_confidence) == (TH_LG, -1.0, -1.0)
     assert not config.prefilter.enabled  # every pair is matched unless a profile turns the screen on
     assert matcher_config("paper").threshold == 100
     assert config.extractor.max_keypoints == 2048 and config.extractor.masking
