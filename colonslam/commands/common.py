@@ -7,6 +7,7 @@ from collections.abc import Callable
 from colonslam.executor import ExecutorSettings, executor_for
 from colonslam.io.paths import check_output_folder
 from colonslam.topo.config import SLAMConfig
+from colonslam.topo.settings import Settings
 
 
 def executor_settings(args, ray_by_default: bool) -> ExecutorSettings:
@@ -22,6 +23,6 @@ def executor_from_args(args, ray_by_default: bool, log: Callable[[str], None] | 
     return executor_for(executor_settings(args, ray_by_default), log)
 
 
-def check_cache_dir(config: SLAMConfig) -> None:
+def check_cache_dir(config: Settings | SLAMConfig) -> None:
     if config.cache_dir:
         check_output_folder(config.cache_dir)

@@ -11,10 +11,11 @@ from colonslam.io.layout import check_outside_submaps
 from colonslam.io.paths import check_output_folder
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
-from colonslam.topo.config import config_for_reuse, slam_config
+from colonslam.topo.config import config_for_reuse
 from colonslam.topo.map import load_map
 from colonslam.topo.models import Models
 from colonslam.topo.reuse import localize, save_localization
+from colonslam.topo.settings import resolve_settings
 
 
 def localize_command(args) -> int:
@@ -26,7 +27,7 @@ def localize_command(args) -> int:
     mapped = read_sequence(tmap.sequence_root)
     query = read_sequence(args.sequence)
     check_outside_submaps(out, [mapped.root, query.root], "localization")
-    config = slam_config(args.config, args.set, base=config_for_reuse(tmap.config))
+    config = resolve_settings(args.config, args.set, base=config_for_reuse(tmap.config))
     check_cache_dir(config)
     start_node = getattr(args, "start_node", None)
     scorer, matcher = Models(config).for_config(config)

@@ -16,14 +16,14 @@ from colonslam.io.paths import check_new_output
 from colonslam.io.sequence import read_sequence
 from colonslam.progress import progress_bar
 from colonslam.register.maps import previous_registration, register_map, summary
-from colonslam.topo.config import slam_config
 from colonslam.topo.map import Decision, is_map_folder, save_map
 from colonslam.topo.models import Models
+from colonslam.topo.settings import resolve_settings
 
 
 def run_command(args) -> int:
     out = Path(args.out)
-    config = slam_config(args.config, args.set, args.mode, args.no_prior)
+    config = resolve_settings(args.config, args.set, mode=args.mode, no_prior=args.no_prior)
     sequence = read_sequence(args.sequence)
     check_new_output(out, overwrite=getattr(args, "overwrite", False), inputs=[args.sequence], is_ours=is_map_folder,
                      what="map")
