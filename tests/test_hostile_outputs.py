@@ -199,6 +199,9 @@ CASES = {
                                              "01 is one of its submap folders"),
     "run --out SEQ/notes/keyframes": Case(lambda t: _run(t, out=t / "seq" / "notes" / "keyframes"), "keyframes",
                                           "would make notes look like a submap"),
+    "run --overwrite of a map whose registration.json is a FIFO": Case(
+        lambda t: (fifo(tiny_map(t) / "registration.json"), _run(t, "--overwrite"))[-1], "registration.json",
+        "is a FIFO, not a regular registration file"),
     "run with a truncated keyframe in its last submap": Case(lambda t: (sequence(t / "seq"), _truncate(
         t / "seq" / "02" / "KeyFrames" / "f_0003.png"), _run(t))[-1], "f_0003.png", "cannot be decoded"),
     "run --out under a file": Case(lambda t: _run(t, out=_file(t) / "map"), "a_file", "is a file, not a folder"),
@@ -296,9 +299,9 @@ def test_map_folders_inside_a_sequence_that_it_ignores_are_accepted(tmp_path):
 def test_train_replaces_a_checkpoint_and_other_files_only_with_overwrite(tmp_path):
     import torch
 
+    from colonslam.commands.train import check_checkpoint_output
     from colonslam.errors import OutputError
     from colonslam.features.checkpoint import CHECKPOINT_FORMAT, CHECKPOINT_VERSION
-    from colonslam.training.command import check_checkpoint_output
 
     torch.save({"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION}, tmp_path / "L.pt")
     check_checkpoint_output(tmp_path / "L.pt")  # an earlier checkpoint: replaced

@@ -15,7 +15,7 @@ import pytest
 from colonslam.cli import main
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.evaluation.reuse import evaluate_reuse
-from colonslam.features.matching import MATCHERS
+from colonslam.features.specs import TH_LG
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import load_map, save_map
 from colonslam.topo.reuse import load_localization
@@ -31,7 +31,7 @@ def maps(tiny_sequence, tmp_path_factory):
         # node reaches the cpu profile's two pairs over th_LG, so that row would localize nothing
         paper_rule = ["--set", "lg_min_pairs=1"] if mode == "lightglue" else []
         assert main(["--threads", "2", "run", str(tiny_sequence), "--out", str(out / mode), "--mode", mode,
-                     *FAST, *paper_rule]) == 0
+                     *FAST, *paper_rule, "--no-register"]) == 0
     return out
 
 
@@ -67,7 +67,7 @@ def test_map_records_everything_and_reloads_identically(maps, tiny_sequence, tmp
     assert tmap.config["mode"] == "full" and tmap.config["m"] == 5 and tmap.config["th_lg"] is None
     assert tmap.config["matcher"] == "xfeat+lighterglue" and 0 < tmap.config["th_sim_used"] < 1
     settings = tmap.config["matcher_settings"]  # what the run actually used, with the device
-    assert tmap.config["th_lg_used"] == settings["th_lg"] == MATCHERS["xfeat+lighterglue"].th_lg
+    assert tmap.config["th_lg_used"] == settings["th_lg"] == TH_LG
     assert tmap.config["device_used"] == settings["device"] == "cpu" and settings["prefilter"]  # cpu profile
     assert [d.submap for d in tmap.decisions] == list(range(10))
     assert all(d.elapsed_ms > 0 for d in tmap.decisions) and tmap.decisions[0].trigger == "first"
@@ -90,7 +90,8 @@ def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_pa
         root.mkdir()
         for folder in part:
             shutil.copytree(folder, root / folder.name)
-    assert main(["--threads", "2", "run", str(first), "--out", str(tmp_path / "map"), "--mode", "full", *FAST]) == 0
+    assert main(["--threads", "2", "run", str(first), "--out", str(tmp_path / "map"), "--mode", "full", *FAST,
+                 "--no-register"]) == 0
     assert main(["localize", str(tmp_path / "map"), str(second), "--out", str(tmp_path / "loc")]) == 0
     _, decisions = load_localization(tmp_path / "loc")
     tmap = load_map(tmp_path / "map")

@@ -17,7 +17,10 @@ import cv2
 import numpy as np
 
 from colonslam.errors import SequenceError
+from colonslam.frontend.config import OverlayConfig
+from colonslam.frontend.overlay import Overlay, find_overlay
 from colonslam.io.images import IMAGE_SUFFIXES, read_image
+from colonslam.io.paths import check_regular_file
 from colonslam.io.sequence import frame_from_name, natural_key
 
 DEFAULT_FOLDER_FPS = 25.0
@@ -68,6 +71,7 @@ class FrameSource:
             self.num_frames = len(self._files)
         else:
             self.kind = "video"
+            check_regular_file(self.path, SequenceError, "video file")  # OpenCV would wait on a FIFO
             self.fps, self.num_frames, size = _probe_video(self.path, fps)
         if max_frames is not None:
             self.num_frames = min(self.num_frames, max_frames)
@@ -77,6 +81,7 @@ class FrameSource:
             if x + w > size[0] or y + h > size[1]:
                 raise SequenceError(self.path, f"crop {x},{y},{w},{h} does not fit the {size[0]}x{size[1]} frames")
         self.size = (crop[2], crop[3]) if crop else size
+        self.overlay: Overlay | None = None  # a capture card's burnt-in text, blanked in every frame
         self.stride = stride or max(1, round(self.image_rate / (process_fps or self.image_rate)))
 
     @property
@@ -110,11 +115,17 @@ class FrameSource:
                         bytes=sum(f.stat().st_size for f in self._files))
         return info
 
+    def mask_overlay(self, samples: list[np.ndarray], config: OverlayConfig | None = None) -> list[np.ndarray]:
+        """Find the burnt-in overlay in frames spread over the input (``sample``); from now on every
+        frame comes without it. Returns the samples without it."""
+        self.overlay = find_overlay(samples, config)
+        return [self.overlay.clean(s) for s in samples] if self.overlay is not None else samples
+
     def _cropped(self, rgb: np.ndarray) -> np.ndarray:
-        if self.crop is None:
-            return rgb
-        x, y, w, h = self.crop
-        return np.ascontiguousarray(rgb[y:y + h, x:x + w])
+        if self.crop is not None:
+            x, y, w, h = self.crop
+            rgb = np.ascontiguousarray(rgb[y:y + h, x:x + w])
+        return rgb if self.overlay is None else self.overlay.clean(rgb)
 
     def frames(self, start: int = 0) -> Iterator[Frame]:
         """Frames at positions ``start``, ``start + stride``, ... (positions count every input frame)."""
@@ -197,8 +208,10 @@ def _scan_folder(folder: Path) -> tuple[list[Path], list[int], tuple[int, int]]:
     """Images in natural order, their frame numbers, and the common size (header reads only)."""
     from PIL import Image
 
-    files = sorted((p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
-                   key=lambda p: natural_key(p.name))
+    named = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+    for path in named:  # a FIFO would block the reader; skipping it would drop a frame without a word
+        check_regular_file(path, SequenceError, "frame image")
+    files = sorted((p for p in named if p.is_file()), key=lambda p: natural_key(p.name))
     if not files:
         raise SequenceError(folder, "folder holds no frames (*.png, *.jpg)")
     numbers = [frame_from_name(p.name) for p in files]

@@ -3,7 +3,8 @@
 Every heavy loop of the project (sequences of a batch, simulator seeds, training sequences whose
 trunk activations are cached, ablation sequences) hands a picklable function and its items to an
 ``Executor`` and gets results back as they finish. The sequential executor runs them in this
-process, in order, so it is also the reference the Ray path must reproduce.
+process, in order, so it is also the reference the Ray path must reproduce. This module knows no
+stage and no command line: a command turns its flags into ``ExecutorSettings``.
 
 Ray starts embedded on this machine unless an address is given. Embedded, it binds to the
 loopback interface only and never reports usage statistics: colonoscopy data stays on the
@@ -261,15 +262,26 @@ def make_executor(address: str | None = None, workers: int | None = None, sequen
     return RayExecutor(address, workers, retries)
 
 
-def executor_from_args(args, ray_by_default: bool, log: Callable[[str], None] | None = None):
-    """The executor a command's ``--address`` / ``--workers`` / ``--sequential`` flags ask for.
+@dataclass(frozen=True)
+class ExecutorSettings:
+    """Where a loop's pieces run, as plain values (a command fills them from its flags).
 
-    Commands whose pieces are few and each needs all of a laptop's memory (training, the ablation)
-    stay sequential unless a flag asks for Ray (``ray_by_default=False``)."""
-    address, workers = getattr(args, "address", None), getattr(args, "workers", None)
-    if not ray_by_default and address is None and workers is None:
+    ``ray_by_default=False`` is for loops whose pieces are few and each needs all of a laptop's
+    memory (training, the ablation): they stay sequential unless an address or a worker count asks
+    for Ray."""
+
+    address: str | None = None
+    workers: int | None = None
+    sequential: bool = False
+    retries: int = DEFAULT_RETRIES
+    ray_by_default: bool = True
+
+
+def executor_for(settings: ExecutorSettings, log: Callable[[str], None] | None = None):
+    """The executor the settings ask for (see ``make_executor``)."""
+    if not settings.ray_by_default and settings.address is None and settings.workers is None:
         return SequentialExecutor()
-    return make_executor(address, workers, getattr(args, "sequential", False), log=log)
+    return make_executor(settings.address, settings.workers, settings.sequential, settings.retries, log=log)
 
 
 def map_ordered(executor, fn: Callable[[Any], Any], items: Sequence[Any], resources: Resources = Resources(),

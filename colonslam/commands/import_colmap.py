@@ -1,16 +1,9 @@
-"""``colonslam info`` and ``colonslam import-colmap``: read the options, call the io library, print."""
+"""``colonslam import-colmap``: COLMAP sparse models and their images -> a sequence folder."""
 
 from __future__ import annotations
 
 from colonslam.io.colmap import import_colmap
-from colonslam.io.sequence import read_sequence
 from colonslam.io.summary import format_summary
-
-
-def info_command(args) -> int:
-    sequence = read_sequence(args.sequence, check_images=not args.no_check_images)
-    print(format_summary(sequence))
-    return 0
 
 
 def import_colmap_command(args) -> int:
