@@ -20,6 +20,7 @@ tracked long enough, its keyframes are re-picked from them, spread evenly (``spr
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -109,8 +110,10 @@ class Verifier:
 class Tracker:
     """Feed frames in order with ``push``; it returns each submap as tracking of it ends."""
 
-    def __init__(self, verify: Verifier, config: TrackingConfig):
+    def __init__(self, verify: Verifier, config: TrackingConfig,
+                 on_keyframe: Callable[[list[TrackedFrame]], None] | None = None):
         self.verify, self.config = verify, config
+        self.on_keyframe = on_keyframe  # sees the keyframes each time one is added (but the first)
         self.stats = TrackingStats()
         self._reset()
 
@@ -200,6 +203,8 @@ class Tracker:
         self.keyframes.append(frame)
         self.candidate = None
         self.best = 0
+        if self.on_keyframe is not None:
+            self.on_keyframe(self.keyframes)
 
     def _remember(self, frame: TrackedFrame) -> None:
         """Keep the young run's tracked frames (thinned to every other one when many), none once it has
