@@ -67,9 +67,10 @@ def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
     assert np.abs(d - tuned[:3]).max() < 1e-4 and np.all((d @ tuned[:3].T).diagonal() > 0.9999)
 
 
-def test_shipped_network_beats_cosine_in_the_loop(heldout_colon):
+def test_shipped_network_beats_cosine_in_the_loop(heldout_colon, tmp_path):
     """The loop (L + prior vs cosine retrieval + prior, each at its calibrated th_sim) on the fresh
-    held-out colon: the F0.5 of the maps, not a pair statistic."""
+    held-out colon: the F0.5 of the maps, not a pair statistic. Both scorers read the same
+    fine-tuned backbone, so the second loop reads the first one's descriptors from the disk cache."""
     from colonslam.evaluation.metrics import evaluate_nodes
     from colonslam.topo.config import SLAMConfig
     from colonslam.topo.slam import map_sequence
@@ -77,6 +78,6 @@ def test_shipped_network_beats_cosine_in_the_loop(heldout_colon):
     sequence = read_sequence(heldout_colon)
     f05 = {}
     for mode in ("network", "retrieval"):
-        tmap = map_sequence(sequence, SLAMConfig(mode=mode, prior=True), load_scorer(mode), None)
+        tmap = map_sequence(sequence, SLAMConfig(mode=mode, prior=True), load_scorer(mode, cache_dir=tmp_path), None)
         f05[mode] = evaluate_nodes(tmap.nodes, sequence.labels).f05
     assert f05["network"] > f05["retrieval"], f05
