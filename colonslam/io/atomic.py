@@ -151,43 +151,36 @@ def _host() -> str:
     return re.sub(r"[^A-Za-z0-9-]", "-", socket.gethostname())[:64] or "host"
 
 
-def _new_partial(path: Path) -> tuple[Path, int | None]:
-    """A new, empty ``.NAME.XXXXXXXX.HOST.partial`` folder beside ``path``, locked for as long as the
-    returned descriptor is open (None where the file system has no such locks)."""
+def _new_locked(path: Path, make, what: str, folder: bool) -> tuple[Path, int | None]:
+    """A new, empty temporary made by ``make()`` beside ``path``, locked for as long as the returned
+    descriptor is open (None where the file system has no such locks)."""
     for _ in range(100):
-        tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=f".{_host()}.partial", dir=path.parent))
-        fd, state = _lock(tmp)
+        tmp = make()
+        fd, state = _lock(tmp, folder=folder)
         if state == "unsupported":
             return tmp, None
         if state == "locked" and _still_there(tmp, fd):
             return tmp, fd
         if fd is not None:
             os.close(fd)
-        # Another save took it for stale in the instant between mkdtemp and the lock, and removes it.
-    raise OSError(f"cannot create a temporary folder beside {path} that stays (removed 100 times)")
+        # Another save took it for stale in the instant between its creation and the lock, and removes it.
+    raise OSError(f"cannot create a temporary {what} beside {path} that stays (removed 100 times)")
+
+
+def _new_partial(path: Path) -> tuple[Path, int | None]:
+    """A new ``.NAME.XXXXXXXX.HOST.partial`` folder beside ``path``, locked (``_new_locked``)."""
+    return _new_locked(path, lambda: Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=f".{_host()}.partial",
+                                                           dir=path.parent)), "folder", folder=True)
 
 
 def _new_temporary(path: Path) -> tuple[Path, int | None]:
-    """A new, empty ``.STEM.XXXXXXXX.HOST.tmpSUFFIX`` file beside ``path``, locked as ``_new_partial``'s folder."""
-    for _ in range(100):
+    """A new ``.STEM.XXXXXXXX.HOST.tmpSUFFIX`` file beside ``path``, locked as ``_new_partial``'s folder."""
+    def make() -> Path:
         fd, name = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".{_host()}.tmp{path.suffix}", dir=path.parent)
-        tmp = Path(name)
-        try:
-            if fcntl is not None:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:  # a cleaner took it for stale in this instant, and removes it
-            os.close(fd)
-            continue
-        except OSError:  # this file system has no flock: nothing is ever cleaned, nothing to hold
-            os.close(fd)
-            return tmp, None
-        if fcntl is None:
-            os.close(fd)
-            return tmp, None
-        if _still_there(tmp, fd):
-            return tmp, fd
         os.close(fd)
-    raise OSError(f"cannot create a temporary file beside {path} that stays (removed 100 times)")
+        return Path(name)
+
+    return _new_locked(path, make, "file", folder=False)
 
 
 def _remove_unowned(folder: Path, pattern: re.Pattern, kind: str) -> list[Path]:
