@@ -31,13 +31,13 @@ from colonslam.evaluation.diagnosis import placed_with
 from colonslam.evaluation.maps import score_map
 from colonslam.evaluation.metrics import evaluate_nodes
 from colonslam.io.sequence import read_sequence
-from colonslam.topo.config import slam_config
 from colonslam.topo.models import Models
+from colonslam.topo.settings import resolve_settings
 from colonslam.topo.slam import ColonSLAM
 
 
 def run(sequence, submaps, sets: list[str], cache_dir: str | None):
-    config = slam_config(None, [*sets, *([f"cache_dir={cache_dir}"] if cache_dir else [])])
+    config = resolve_settings(None, [*sets, *([f"cache_dir={cache_dir}"] if cache_dir else [])])
     models = Models(config)
     scorer, matcher = models.for_config(config)
     slam = ColonSLAM(config, scorer, matcher)

@@ -30,9 +30,10 @@ from colonslam.io.sequence import read_sequence  # noqa: E402
 from colonslam.register.groundtruth import placement_errors, read_submap_frames  # noqa: E402
 from colonslam.register.maps import register_map  # noqa: E402
 from colonslam.register.store import read_registration, registration_path  # noqa: E402
-from colonslam.topo.config import config_for_reuse, slam_config  # noqa: E402
+from colonslam.topo.config import config_for_reuse  # noqa: E402
 from colonslam.topo.map import load_map  # noqa: E402
 from colonslam.topo.models import Models  # noqa: E402
+from colonslam.topo.settings import resolve_settings  # noqa: E402
 
 
 def _figures(values: list[float], digits: int = 2, percent: bool = False) -> str:
@@ -49,7 +50,7 @@ def measure(folder: str, compute: bool, sets: list[str]) -> dict:
     frames = read_submap_frames(sequence.root)
     seconds = None
     if compute and not registration_path(folder).exists():
-        models = Models(slam_config(None, sets, base=config_for_reuse(tmap.config)))
+        models = Models(resolve_settings(None, sets, base=config_for_reuse(tmap.config)))
         start = time.perf_counter()
         register_map(folder, tmap.nodes, sequence, models.matcher, models.settings.to_dict())
         seconds = time.perf_counter() - start

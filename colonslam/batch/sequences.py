@@ -216,8 +216,9 @@ def _map_into(job: SequenceJob, result: SequenceResult, log: IO[str], start: flo
     from colonslam.io.sequence import read_sequence
     from colonslam.topo.map import save_map
     from colonslam.topo.models import worker_models
+    from colonslam.topo.settings import resolve
 
-    config = job.config
+    config = resolve(job.config)  # on this worker's machine, as ``colonslam run`` resolves its options
     stamp = fingerprint(job)
     sequence = read_sequence(cut_video(job, log) if job.video is not None else job.sequence)
     result.submaps = len(sequence)

@@ -135,10 +135,14 @@ class LiveDisplay:
 
 
 def batch_command(args) -> int:
-    from colonslam.topo.config import slam_config  # the same run options as ``colonslam run``
+    from colonslam.topo.settings import resolve_settings  # the same run settings as ``colonslam run``
 
     out = Path(args.out)
-    config = slam_config(args.config, args.set, args.mode, args.no_prior)
+    settings = resolve_settings(args.config, args.set, mode=args.mode, no_prior=args.no_prior)
+    # Each task gets the options as resolved from the command line and resolves them again where it
+    # runs, by the same function: a cluster's node has its own device, and a sequence's fingerprint
+    # (what a rerun skips by) stays that of the options.
+    config = settings.requested
     check_batch_flags(args)
     # An earlier batch's folder is resumed; the inputs, an unrelated folder, a path under a file are refused.
     check_new_output(out, overwrite=True, inputs=args.sequences, is_ours=is_batch_folder, what="batch output")

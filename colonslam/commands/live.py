@@ -18,13 +18,14 @@ from colonslam.frontend.source import parse_crop
 from colonslam.live.folder import SEQUENCE, input_kind
 from colonslam.live.run import LiveOptions, run_live
 from colonslam.live.status import DecisionTiming, lag_summary
-from colonslam.topo.config import SLAMConfig, slam_config
 from colonslam.topo.map import Decision
+from colonslam.topo.settings import Settings, resolve_settings
 
 
-def live_settings(args) -> tuple[SLAMConfig, LiveOptions]:
-    """The loop's configuration (as ``run``'s) and the live options, every bad value reported now."""
-    config = slam_config(args.config, args.set, args.mode, args.no_prior)
+def live_settings(args) -> tuple[Settings, LiveOptions]:
+    """The loop's settings (resolved as ``run``'s, by the same function) and the live options, every
+    bad value reported now."""
+    config = resolve_settings(args.config, args.set, mode=args.mode, no_prior=args.no_prior)
     source_flags = {"fps": args.fps, "stride": args.stride, "max_frames": args.max_frames}
     flags = {f"--{k.replace('_', '-')}": {"source": {k: v}} for k, v in source_flags.items() if v is not None}
     frontend = load_config(FrontendConfig(), args.video_config, args.video_set, table="video", flags=flags)

@@ -130,6 +130,50 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
                         model_id)
 
 
+def checkpoint_file(checkpoint: str | Path | None) -> Path:
+    """The checkpoint a run names (None: the shipped one), refused when it is not there."""
+    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    if not path.is_file():
+        hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
+                "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")
+        raise WeightsError(path, hint)
+    return path
+
+
+_THRESHOLDS: dict[tuple, dict[str, float]] = {}
+
+
+def stored_thresholds(checkpoint: str | Path | None) -> dict[str, float]:
+    """The calibrated thresholds a checkpoint holds, read without building its network (a run's
+    settings need th_sim before any model loads; the file is read once per process and version)."""
+    path = checkpoint_file(checkpoint)
+    stat = path.stat()
+    key = (str(path.resolve()), stat.st_mtime_ns, stat.st_size)
+    if key not in _THRESHOLDS:
+        _THRESHOLDS[key] = {k: float(v) for k, v in read_checkpoint(path).get("thresholds", {}).items()}
+    return dict(_THRESHOLDS[key])
+
+
+def calibrated(thresholds: dict[str, float], key: str, acceptance: str | None, path: str | Path) -> float:
+    """The threshold calibrated for ``key`` (network, retrieval, full, ...) in a loop with ``acceptance``:
+    ``"<key>@<acceptance>"`` when the checkpoint holds one, else the key's own."""
+    if key not in thresholds:
+        raise WeightsError(path, f"checkpoint holds no calibrated threshold for {key!r}; pass one explicitly")
+    return float(thresholds.get(f"{key}@{acceptance}", thresholds[key]))
+
+
+def loop_th_sim(checkpoint: str | Path | None, loop_mode: str, acceptance: str | None) -> float:
+    """th_sim for a loop mode with the checkpoint's scorer: what ``load_scorer`` gives that loop
+    (retrieval: the cosine's; full: its own calibration when the checkpoint has one; else the network's)."""
+    path = checkpoint_file(checkpoint)
+    thresholds = stored_thresholds(path)
+    key = "retrieval" if loop_mode == "retrieval" else "network"
+    if loop_mode == "full" and "full" in thresholds:
+        calibrated(thresholds, key, acceptance, path)  # a checkpoint without the scorer's own is refused as load_scorer does
+        key = "full"
+    return calibrated(thresholds, key, acceptance, path)
+
+
 def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cache_dir: str | Path | None = None,
                 threshold: float | None = None, pretrained_backbone: bool = False,
                 endofm_weights: str | None = None, batch_size: int = 8, device: torch.device | str | None = "auto",
@@ -146,20 +190,14 @@ def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cac
     """
     if mode not in ("network", "retrieval"):
         raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
-    path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
-    if not path.is_file():
-        hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
-                "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")
-        raise WeightsError(path, hint)
+    path = checkpoint_file(checkpoint)
     network = load_checkpoint(path, endofm_weights=endofm_weights)
     if mode == "network" and pretrained_backbone:
         raise ConfigError(None, "pretrained_backbone applies to mode='retrieval' only (the MLP was trained "
                                 "with the fine-tuned backbone)")
     key = "retrieval-pretrained" if pretrained_backbone else mode
     if threshold is None:
-        if key not in network.thresholds:
-            raise WeightsError(path, f"checkpoint holds no calibrated threshold for {key!r}; pass one explicitly")
-        threshold = network.thresholds.get(f"{key}@{acceptance}", network.thresholds[key])
+        threshold = calibrated(network.thresholds, key, acceptance, path)
     backbone, model_id = network.backbone, network.model_id
     if pretrained_backbone:
         backbone, model_id = build_backbone(backbone.config), "pretrained"
@@ -168,6 +206,6 @@ def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cac
         scorer = NetworkScorer(extractor, network.head, threshold)
         # the full method (LightGlue first) may have its own th_sim, calibrated in its own loop
         if "full" in network.thresholds:
-            scorer.loop_thresholds = {"full": network.thresholds.get(f"full@{acceptance}", network.thresholds["full"])}
+            scorer.loop_thresholds = {"full": calibrated(network.thresholds, "full", acceptance, path)}
         return scorer
     return CosineScorer(extractor, threshold)

@@ -29,6 +29,7 @@ from colonslam.live.sources import SequenceReplay, VideoFeed
 from colonslam.live.status import FAILED, FINISHED, INTERRUPTED, RUNNING, DecisionTiming, LiveStatus, StatusBook
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap, load_map
+from colonslam.topo.settings import Settings
 from colonslam.topo.slam import LOAD, ColonSLAM
 
 
@@ -52,9 +53,11 @@ class LiveResult:
     finished: bool  # False: stopped before the end of the input (resume it with resume=True)
 
 
-def live_identity(input_path: Path, kind: str, config: SLAMConfig, options: LiveOptions) -> dict:
-    """What a resumed run must share with the run it resumes (as JSON stores it)."""
-    identity = {"input": str(Path(input_path).resolve()), "kind": kind, "slam": to_dict(config)}
+def live_identity(input_path: Path, kind: str, config: Settings | SLAMConfig, options: LiveOptions) -> dict:
+    """What a resumed run must share with the run it resumes (as JSON stores it): the options as
+    given, as map.json records them, not what they resolved to on this machine."""
+    requested = config.requested if isinstance(config, Settings) else config
+    identity = {"input": str(Path(input_path).resolve()), "kind": kind, "slam": to_dict(requested)}
     if kind != SEQUENCE:
         identity.update(frontend=to_dict(options.frontend), crop=list(options.crop) if options.crop else None,
                         camera=str(Path(options.camera).resolve()) if options.camera else None)
@@ -75,7 +78,8 @@ def bound_caches(*models, items: int = LIVE_CACHE_ITEMS) -> None:
                 cache.max_items = min(cache.max_items, items)
 
 
-def check_live(input_path: str | Path, out: str | Path, config: SLAMConfig, options: LiveOptions) -> str:
+def check_live(input_path: str | Path, out: str | Path, config: Settings | SLAMConfig, options: LiveOptions
+               ) -> str:
     """Everything ``run_live`` would refuse, refused now with nothing written; the input's kind."""
     kind = input_kind(input_path)
     identity = live_identity(Path(input_path), kind, config, options)
@@ -104,12 +108,12 @@ def _sequence_fps(folder: LiveFolder) -> float | None:
     return json.loads(meta.read_text(encoding="utf-8")).get("fps") if meta.is_file() else None
 
 
-def run_live(input_path: str | Path, out: str | Path, config: SLAMConfig | None = None,
+def run_live(input_path: str | Path, out: str | Path, config: Settings | SLAMConfig | None = None,
              options: LiveOptions | None = None, *, scorer=LOAD, matcher=LOAD, frontend_matcher=None,
              on_decision: Callable[[Decision, DecisionTiming], None] | None = None,
              stop: threading.Event | None = None, log: Callable[[str], None] | None = None) -> LiveResult:
     """Map ``input_path`` (a video, a frame folder or a sequence to replay) into ``out`` while it plays."""
-    config, options = config or SLAMConfig(), options or LiveOptions()
+    config, options = config or SLAMConfig(), options or LiveOptions()  # resolved by ColonSLAM
     input_path = Path(input_path)
     kind = input_kind(input_path)
     identity = live_identity(input_path, kind, config, options)

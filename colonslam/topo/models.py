@@ -52,7 +52,8 @@ class Models:
         line = f"device {describe_device(self.device)}"
         if config.uses_lightglue:
             line = f"{line}; {self.settings.describe()}"
-        if config.uses_network and config.score_rule != "votes" and config.th_sim is None:
+        requested = config.requested if isinstance(config, Settings) else config
+        if config.uses_network and config.score_rule != "votes" and requested.th_sim is None:
             line += (f"; score_rule {config.score_rule} with the checkpoint's th_sim, which was calibrated for the "
                      "vote: sweep it (colonslam evaluate --sweep SEQ --set score_rule=...)")
         return line
@@ -63,14 +64,14 @@ _MODELS: dict[tuple, object] = {}
 _LOADED: set[tuple] = set()
 
 
-def process_models(config: SLAMConfig):
+def process_models(config: Settings | SLAMConfig):
     """This process's ``Models`` for the config's model settings (each model loads on first use)."""
     key = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
            config.max_image_side, config.prefilter, config.lg_adaptive)
     return _MODELS.setdefault(key, Models(config))
 
 
-def worker_models(config: SLAMConfig):
+def worker_models(config: Settings | SLAMConfig):
     """(scorer, matcher, loaded_now) for the config, loading each model once per process."""
     models = process_models(config)
     need = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,

@@ -6,10 +6,14 @@ SLAMConfig) turn it into a frozen ``Settings``: the device, the matcher profile'
 pair budget filled in, so that ``ColonSLAM``, the models it loads and the map's record all read
 the same values and no later stage picks a default of its own.
 
-Two things stay on purpose. ``requested`` keeps the options as given, because map.json records
-them so (a later localization pins only what the map left to its profile, ``config_for_reuse``).
-And th_sim, when not given, is the loaded scorer's calibrated threshold: it is stored in the
-checkpoint with the network, so it is bound when the scorer is (``ColonSLAM``), not here.
+th_sim, when not given, is the calibrated threshold of the scorer the run uses. That scorer is the
+checkpoint's, whose thresholds are read from the file without building the network, so a mode that
+uses the network resolves th_sim, and place_th and covisibility_threshold which follow it, to
+numbers here. A scorer handed to the loop instead of loaded (a test's table, the ground-truth
+oracle) brings its own calibration: ``resolve(config, scorer=...)`` binds that one.
+
+``requested`` keeps the options as given, because map.json records them so (a later localization
+pins only what the map left to its profile, ``config_for_reuse``; th_sim_used says what was used).
 """
 
 from __future__ import annotations
@@ -72,13 +76,42 @@ def unbudgeted(config: SLAMConfig) -> dict:
     return {k: v for k, v in budgets.items() if getattr(config, k) is None}
 
 
-def resolve(config: SLAMConfig | Settings | None = None) -> Settings:
-    """The settings a SLAMConfig comes to on this machine (a Settings is returned as it is)."""
+def scorer_th_sim(scorer, mode: str) -> float:
+    """The th_sim a loaded scorer was calibrated with for a loop mode (full may have its own)."""
+    return float(getattr(scorer, "loop_thresholds", {}).get(mode, scorer.threshold))
+
+
+def similarity_thresholds(requested: SLAMConfig, acceptance: str, scorer=None) -> dict:
+    """th_sim, place_th and covisibility_threshold as the loop uses them, for a mode that uses the
+    network: the options given, else th_sim calibrated for the scorer (``scorer``'s own, else the
+    checkpoint's for this mode and acceptance rule) and the other two equal to it. Empty for a mode
+    without the network, which never reads them."""
+    if not requested.uses_network:
+        return {}
+    th_sim = requested.th_sim
+    if th_sim is None:
+        if scorer is not None:
+            th_sim = scorer_th_sim(scorer, requested.mode)
+        else:
+            from colonslam.features.checkpoint import loop_th_sim
+
+            th_sim = loop_th_sim(requested.checkpoint, requested.mode, acceptance)
+    return {"th_sim": th_sim, "place_th": th_sim if requested.place_th is None else requested.place_th,
+            "covisibility_threshold": th_sim if requested.covisibility_threshold is None
+            else requested.covisibility_threshold}
+
+
+def resolve(config: SLAMConfig | Settings | None = None, scorer=None) -> Settings:
+    """The settings a SLAMConfig comes to on this machine. A Settings is returned as it is, unless
+    ``scorer`` (a scorer the loop is handed) must bind the th_sim the options left to calibration."""
     from colonslam.features.device import resolve_device
     from colonslam.features.presets import matcher_settings
 
     if isinstance(config, Settings):
-        return config
+        if scorer is None or config.requested.th_sim is not None or not config.requested.uses_network:
+            return config
+        thresholds = similarity_thresholds(config.requested, config.loop.acceptance, scorer)
+        return dataclasses.replace(config, loop=dataclasses.replace(config.loop, **thresholds))
     requested = config if config is not None else SLAMConfig()
     device = resolve_device(requested.device)
     matcher = matcher_settings(requested.profile, device, requested.matcher, requested.max_keypoints,
@@ -92,6 +125,7 @@ def resolve(config: SLAMConfig | Settings | None = None) -> Settings:
         prefilter=m.prefilter.enabled, th_lg=m.threshold, lg_max_pairs=matcher.max_pairs or 0,
         lg_min_pairs=matcher.min_pairs, lg_max_screened=(matcher.max_screened or 0) if requested.uses_network else 0,
         acceptance=resolved_acceptance(requested))
+    loop = dataclasses.replace(loop, **similarity_thresholds(requested, loop.acceptance, scorer))
     return Settings(requested, loop, matcher)
 
 

@@ -62,12 +62,13 @@ class Localization:
 class ColonSLAM:
     """The loop over one map. ``config`` is a resolved ``Settings`` or a SLAMConfig, resolved here by
     the same function (``topo.settings.resolve``); ``scorer`` and ``matcher`` default to the models
-    those settings name. Only th_sim, when not given, comes from the scorer: its calibration."""
+    those settings name (a scorer handed in binds th_sim when the options leave it to calibration)."""
 
     def __init__(self, config: Settings | SLAMConfig | None = None, scorer=LOAD, matcher=LOAD, *,
                  memo: SimilarityMemo | None = None, match_memo: MatchMemo | None = None,
                  tmap: TopologicalMap | None = None):
-        self.settings = resolve(config)
+        # a scorer handed in brings its own calibration; a loaded one is the checkpoint's, as resolved
+        self.settings = resolve(config, scorer=None if scorer is LOAD else scorer)
         self.config = self.settings.loop
         if scorer is LOAD or matcher is LOAD:
             from colonslam.topo.models import Models
@@ -83,15 +84,13 @@ class ColonSLAM:
             raise ConfigError("config", f"mode {self.config.mode!r} needs a LightGlue matcher")
         self.scorer = scorer if self.config.uses_network else None
         self.matcher = matcher if self.config.uses_lightglue else None
-        self.th_sim = self.config.th_sim if self.config.th_sim is not None else (
-            float(getattr(scorer, "loop_thresholds", {}).get(self.config.mode, scorer.threshold))
-            if scorer is not None else None)
+        self.th_sim = self.config.th_sim  # a number wherever the network is used (topo.settings)
         self.th_lg = self.config.th_lg
         self.lg_max_pairs = self.settings.lg_max_pairs
         self.lg_max_screened = self.settings.lg_max_screened
         self.lg_min_pairs = self.config.lg_min_pairs
         self.acceptance = self.settings.acceptance
-        self.place_th = self.config.place_th if self.config.place_th is not None else self.th_sim
+        self.place_th = self.config.place_th
         self.map = tmap if tmap is not None else TopologicalMap(config=self.recorded_config())
         self.store = DescriptorStore()
         self.memo = memo
@@ -157,9 +156,8 @@ class ColonSLAM:
         if len(descriptors) != len(keyframes):
             raise ValueError(f"scorer returned {len(descriptors)} descriptors for {len(keyframes)} keyframes")
         if self.config.covisibility_filter and len(keyframes) > 1:
-            threshold = self.config.covisibility_threshold
-            threshold = self.th_sim if threshold is None else threshold
-            keep = largest_covisible_set(np.asarray(self.scorer.similarity(descriptors, descriptors)), threshold)
+            keep = largest_covisible_set(np.asarray(self.scorer.similarity(descriptors, descriptors)),
+                                         self.config.covisibility_threshold)
             keyframes = [keyframes[i] for i in keep]
             descriptors = descriptors[keep]
         return keyframes, descriptors
