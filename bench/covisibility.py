@@ -31,6 +31,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from colonslam.features.specs import TH_LG  # noqa: E402
 from colonslam.io.model import CovisibilityLabels  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402
 from colonslam.sim.groundtruth import (  # noqa: E402
@@ -104,7 +105,7 @@ def main() -> int:
     parser.add_argument("sequences", nargs="+")
     parser.add_argument("--place-records", type=Path, help="folder of bench/place_rule.py collect records")
     parser.add_argument("--cache-dir")
-    parser.add_argument("--th-lg", type=int, default=100)
+    parser.add_argument("--th-lg", type=int, default=TH_LG)
     parser.add_argument("--checkpoint")
     args = parser.parse_args()
     scorer = Models(SLAMConfig(cache_dir=args.cache_dir, checkpoint=args.checkpoint, device="cpu")).scorer("network")

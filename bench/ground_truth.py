@@ -28,6 +28,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from colonslam.features.matching import load_matcher  # noqa: E402
+from colonslam.features.specs import TH_LG  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402
 from colonslam.sim.groundtruth import keyframe_covisibility_of  # noqa: E402
 
@@ -79,7 +80,7 @@ def main() -> int:
     parser.add_argument("sequences", nargs="+", type=Path)
     parser.add_argument("--matcher", action="append", help="matcher name (repeatable; default xfeat+lighterglue)")
     parser.add_argument("--pairs", type=int, default=60, help="pairs per covisibility stratum per sequence")
-    parser.add_argument("--th-lg", type=int, default=100)
+    parser.add_argument("--th-lg", type=int, default=TH_LG)
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
     import torch

@@ -40,6 +40,7 @@ from twoview import fundamental_inliers
 
 from colonslam.features.prefilter import minimum_count, mutual_counts
 from colonslam.features.presets import PRESETS, matcher_config
+from colonslam.features.specs import TH_LG
 from colonslam.io.sequence import read_sequence
 from colonslam.sim.groundtruth import keyframe_covisibility_of, read_covisibility
 from colonslam.topo.scoring import sample_indices
@@ -143,7 +144,7 @@ def main() -> int:
     c.add_argument("--threads", type=int, default=1)
     r = sub.add_parser("report")
     r.add_argument("--out", required=True)
-    r.add_argument("--th", type=int, default=100, help="th_LG of the count rules")
+    r.add_argument("--th", type=int, default=TH_LG, help="th_LG of the count rules")
     args = parser.parse_args()
     if args.command == "collect":
         return collect(args)

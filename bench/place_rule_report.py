@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from colonslam.features.specs import TH_LG
+
 KINDS = ("same, consecutive", "same, revisit", "different, consecutive, shared wall",
          "different, shared wall", "different, no common wall")
 
@@ -97,7 +99,7 @@ def f_half(p: float, r: float) -> float:
     return 1.25 * p * r / (0.25 * p + r) if p + r > 0 else 0.0
 
 
-def report(out: Path, th: int = 100) -> int:
+def report(out: Path, th: int = TH_LG) -> int:
     pairs = load(out)
     if not pairs:
         print(f"no records in {out}")

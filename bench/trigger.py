@@ -45,6 +45,7 @@ from twoview import fundamental_inliers
 
 from colonslam.features.prefilter import mutual_counts
 from colonslam.features.presets import PRESETS, matcher_config
+from colonslam.features.specs import TH_LG
 from colonslam.io.sequence import read_sequence
 from colonslam.topo.scoring import sample_indices
 
@@ -182,7 +183,7 @@ def main() -> int:
     r.add_argument("--overlap", action="append", default=[], metavar="SOURCE=FILE",
                    help="wall overlap of a simulated source's pairs (as for collect)")
     r.add_argument("--th", action="append", default=[], metavar="PRESET=N[,N...]",
-                   help="th_LG values to report the pre-filter bound at (default 100)")
+                   help=f"th_LG values to report the pre-filter bound at (default {TH_LG})")
     args = parser.parse_args()
     if args.command == "collect":
         return collect(args)

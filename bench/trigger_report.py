@@ -8,6 +8,8 @@ from pathlib import Path
 
 import numpy as np
 
+from colonslam.features.specs import TH_LG
+
 FLOORS = (0.0, 0.5, 0.6, 0.7, 0.75, 0.8, 0.85, 0.9, 0.95)
 INLIER_PX = (0.5, 1.0, 2.0, 4.0)
 MAX_DROPPED = 0.01  # of the pairs LightGlue accepts
@@ -158,7 +160,7 @@ def report(out: Path, thresholds: dict[str, list[int]] | None = None, overlap_fi
     for preset, by_source in sorted(found.items()):
         if preset.endswith("-adaptive"):
             continue
-        for th in (thresholds or {}).get(preset, [100]):
+        for th in (thresholds or {}).get(preset, [TH_LG]):
             lines += prefilter_table(preset, by_source, th)
             if preset + "-adaptive" in found:
                 lines += adaptive_table(preset, by_source, found[preset + "-adaptive"], th)

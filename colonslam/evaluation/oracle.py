@@ -48,7 +48,7 @@ Level = Literal["submap", "keyframe"]
 LEVELS = ("submap", "keyframe")
 
 # How often XFeat + LighterGlue (the cpu profile: 1024 keypoints, 640 px, the pre-filter) gives more
-# than th_LG = 100 matches for an image pair, by the overlap coefficient of the wall the two images
+# than th_LG (TH_LG) matches for an image pair, by the overlap coefficient of the wall the two images
 # saw: (lower bound of the overlap bin, pass rate). Measured by ``bench/covisibility.py`` on 5825
 # first/middle/last image pairs of the submap pairs sharing wall (and a 5 % sample of the others) in
 # three held-out simulated colons (docs/evaluation.md); the image-level LightGlue oracle fires at
@@ -261,7 +261,7 @@ def ceiling(sequence: Sequence, base: SLAMConfig | None = None, noises: Seq[floa
             scorer = GroundTruthScorer(knowledge, variant.level, noise, seed)
             # the exact matcher is asked every pair: a ceiling measures the rules, not a profile's budgets
             config = dataclasses.replace(base, mode=variant.mode, prior=variant.prior, **unbudgeted(base))
-            matcher = GroundTruthMatcher(knowledge, variant.level, resolve(config).th_lg)
+            matcher = GroundTruthMatcher(knowledge, variant.level, resolve(config, scorer=scorer).th_lg)
             best, best_th, nodes = None, None, 0
             for th in threshold_grid(scorer.threshold) if config.uses_network else [None]:
                 evaluation, n = run_loop(sequence, dataclasses.replace(config, th_sim=th), scorer, matcher)
