@@ -64,18 +64,23 @@ _MODELS: dict[tuple, object] = {}
 _LOADED: set[tuple] = set()
 
 
+def _model_key(config: SLAMConfig) -> tuple:
+    return (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
+            config.max_image_side, config.prefilter, config.lg_adaptive)
+
+
 def process_models(config: Settings | SLAMConfig):
     """This process's ``Models`` for the config's model settings (each model loads on first use)."""
-    key = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
-           config.max_image_side, config.prefilter, config.lg_adaptive)
-    return _MODELS.setdefault(key, Models(config))
+    options = config.loop if isinstance(config, Settings) else config  # ``Settings.matcher`` is the matcher's settings
+    key = _model_key(options)
+    return _MODELS[key] if key in _MODELS else _MODELS.setdefault(key, Models(config))
 
 
 def worker_models(config: Settings | SLAMConfig):
     """(scorer, matcher, loaded_now) for the config, loading each model once per process."""
     models = process_models(config)
-    need = (config.checkpoint, config.cache_dir, config.device, config.profile, config.matcher, config.max_keypoints,
-            config.max_image_side, config.prefilter, config.lg_adaptive, config.scorer_mode, config.uses_lightglue)
+    options = config.loop if isinstance(config, Settings) else config
+    need = (*_model_key(options), options.scorer_mode, options.uses_lightglue)
     loaded_now = need not in _LOADED
     scorer, matcher = models.for_config(config)
     _LOADED.add(need)
