@@ -10,6 +10,8 @@ failure into one line naming where the bad value came from: ``--set m=-1: m must
 from __future__ import annotations
 
 import dataclasses
+import os
+import stat
 import sys
 import types
 import typing
@@ -59,7 +61,10 @@ def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] =
 
 def load_toml(path: str | Path) -> dict:
     path = Path(path)
-    try:  # a pipe is fine here: the user names it (--config <(...)), unlike the files found inside a sequence
+    if _named_fifo(path):
+        raise ConfigError(path, "config file is a FIFO, not a regular file; refusing to open it (it would wait "
+                                "for a writer)")
+    try:  # a pipe from the shell is fine (--config <(...) reads /dev/fd/N, which has its writer)
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(path, "config file does not exist") from None
@@ -69,6 +74,15 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
     except RecursionError:
         raise ConfigError(path, "not valid TOML for a configuration (nested too deeply)") from None
+
+
+def _named_fifo(path: Path) -> bool:
+    """A FIFO in the file system (not a shell's /dev/fd pipe): opening it blocks until someone writes."""
+    try:
+        fifo = stat.S_ISFIFO(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        return False
+    return fifo and not str(path).startswith(("/dev/fd/", "/proc/self/fd/", "/dev/stdin"))
 
 
 def apply_overrides(config: T, overrides: dict[str, Any], source: str | Path = "config", prefix: str = "") -> T:

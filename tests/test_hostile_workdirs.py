@@ -118,6 +118,19 @@ FIFO_CASES: dict[str, tuple[Callable[[Path], list[str]], str, str]] = {
         lambda t: (fifo(tiny_map(t) / "registration.json"), ["register", str(t / "map")])[-1], "registration.json",
         "is a FIFO, not a regular registration file"),
     "a log of the batch folder": (_batch_log_fifo, "seq.log", "is a FIFO, not a regular log file"),
+    "`batch`'s input": (
+        lambda t: (fifo(t / "clip.mp4"), ["batch", str(t / "clip.mp4"), "--out", str(t / "b"), "--sequential"])[-1],
+        "clip.mp4", "is a FIFO, not a regular video file"),
+    "`live`'s input": (
+        lambda t: (fifo(t / "clip.mp4"), ["live", str(t / "clip.mp4"), "--out", str(t / "l"), "--no-explorer",
+                                          "--quiet"])[-1], "clip.mp4", "is a FIFO, not a regular video file"),
+    "`run --config`": (
+        lambda t: (fifo(t / "c.toml"), ["run", str(sequence(t / "seq")), "--out", str(t / "m"), "--config",
+                                        str(t / "c.toml")])[-1], "c.toml", "config file is a FIFO"),
+    "the checkpoint `run` loads": (
+        lambda t: (fifo(t / "L.pt"), ["run", str(sequence(t / "seq")), "--out", str(t / "m"), "--mode", "network",
+                                      "--set", f"checkpoint={t / 'L.pt'}"])[-1], "L.pt",
+        "is a FIFO, not a regular checkpoint file"),
 }
 
 

@@ -16,6 +16,7 @@ from typing import Literal
 from colonslam.errors import SequenceError
 from colonslam.io.images import IMAGE_SUFFIXES
 from colonslam.io.layout import KEYFRAME_DIR, natural_key
+from colonslam.io.paths import check_regular_file
 
 # Containers OpenCV's reader commonly opens; any other file given by name is tried as a video too.
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".m4v", ".mpg", ".mpeg", ".wmv", ".webm")
@@ -71,6 +72,8 @@ def classify(path: str | Path) -> list[BatchInput]:
     path = Path(path)
     if not path.exists():
         raise SequenceError(path, "does not exist")
+    if not path.is_dir():
+        check_regular_file(path, SequenceError, "video file")
     one = _one(path)
     if one is not None:
         return [one]

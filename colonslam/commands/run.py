@@ -32,8 +32,8 @@ def run_command(args) -> int:
     register = not getattr(args, "no_register", False)
     previous = previous_registration(out) if register and is_map_folder(out) else None  # (refused before the work)
     models = Models(config)
+    scorer, matcher = models.for_config(config)  # a bad checkpoint is refused before anything is printed
     print(models.describe(config), file=sys.stderr)
-    scorer, matcher = models.for_config(config)
     start = time.perf_counter()
     with progress_bar() as progress:
         task = progress.add_task(f"{config.label()} {sequence.name}", total=len(sequence))

@@ -147,6 +147,7 @@ def load_scorer(mode: str = "network", checkpoint: str | Path | None = None, cac
     if mode not in ("network", "retrieval"):
         raise ConfigError(None, f"unknown scoring mode {mode!r} (use network or retrieval)")
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    check_regular_file(path, WeightsError, "checkpoint file")
     if not path.is_file():
         hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
                 "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")

@@ -22,6 +22,7 @@ from colonslam.io.images import IMAGE_SUFFIXES
 from colonslam.io.jsonfile import read_json
 from colonslam.io.layout import find_submap_dirs, is_sequence_folder
 from colonslam.io.model import Camera, Sequence
+from colonslam.io.paths import check_regular_file
 from colonslam.io.sequence import sequence_json
 
 LIVE_FORMAT = "colonslam-live"
@@ -57,6 +58,8 @@ def input_kind(path: str | Path) -> str:
     path = Path(path)
     if not path.exists():
         raise SequenceError(path, "input does not exist")
+    if not path.is_dir():
+        check_regular_file(path, SequenceError, "video file")
     if path.is_file():
         return VIDEO
     if is_sequence_folder(path):
