@@ -127,6 +127,9 @@ FIFO_CASES: dict[str, tuple[Callable[[Path], list[str]], str, str]] = {
     "`run --config`": (
         lambda t: (fifo(t / "c.toml"), ["run", str(sequence(t / "seq")), "--out", str(t / "m"), "--config",
                                         str(t / "c.toml")])[-1], "c.toml", "config file is a FIFO"),
+    "`video --camera`": (
+        lambda t: (fifo(t / "cam.json"), ["video", str(_frames(t)), "--out", str(t / "v"), "--camera",
+                                          str(t / "cam.json"), "--quiet"])[-1], "cam.json", "camera file is a FIFO"),
     "the checkpoint `run` loads": (
         lambda t: (fifo(t / "L.pt"), ["run", str(sequence(t / "seq")), "--out", str(t / "m"), "--mode", "network",
                                       "--set", f"checkpoint={t / 'L.pt'}"])[-1], "L.pt",

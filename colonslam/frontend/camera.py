@@ -15,6 +15,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from colonslam.config import refuse_named_fifo
 from colonslam.errors import SequenceError
 from colonslam.io.model import CAMERA_MODELS, Camera
 
@@ -22,6 +23,7 @@ from colonslam.io.model import CAMERA_MODELS, Camera
 def read_camera(path: str | Path) -> Camera:
     """A camera JSON file: the ``camera`` object of sequence.json, alone or inside a sequence.json."""
     path = Path(path)
+    refuse_named_fifo(path, SequenceError, "camera file")
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
