@@ -257,3 +257,25 @@ def test_extra_files_are_saved_in_the_same_folder_and_replaced_with_it(tmp_path)
     assert (map_dir / "evaluation.json").read_text() == "{\"s\": 1}\n" and load_map(map_dir).nodes == a.nodes
     save_map(b, map_dir)  # the whole folder is replaced: no record of the earlier map survives beside the new one
     assert sorted(p.name for p in map_dir.iterdir()) == ["map.graphml", "map.json", "results.txt"]
+
+
+def test_a_scratch_folder_is_removed_after_use_and_a_killed_ones_by_the_next(tmp_path):
+    import fcntl
+
+    host = atomic._host()
+    stale, busy = tmp_path / f".trunk.abcd1234.{host}.scratch", tmp_path / f".trunk.efgh5678.{host}.scratch"
+    other = tmp_path / f".trunk2.abcd1234.{host}.scratch"
+    for folder in (stale, busy, other):
+        folder.mkdir()
+        (folder / "a.npy").write_bytes(b"x")
+    holder = os.open(busy, os.O_RDONLY)  # a concurrent training run's
+    fcntl.flock(holder, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    try:
+        with atomic.scratch_folder(tmp_path, "trunk") as scratch:
+            (scratch / "b.npy").write_bytes(b"y")
+            assert scratch.name.startswith(".trunk.") and scratch.name.endswith(f".{host}.scratch")
+            assert not stale.exists() and busy.is_dir() and other.is_dir()
+            assert atomic._lock(scratch)[1] == "busy"  # held while in use: the next run leaves it alone
+        assert not scratch.exists()
+    finally:
+        os.close(holder)

@@ -283,3 +283,25 @@ def atomic_directory(path: str | Path, overwrite: bool = False) -> Iterator[Path
             _remove(tmp)
         if lock is not None:
             os.close(lock)
+
+
+@contextlib.contextmanager
+def scratch_folder(parent: str | Path, name: str) -> Iterator[Path]:
+    """A temporary ``.NAME.XXXXXXXX.HOST.scratch`` folder in ``parent``, removed on exit.
+
+    A killed process cannot remove its scratch folder (hundreds of MB of cached activations), so
+    each new one first removes those of ``name`` that no live process holds, by
+    ``remove_stale_partials``' rule: the owner keeps its folder locked while it uses it.
+    """
+    parent = Path(parent)
+    parent.mkdir(parents=True, exist_ok=True)
+    _remove_unowned(parent, re.compile(r"\." + _ours(name) + r"\.scratch"), "folder")
+    target = parent / name
+    folder, fd = _new_locked(target, lambda: Path(tempfile.mkdtemp(prefix=f".{name}.", suffix=f".{_host()}.scratch",
+                                                                   dir=parent)), "folder", folder=True)
+    try:
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
+        if fd is not None:
+            os.close(fd)

@@ -7,13 +7,12 @@ the same numbers from the disk cache whichever executor filled it.
 from __future__ import annotations
 
 import contextlib
-import shutil
-import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 from colonslam.executor import Resources, map_ordered
+from colonslam.io.atomic import scratch_folder
 
 _BACKBONES: dict[object, object] = {}  # per process: each worker builds the trunk once
 
@@ -62,15 +61,10 @@ def prefilled_trunk_cache(paths: Sequence[str | Path], config, cache_dir: str | 
     if executor.name == "sequential":
         yield None if cache_dir is None else str(cache_dir)
         return
-    scratch = None
-    if cache_dir is None:
-        Path(scratch_parent).mkdir(parents=True, exist_ok=True)
-        scratch = cache_dir = tempfile.mkdtemp(prefix=".colonslam-trunk-", dir=scratch_parent)
-    try:
+    with contextlib.ExitStack() as stack:
+        if cache_dir is None:  # (a killed run's scratch folder is removed by the next one)
+            cache_dir = stack.enter_context(scratch_folder(scratch_parent, "colonslam-trunk"))
         if log is not None:
             log(f"trunk activations of {len(paths)} sequences into {cache_dir}; {executor.describe()}")
         cache_trunk_activations(paths, config.backbone, cache_dir, config.trunk_batch, executor)
         yield str(cache_dir)
-    finally:
-        if scratch is not None:
-            shutil.rmtree(scratch, ignore_errors=True)
