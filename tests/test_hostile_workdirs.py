@@ -157,7 +157,7 @@ def test_a_fifo_frame_stops_a_live_run_in_one_line(tmp_path):
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
     assert "frame_0001.png: is a FIFO, not a regular frame image" in lines[0] and "Traceback" not in result.stderr
-    assert not any(p.is_file() for p in (tmp_path / "l").rglob("*"))  # (its empty run folder is made first)
+    assert not (tmp_path / "l").exists()
 
 
 def test_the_warm_up_record_of_an_ablation_folder_must_be_a_file(tmp_path):

@@ -114,11 +114,12 @@ def run_live(input_path: str | Path, out: str | Path, config: SLAMConfig | None 
     kind = input_kind(input_path)
     identity = live_identity(input_path, kind, config, options)
     inputs = tuple(p for p in (input_path, options.camera) if p is not None)
+    # the input is opened (its frames and camera checked) before anything is written
+    source = SequenceReplay(input_path) if kind == SEQUENCE else VideoFeed(
+        input_path, options.frontend, options.camera, options.crop, frontend_matcher)
     folder, previous = prepare_folder(out, identity, options.resume, options.overwrite, inputs)
     if previous is not None and previous.get("state") == FINISHED:  # resuming a finished run: nothing to do
         return LiveResult(folder, LiveStatus.from_json(previous), load_map(folder.map), finished=True)
-    source = SequenceReplay(input_path) if kind == SEQUENCE else VideoFeed(
-        input_path, options.frontend, options.camera, options.crop, frontend_matcher)
     slam = ColonSLAM(config, scorer, matcher)
     bound_caches(slam.scorer, slam.matcher)
     decided = restore_from_disk(slam, folder)
