@@ -113,6 +113,9 @@ FIFO_CASES: dict[str, tuple[Callable[[Path], list[str]], str, str]] = {
     "`video`'s input file": (
         lambda t: (fifo(t / "clip.mp4"), ["video", str(t / "clip.mp4"), "--out", str(t / "v"), "--quiet"])[-1],
         "clip.mp4", "is a FIFO, not a regular video file"),
+    "`video`'s input file, its progress bar on": (
+        lambda t: (fifo(t / "clip.mp4"), ["video", str(t / "clip.mp4"), "--out", str(t / "v")])[-1],
+        "clip.mp4", "is a FIFO, not a regular video file"),
     "state.json of `video`'s work folder": (_video_state_fifo, "state.json", "is a FIFO, not a regular run state file"),
     "registration.json of the map `register` updates": (
         lambda t: (fifo(tiny_map(t) / "registration.json"), ["register", str(t / "map")])[-1], "registration.json",

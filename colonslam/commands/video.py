@@ -11,7 +11,7 @@ from colonslam.errors import SequenceError
 from colonslam.frontend.camera import read_camera
 from colonslam.frontend.config import FrontendConfig
 from colonslam.frontend.report import format_report
-from colonslam.frontend.source import parse_crop
+from colonslam.frontend.source import check_input_files, parse_crop
 from colonslam.frontend.workdir import work_dir_for
 from colonslam.io.layout import is_sequence_folder
 from colonslam.io.paths import check_new_output
@@ -35,6 +35,7 @@ def video_command(args) -> int:
     out = Path(args.out)
     if not Path(args.input).exists():
         raise SequenceError(args.input, "input does not exist")
+    check_input_files(args.input)
     if args.camera:
         read_camera(args.camera)  # a bad camera file is reported before the progress bar starts
     # before any work: not the input, not an unrelated folder, writable (a resumed run's work folder sits beside it)

@@ -71,7 +71,7 @@ class FrameSource:
             self.num_frames = len(self._files)
         else:
             self.kind = "video"
-            check_regular_file(self.path, SequenceError, "video file")  # OpenCV would wait on a FIFO
+            check_input_files(self.path)
             self.fps, self.num_frames, size = _probe_video(self.path, fps)
         if max_frames is not None:
             self.num_frames = min(self.num_frames, max_frames)
@@ -204,13 +204,25 @@ def _looks_like_a_container(path: Path) -> bool:
     return head[4:8] == b"ftyp" or head[:4] in (b"RIFF", b"\x1a\x45\xdf\xa3")
 
 
+def check_input_files(path: str | Path) -> list[Path]:
+    """Refuse a video file or a frame of a frame folder that is not a regular file (a FIFO would
+    block the reader; skipping it would drop a frame without a word); the folder's image entries.
+    Only file types are looked at, so a command can call it before it prints anything."""
+    path = Path(path)
+    if not path.is_dir():
+        check_regular_file(path, SequenceError, "video file")  # OpenCV would wait on a FIFO
+        return []
+    named = [p for p in path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
+    for frame in named:
+        check_regular_file(frame, SequenceError, "frame image")
+    return named
+
+
 def _scan_folder(folder: Path) -> tuple[list[Path], list[int], tuple[int, int]]:
     """Images in natural order, their frame numbers, and the common size (header reads only)."""
     from PIL import Image
 
-    named = [p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES]
-    for path in named:  # a FIFO would block the reader; skipping it would drop a frame without a word
-        check_regular_file(path, SequenceError, "frame image")
+    named = check_input_files(folder)
     files = sorted((p for p in named if p.is_file()), key=lambda p: natural_key(p.name))
     if not files:
         raise SequenceError(folder, "folder holds no frames (*.png, *.jpg)")
