@@ -21,6 +21,7 @@ idle core would take, so figures from a loaded machine stay comparable):
     python bench/slam.py --sequences SEQ [SEQ ...]          # any sequences (labelled ones are scored)
     python bench/slam.py --sequences SEQ --quick            # cold + warm full only, short baseline
     python bench/slam.py --sequences SEQ --parts baseline   # only the public-code cost ratio
+    python bench/slam.py --sequences SEQ [SEQ ...] --parts cold   # only the cold run of the defaults
     python bench/slam.py ... --set profile=paper            # any SLAM option, as for colonslam run
 """
 
@@ -39,6 +40,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")  # as colonslam sets it, before torch loads OpenMP
 
 from colonslam.config import load_config
 from colonslam.evaluation.diagnosis import placed_with
@@ -137,13 +139,13 @@ def main() -> int:
     parser.add_argument("--parts", default="sequences,baseline,scaling",
                         help="which parts to run (comma-separated: sequences, baseline, scaling)")
     parser.add_argument("--max-submaps", type=int, default=None, help="only the first N submaps of each sequence")
-    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: colonslam's own default)")
     parser.add_argument("--json", default=str(REPO / "runs" / "bench-slam.json"))
     args = parser.parse_args()
 
-    import torch
+    from colonslam.threads import configure_threads
 
-    torch.set_num_threads(args.threads)
+    threads = configure_threads(args.threads)  # with the product's passive OpenMP waits
     base = load_config(SLAMConfig(), None, args.set, table="slam")
     sequences = [read_sequence(p) for p in args.sequences]
     for sequence in sequences:
@@ -154,11 +156,12 @@ def main() -> int:
     report: dict = {"machine": machine_description(), "load_at_start": os.getloadavg(),
                     "settings": probe.describe(dataclasses.replace(base, mode="full")),
                     "matcher_settings": probe.settings.to_dict(), "config": dataclasses.asdict(base), "sequences": {}}
-    print(f"machine: {report['machine']}; {load()}\n{report['settings']}", flush=True)
-    modes = [("full", True)] if args.quick else MODES
-    work = tempfile.TemporaryDirectory(prefix="bench-slam-")
-
+    print(f"machine: {report['machine']}; {load()}; {threads} torch threads\n{report['settings']}", flush=True)
     parts = set(args.parts.split(","))
+    if "cold" in parts:  # the cold run alone: the real-time figure
+        parts.add("sequences")
+    modes = [] if "cold" in parts else [("full", True)] if args.quick else MODES
+    work = tempfile.TemporaryDirectory(prefix="bench-slam-")
     if "sequences" in parts:
         print("\n== per sequence: defaults cold (every extraction inside the submap), then each mode warm")
     for k, sequence in enumerate(sequences if "sequences" in parts else []):
@@ -181,7 +184,7 @@ def main() -> int:
             entry[f"{config.label()} warm"] = warm
             print(line(f"{config.label()} warm", warm), flush=True)
         capped = tmap.config.get("lg_max_screened_used")
-        if capped:
+        if capped and "cold" not in parts:
             uncapped = dataclasses.replace(full, lg_max_screened=0)
             free_map, free = timed(sequence.submaps, uncapped, *models.for_config(uncapped))
             same = sum(a == b for a, b in zip(placed_with(tmap.decisions), placed_with(free_map.decisions)))
