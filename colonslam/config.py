@@ -10,6 +10,8 @@ failure into one line naming where the bad value came from: ``--set m=-1: m must
 from __future__ import annotations
 
 import dataclasses
+import os
+import stat
 import sys
 import types
 import typing
@@ -17,7 +19,7 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any, TypeVar
 
-from colonslam.errors import ConfigError
+from colonslam.errors import ColonSLAMError, ConfigError
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -59,7 +61,8 @@ def load_config(config: T, path: str | Path | None = None, sets: Iterable[str] =
 
 def load_toml(path: str | Path) -> dict:
     path = Path(path)
-    try:  # a pipe is fine here: the user names it (--config <(...)), unlike the files found inside a sequence
+    refuse_named_fifo(path, ConfigError, "config file")
+    try:  # a pipe from the shell is fine (--config <(...) reads /dev/fd/N, which has its writer)
         return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise ConfigError(path, "config file does not exist") from None
@@ -69,6 +72,18 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(path, f"not valid TOML ({exc})") from None
     except RecursionError:
         raise ConfigError(path, "not valid TOML for a configuration (nested too deeply)") from None
+
+
+def refuse_named_fifo(path: Path, error: type[ColonSLAMError], what: str) -> None:
+    """Refuse a FIFO in the file system, for a file the user names and may pipe in: a shell's pipe
+    (``<(...)``, read as /dev/fd/N) has its writer already, a named FIFO may never get one, and
+    opening it would block without a word."""
+    try:
+        fifo = stat.S_ISFIFO(os.stat(path).st_mode)
+    except (OSError, ValueError):
+        return
+    if fifo and not str(path).startswith(("/dev/fd/", "/proc/self/fd/", "/dev/stdin")):
+        raise error(path, f"{what} is a FIFO, not a regular file; refusing to open it (it would wait for a writer)")
 
 
 def apply_overrides(config: T, overrides: dict[str, Any], source: str | Path = "config", prefix: str = "") -> T:

@@ -113,11 +113,30 @@ FIFO_CASES: dict[str, tuple[Callable[[Path], list[str]], str, str]] = {
     "`video`'s input file": (
         lambda t: (fifo(t / "clip.mp4"), ["video", str(t / "clip.mp4"), "--out", str(t / "v"), "--quiet"])[-1],
         "clip.mp4", "is a FIFO, not a regular video file"),
+    "`video`'s input file, its progress bar on": (
+        lambda t: (fifo(t / "clip.mp4"), ["video", str(t / "clip.mp4"), "--out", str(t / "v")])[-1],
+        "clip.mp4", "is a FIFO, not a regular video file"),
     "state.json of `video`'s work folder": (_video_state_fifo, "state.json", "is a FIFO, not a regular run state file"),
     "registration.json of the map `register` updates": (
         lambda t: (fifo(tiny_map(t) / "registration.json"), ["register", str(t / "map")])[-1], "registration.json",
         "is a FIFO, not a regular registration file"),
     "a log of the batch folder": (_batch_log_fifo, "seq.log", "is a FIFO, not a regular log file"),
+    "`batch`'s input": (
+        lambda t: (fifo(t / "clip.mp4"), ["batch", str(t / "clip.mp4"), "--out", str(t / "b"), "--sequential"])[-1],
+        "clip.mp4", "is a FIFO, not a regular video file"),
+    "`live`'s input": (
+        lambda t: (fifo(t / "clip.mp4"), ["live", str(t / "clip.mp4"), "--out", str(t / "l"), "--no-explorer",
+                                          "--quiet"])[-1], "clip.mp4", "is a FIFO, not a regular video file"),
+    "`run --config`": (
+        lambda t: (fifo(t / "c.toml"), ["run", str(sequence(t / "seq")), "--out", str(t / "m"), "--config",
+                                        str(t / "c.toml")])[-1], "c.toml", "config file is a FIFO"),
+    "`video --camera`": (
+        lambda t: (fifo(t / "cam.json"), ["video", str(_frames(t)), "--out", str(t / "v"), "--camera",
+                                          str(t / "cam.json"), "--quiet"])[-1], "cam.json", "camera file is a FIFO"),
+    "the checkpoint `run` loads": (
+        lambda t: (fifo(t / "L.pt"), ["run", str(sequence(t / "seq")), "--out", str(t / "m"), "--mode", "network",
+                                      "--set", f"checkpoint={t / 'L.pt'}"])[-1], "L.pt",
+        "is a FIFO, not a regular checkpoint file"),
 }
 
 
@@ -141,7 +160,7 @@ def test_a_fifo_frame_stops_a_live_run_in_one_line(tmp_path):
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1, result.stderr
     assert "frame_0001.png: is a FIFO, not a regular frame image" in lines[0] and "Traceback" not in result.stderr
-    assert not any(p.is_file() for p in (tmp_path / "l").rglob("*"))  # (its empty run folder is made first)
+    assert not (tmp_path / "l").exists()
 
 
 def test_the_warm_up_record_of_an_ablation_folder_must_be_a_file(tmp_path):

@@ -133,6 +133,7 @@ def load_checkpoint(path: str | Path, endofm_weights: str | None = None) -> Plac
 def checkpoint_file(checkpoint: str | Path | None) -> Path:
     """The checkpoint a run names (None: the shipped one), refused when it is not there."""
     path = Path(checkpoint) if checkpoint is not None else DEFAULT_CHECKPOINT
+    check_regular_file(path, WeightsError, "checkpoint file")
     if not path.is_file():
         hint = ("the shipped checkpoint is missing from assets/ (reinstall ColonSLAM from its repository, "
                 "or train one with `colonslam train`)" if checkpoint is None else "checkpoint file does not exist")
