@@ -161,3 +161,34 @@ def true_placement(truths: dict[int, Truth], source: int, target: int) -> tuple[
     rotation = b.rotation @ a.rotation.T
     return scale, rotation, b.translation - scale * rotation @ a.translation
 
+
+
+class LookAlikeMatcher(LandmarkMatcher):
+    """Consistent wrong matches, as between two look-alike walls: each landmark of the first view is
+    matched to the landmark of the second nearest to where ``motion`` (a wrong world motion) puts it,
+    plus ``wrong`` random pairs. A robust fit finds ``motion`` and agrees with itself."""
+
+    def __init__(self, base: LandmarkMatcher, motion):
+        self.__dict__.update(base.__dict__)
+        self.motion = motion
+
+    def match_batch(self, pairs) -> list[np.ndarray]:
+        out = []
+        for a, b in pairs:
+            moved = self.motion(self.landmarks[a.ids])
+            distance = np.linalg.norm(moved[:, None] - self.landmarks[b.ids][None], axis=2)
+            nearest = distance.argmin(axis=1)
+            close = distance[np.arange(len(nearest)), nearest] < 0.3
+            matches = np.stack([np.flatnonzero(close), nearest[close]], axis=1)
+            k = int(self.wrong * len(matches) / (1 - self.wrong))
+            bad = np.stack([self.rng.integers(0, len(a), k), self.rng.integers(0, len(b), k)], axis=1)
+            out.append(np.concatenate([matches, bad]).astype(np.int64))
+        return out
+
+
+def tilt(degrees: float, z: float):
+    """A world motion: a turn by ``degrees`` about the line across the tube (x axis) at depth ``z``."""
+    a = np.radians(degrees)
+    rotation = np.array([[1, 0, 0], [0, np.cos(a), -np.sin(a)], [0, np.sin(a), np.cos(a)]])
+    centre = np.array([0.0, 0.0, z])
+    return lambda x: (x - centre) @ rotation.T + centre

@@ -10,6 +10,9 @@ shared place.
 Why 3D-3D and not PnP: the scale between two monocular submaps is only observable from 3D on both
 sides, and a fisheye keypoint at the rim has no pinhole coordinates for ``solvePnP``. The Sim(3)
 is fitted by RANSAC on minimal samples with Umeyama's closed form, then refitted on its inliers.
+A fit most correspondences agree on is accepted; one that fewer agree on only when the moved
+clouds also sit on each other's walls (``visibility.py``), because look-alike walls give matches
+that agree on a wrong transform.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from colonslam.io.model import Camera, Submap
 from colonslam.register.geometry import extent, sim3_ransac
 from colonslam.register.lift import lift, sparse_depth
 from colonslam.register.turns import turned_features
+from colonslam.register.visibility import Visibility, visibility
 
 
 @dataclass(frozen=True)
@@ -40,7 +44,14 @@ class RegisterConfig:
     tolerance: float = 0.06  # inlier: mapped point within this fraction of its distance from the camera
     iterations: int = 400  # RANSAC samples
     min_inliers: int = 100  # fewer inliers: not registered (chosen on validation colons, registration.md)
-    min_inlier_ratio: float = 0.4  # inliers / lifted correspondences below this: not registered
+    min_inlier_ratio: float = 0.4  # inliers / lifted correspondences below this: not registered ...
+    visibility: bool = True  # ... unless the moved clouds pass the free-space test (visibility.py):
+    relaxed_inlier_ratio: float = 0.2  # then this share of agreeing correspondences is enough
+    visibility_tolerance: float = 0.15  # a moved point is on the wall within this range (relative) of it
+    max_free_share: float = 0.08  # at most this share of the checked moved points in front of the wall
+    min_checked: int = 200  # and at least this many moved points with a wall behind them (else no evidence)
+    visibility_points: int = 600  # points of each cloud moved (an even subsample)
+    visibility_keyframes: int = 8  # keyframes of each submap they are checked against (spread)
     max_tries: int = 3  # registered members a submap is matched against before it is given up
     turns: bool = True  # when upright images do not register a submap, try its images turned by quarter turns
     turn_keyframes: int = 6  # keyframes of a submap (evenly spread) whose turned images are tried
@@ -72,6 +83,7 @@ class PairEstimate:
     correspondences: int = 0
     residual: float = 0.0  # median inlier error / the target submap's extent
     note: str = ""
+    seen: Visibility | None = None  # the free-space test, when it was run (below min_inlier_ratio)
 
 
 def usable(submap: Submap, camera: Camera | None) -> str | None:
@@ -252,7 +264,8 @@ def _promise(counts: np.ndarray, config: RegisterConfig) -> int:
 
 def fit_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMatcher, config: RegisterConfig,
              screens: Screens, turns: int) -> PairEstimate:
-    """Correspondences (the source's images turned by ``turns``), RANSAC, and the acceptance test."""
+    """Correspondences (the source's images turned by ``turns``), RANSAC, and the acceptance test: the
+    inlier share alone, or a lower share with the free-space test."""
     found = correspondences(source, target, camera, matcher, config, screens, turns)
     xs, xt, rt, matches = found.source, found.target, found.ranges, found.matches
     if len(xs) < config.min_inliers:
@@ -269,10 +282,30 @@ def fit_pair(source: Submap, target: Submap, camera: Camera, matcher: FeatureMat
         error = np.linalg.norm(scale * xs[mask] @ rotation.T + translation - xt[mask], axis=1)
         residual = float(np.median(error) / size) if size > 0 else 0.0
     ratio = inliers / len(xs)
-    if inliers < config.min_inliers or ratio < config.min_inlier_ratio:
+    strict = inliers >= config.min_inliers and ratio >= config.min_inlier_ratio
+    seen = None
+    if not strict and config.visibility and inliers >= config.min_inliers and ratio >= config.relaxed_inlier_ratio:
+        seen = visibility(source, target, camera, scale, rotation, translation, config.visibility_tolerance,
+                          config.visibility_points, config.visibility_keyframes, config.radius)
+    if not strict and not passes(seen, config):
+        why = f"needs {config.min_inliers} and {config.min_inlier_ratio:.0%}"
+        if seen is not None:
+            why += f", or {config.relaxed_inlier_ratio:.0%} with {free_space(seen)}, more than " \
+                   f"{config.max_free_share:.0%} or under {config.min_checked} checked"
         return PairEstimate(source.id, target.id, False, scale, rotation, translation, inliers, len(xs), residual,
                             note=f"{inliers} of {len(xs)} correspondences with submap {target.id} agree on one "
-                                 f"similarity (needs {config.min_inliers} and {config.min_inlier_ratio:.0%})")
+                                 f"similarity ({why})", seen=seen)
+    note = (f"{inliers} of {len(xs)} 3D-3D correspondences from {matches} LightGlue matches with submap {target.id}"
+            + ("" if strict else f", {free_space(seen)}"))
     return PairEstimate(source.id, target.id, True, scale, rotation, translation, inliers, len(xs), residual,
-                        note=f"{inliers} of {len(xs)} 3D-3D correspondences from {matches} LightGlue matches "
-                             f"with submap {target.id}")
+                        note=note, seen=seen)
+
+
+def passes(seen: Visibility | None, config: RegisterConfig) -> bool:
+    """Whether the free-space test, where it ran, vouches for an estimate the inlier share alone does not:
+    enough moved points with a wall behind them, and few of those in front of it."""
+    return seen is not None and seen.checked >= config.min_checked and seen.free_share <= config.max_free_share
+
+
+def free_space(seen: Visibility) -> str:
+    return f"{seen.free_share:.0%} of {seen.checked} moved points in front of the other's wall"
