@@ -45,6 +45,22 @@ def tiny_sequence(tmp_path_factory) -> Path:
     return out
 
 
+# A demo-profile seed outside the shipped checkpoint's training (1000-1999) and calibration (2000-2999) seeds.
+HELD_OUT_DEMO_SEED = 3000
+
+
+@pytest.fixture(scope="session")
+def demo_colon(tmp_path_factory) -> Path:
+    """A whole demo-profile colon (35 submaps, ~540 keyframes; a minute to simulate on 2 cores), built
+    once per session and read only by its users: the shipped network's held-out tests and the
+    ground-truth ceiling both need a whole colon, not a particular one."""
+    from colonslam.sim.sequences import simulate_profile
+
+    out = tmp_path_factory.mktemp("demo_colon") / f"demo_{HELD_OUT_DEMO_SEED}"
+    simulate_profile(out, "demo", seed=HELD_OUT_DEMO_SEED)
+    return out
+
+
 def random_rigid(rng: np.random.Generator) -> np.ndarray:
     """A random rotation (the simulator's) and a unit-scale translation, as a 4x4 pose."""
     from colonslam.sim.geometry import random_rotation

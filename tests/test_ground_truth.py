@@ -133,11 +133,9 @@ def test_a_perfect_localizer_scores_the_tiny_colon_perfectly(tiny_sequence):
 
 
 @pytest.mark.slow
-def test_a_perfect_localizer_scores_a_demo_colon_perfectly(tmp_path_factory):
-    from colonslam.sim.sequences import simulate_profile
-
-    root = tmp_path_factory.mktemp("demo") / "demo"
-    simulate_profile(root, "demo", seed=21)
+def test_a_perfect_localizer_scores_a_demo_colon_perfectly(demo_colon):
+    """Any whole demo colon (the session's, seed 3000): the oracle's ceiling is a property of the loop."""
+    root = demo_colon
     sequence = read_sequence(root)
     assert len(sequence) == 35 and len(sequence.labels.revisited_places()) >= 5
     _assert_perfect(_ceiling_by_key(root))

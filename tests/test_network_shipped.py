@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import HELD_OUT_DEMO_SEED
 
 from colonslam.features.api import PlaceScorer
 from colonslam.features.backbones import build_backbone
@@ -24,7 +25,7 @@ from colonslam.training.loop import PairSet, TrainConfig, describe
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-HELD_OUT_SEED = 3000
+HELD_OUT_SEED = HELD_OUT_DEMO_SEED  # the session's demo colon (conftest.demo_colon)
 
 def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
     assert DEFAULT_CHECKPOINT.is_file() and DEFAULT_CHECKPOINT.stat().st_size < 12e6  # three heads, folded
@@ -41,18 +42,9 @@ def test_shipped_checkpoint_loads_by_default_with_calibrated_thresholds():
     assert HELD_OUT_SEED not in stored.info["train_seeds"] + stored.info["val_seeds"]
 
 
-@pytest.fixture(scope="module")
-def heldout_colon(tmp_path_factory):
-    from colonslam.sim.sequences import simulate_profile
-
-    out = tmp_path_factory.mktemp("heldout") / f"demo_{HELD_OUT_SEED}"
-    simulate_profile(out, "demo", seed=HELD_OUT_SEED)
-    return out
-
-
-def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
+def test_shipped_network_beats_the_untrained_cosine_baseline(demo_colon):
     network = load_checkpoint(DEFAULT_CHECKPOINT)
-    sequence = read_sequence(heldout_colon)
+    sequence = read_sequence(demo_colon)
     seq = from_sequence(sequence, network.backbone, ArrayCache("trunk"))
     pairs = PairSet.build([seq], TrainConfig(use_ground_truth=False))
     tuned = describe(network.backbone, pairs).numpy()
@@ -67,7 +59,7 @@ def test_shipped_network_beats_the_untrained_cosine_baseline(heldout_colon):
     assert np.abs(d - tuned[:3]).max() < 1e-4 and np.all((d @ tuned[:3].T).diagonal() > 0.9999)
 
 
-def test_shipped_network_beats_cosine_in_the_loop(heldout_colon, tmp_path):
+def test_shipped_network_beats_cosine_in_the_loop(demo_colon, tmp_path):
     """The loop (L + prior vs cosine retrieval + prior, each at its calibrated th_sim) on the fresh
     held-out colon: the F0.5 of the maps, not a pair statistic. Both scorers read the same
     fine-tuned backbone, so the second loop reads the first one's descriptors from the disk cache."""
@@ -75,7 +67,7 @@ def test_shipped_network_beats_cosine_in_the_loop(heldout_colon, tmp_path):
     from colonslam.topo.config import SLAMConfig
     from colonslam.topo.slam import map_sequence
 
-    sequence = read_sequence(heldout_colon)
+    sequence = read_sequence(demo_colon)
     f05 = {}
     for mode in ("network", "retrieval"):
         tmap = map_sequence(sequence, SLAMConfig(mode=mode, prior=True), load_scorer(mode, cache_dir=tmp_path), None)
