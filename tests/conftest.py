@@ -61,6 +61,22 @@ def demo_colon(tmp_path_factory) -> Path:
     return out
 
 
+# The full method as the end-to-end tests run it: the shipped L, XFeat + LighterGlue, at most 6 LightGlue
+# pairs per submap (the CPU profile's budget would take minutes on 2 cores).
+TINY_FULL = ["--mode", "full", "--set", "matcher=xfeat+lighterglue", "--set", "lg_max_pairs=6"]
+
+
+@pytest.fixture(scope="session")
+def tiny_full_map(tiny_sequence, tmp_path_factory) -> Path:
+    """``colonslam run`` of the tiny colon with ``TINY_FULL`` (one torch thread), built once and read
+    only: the end-to-end tests check it, and the live replay and the online API must decide as it did."""
+    from colonslam.cli import main
+
+    out = tmp_path_factory.mktemp("tiny_full_map") / "full"
+    assert main(["--threads", "1", "run", str(tiny_sequence), "--out", str(out), *TINY_FULL, "--no-register"]) == 0
+    return out
+
+
 def random_rigid(rng: np.random.Generator) -> np.ndarray:
     """A random rotation (the simulator's) and a unit-scale translation, as a 4x4 pose."""
     from colonslam.sim.geometry import random_rotation

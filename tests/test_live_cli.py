@@ -21,8 +21,6 @@ from colonslam.io.sequence import read_sequence
 from colonslam.live import LiveOptions, run_live
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import load_map
-from colonslam.topo.models import Models
-from colonslam.topo.slam import map_sequence
 from colonslam.topo.synthetic import write_synthetic_sequence
 
 REPO = Path(__file__).resolve().parents[1]
@@ -52,14 +50,15 @@ def offline(synthetic, tmp_path_factory):
     return load_map(out)
 
 
-def test_the_tiny_colon_replayed_live_decides_as_run(tiny_sequence, tmp_path, one_torch_thread):
+def test_the_tiny_colon_replayed_live_decides_as_run(tiny_sequence, tiny_full_map, tmp_path, one_torch_thread):
     """The full method with the shipped L and XFeat + LighterGlue (its pair budget capped, as in the loop's
-    own end-to-end test); the same models serve both runs."""
+    own end-to-end test) against the session's ``colonslam run`` map of the same settings (conftest's
+    ``TINY_FULL``, one torch thread as here); the live run loads its own models."""
     config = SLAMConfig(mode="full", matcher="xfeat+lighterglue", lg_max_pairs=6)
-    scorer, matcher = Models(config).for_config(config)
-    offline = map_sequence(read_sequence(tiny_sequence), config, scorer, matcher)
-    result = run_live(tiny_sequence, tmp_path / "live", config, LiveOptions(paced=False), scorer=scorer,
-                      matcher=matcher)
+    offline = load_map(tiny_full_map)
+    assert {k: offline.config[k] for k in ("mode", "matcher", "lg_max_pairs")} == \
+        {"mode": config.mode, "matcher": config.matcher, "lg_max_pairs": config.lg_max_pairs}
+    result = run_live(tiny_sequence, tmp_path / "live", config, LiveOptions(paced=False))
     assert result.finished and decisions_of(load_map(tmp_path / "live" / "map")) == decisions_of(offline)
     assert any(not d.new_node for d in offline.decisions[1:])  # it localizes something: the match means something
 

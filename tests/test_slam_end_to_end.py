@@ -11,6 +11,7 @@ import math
 import shutil
 
 import pytest
+from conftest import TINY_FULL
 
 from colonslam.cli import main
 from colonslam.evaluation.metrics import evaluate_nodes
@@ -20,17 +21,19 @@ from colonslam.io.sequence import read_sequence
 from colonslam.topo.map import load_map, save_map
 from colonslam.topo.reuse import load_localization
 
-FAST = ["--set", "matcher=xfeat+lighterglue", "--set", "lg_max_pairs=6"]
+FAST = TINY_FULL[2:]  # the matcher settings without the mode
 
 
 @pytest.fixture(scope="module")
-def maps(tiny_sequence, tmp_path_factory):
+def maps(tiny_sequence, tiny_full_map, tmp_path_factory):
+    """The full method's map (the session's, copied: the tests write beside it) and the two baselines'."""
     out = tmp_path_factory.mktemp("maps")
-    for mode in ("full", "retrieval", "lightglue"):
+    shutil.copytree(tiny_full_map, out / "full")
+    for mode in ("retrieval", "lightglue"):
         # LightGlue alone with the paper's one pair per node: on the tiny colon's 256x208 frames no
         # node reaches the cpu profile's two pairs over th_LG, so that row would localize nothing
         paper_rule = ["--set", "lg_min_pairs=1"] if mode == "lightglue" else []
-        assert main(["--threads", "2", "run", str(tiny_sequence), "--out", str(out / mode), "--mode", mode,
+        assert main(["--threads", "1", "run", str(tiny_sequence), "--out", str(out / mode), "--mode", mode,
                      *FAST, *paper_rule, "--no-register"]) == 0
     return out
 
@@ -90,7 +93,7 @@ def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_pa
         root.mkdir()
         for folder in part:
             shutil.copytree(folder, root / folder.name)
-    assert main(["--threads", "2", "run", str(first), "--out", str(tmp_path / "map"), "--mode", "full", *FAST,
+    assert main(["--threads", "1", "run", str(first), "--out", str(tmp_path / "map"), *TINY_FULL,
                  "--no-register"]) == 0
     assert main(["localize", str(tmp_path / "map"), str(second), "--out", str(tmp_path / "loc")]) == 0
     _, decisions = load_localization(tmp_path / "loc")
@@ -106,8 +109,9 @@ def test_map_reuse_on_a_second_pass_through_the_same_colon(tiny_sequence, tmp_pa
     assert ev.fp == 0 and ev.tp >= 1, ev.outcome
 
 
-def test_online_api_builds_the_same_map_as_the_run_command(maps, tiny_sequence):
-    """``ColonSLAM(config).process(submap)`` loads its own models and decides as `colonslam run` did."""
+def test_online_api_builds_the_same_map_as_the_run_command(maps, tiny_sequence, one_torch_thread):
+    """``ColonSLAM(config).process(submap)`` loads its own models and decides as `colonslam run` did
+    (both with one torch thread: float sums depend on the thread count)."""
     from colonslam.io.sequence import read_sequence
     from colonslam.topo import ColonSLAM, SLAMConfig
 
