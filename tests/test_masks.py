@@ -5,7 +5,15 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from colonslam.features.masks import MaskConfig, border_mask, keep_keypoints, lumen_mask, specular_mask, texture_mask
+from colonslam.features.masks import (
+    MaskConfig,
+    border_mask,
+    keep_keypoints,
+    lumen_mask,
+    row_extremes,
+    specular_mask,
+    texture_mask,
+)
 
 SIZE = 256
 
@@ -43,6 +51,34 @@ def test_border_mask_is_the_field_of_view_eroded():
     inner = cv2.erode(fov.astype(np.uint8), np.ones((31, 31), np.uint8)).astype(bool)
     assert mask[inner].all()  # everything well inside is kept
     assert mask.sum() < fov.sum()  # the rim itself is eroded away
+
+
+def test_the_hull_of_the_row_extremes_is_the_hull_of_every_bright_pixel():
+    """border_mask hulls each row's first and last bright pixel: on scattered blobs, single pixels, one
+    short row and a real-looking frame the filled hull is that of all bright pixels, pixel for pixel."""
+    rng = np.random.default_rng(3)
+    images = [cv2.cvtColor(frame()[0], cv2.COLOR_RGB2GRAY) > 40]
+    for k in range(60):
+        img = np.zeros((int(rng.integers(16, 200)), int(rng.integers(16, 200))), np.uint8)
+        for _ in range(int(rng.integers(1, 5))):
+            centre = (int(rng.integers(0, img.shape[1])), int(rng.integers(0, img.shape[0])))
+            cv2.circle(img, centre, int(rng.integers(0, 30)), 255, -1)
+        if k % 5 == 0:
+            img = (rng.random(img.shape) > 0.998).astype(np.uint8) * 255
+        if k % 7 == 0:
+            img[:] = 0
+            img[int(rng.integers(0, img.shape[0])), :int(rng.integers(1, img.shape[1]))] = 255
+        images.append(img > 0)
+
+    def filled(points: np.ndarray, shape) -> np.ndarray:
+        out = np.zeros(shape, np.uint8)
+        cv2.fillConvexPoly(out, cv2.convexHull(points), 1)
+        return out
+
+    for bright in images:
+        every = cv2.findNonZero(bright.astype(np.uint8))
+        assert np.array_equal(filled(row_extremes(bright), bright.shape), filled(every, bright.shape))
+    assert row_extremes(np.zeros((8, 8), bool)) is None
 
 
 def test_dark_lumen_touching_the_rim_stays_inside_the_field_of_view():

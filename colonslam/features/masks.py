@@ -40,15 +40,30 @@ def border_mask(image: np.ndarray, config: MaskConfig = MaskConfig()) -> np.ndar
     pixels; a dark lumen inside the image, even touching the rim, stays inside the hull.
     """
     grey = _grey(image)
-    bright = (grey > config.border_threshold).astype(np.uint8)
-    points = cv2.findNonZero(bright)
     mask = np.zeros(grey.shape, np.uint8)
+    points = row_extremes(grey > config.border_threshold)
     if points is None:
         return mask.astype(bool)
     cv2.fillConvexPoly(mask, cv2.convexHull(points), 1)
     erode = _scaled(config.border_erode_px, grey.shape)
     mask = cv2.erode(mask, np.ones((2 * erode + 1, 2 * erode + 1), np.uint8))
     return mask.astype(bool)
+
+
+def row_extremes(bright: np.ndarray) -> np.ndarray | None:
+    """(N, 1, 2) int32 x, y of the first and last True pixel of every row that has one, None when none does.
+
+    Every pixel lies between its row's two extremes, so their convex hull is that of all the pixels;
+    hulling these 2 * rows points instead of every bright pixel (~80k at 320x256) makes the mask ~25x faster.
+    """
+    rows = np.flatnonzero(bright.any(axis=1))
+    if len(rows) == 0:
+        return None
+    hit = bright[rows]
+    first = hit.argmax(axis=1)
+    last = bright.shape[1] - 1 - hit[:, ::-1].argmax(axis=1)
+    xy = np.concatenate([np.stack([first, rows], 1), np.stack([last, rows], 1)])
+    return np.ascontiguousarray(xy, dtype=np.int32).reshape(-1, 1, 2)
 
 
 def lumen_mask(image: np.ndarray, config: MaskConfig = MaskConfig()) -> np.ndarray:
