@@ -87,6 +87,9 @@ def wait_text(page, text: str, timeout_ms: int = DEADLINE_MS) -> None:
 
 
 def choose(page, combobox: str, option: str) -> None:
-    """Pick the option starting with ``option`` in the dropdown labelled ``combobox``."""
+    """Pick the option starting with ``option`` in the dropdown labelled ``combobox``, in that tab brought to
+    the front as a user would: a background tab's animation frames are throttled, and every click waits for
+    two of them (seconds per click otherwise)."""
+    page.bring_to_front()
     page.get_by_role("combobox", name=combobox, exact=True).click()
     page.get_by_role("option", name=option).first.click()
