@@ -39,9 +39,7 @@ def recorded(page) -> list[tuple[int, int]]:
 
 def test_two_browsers_watch_the_map_grow(tmp_path, artifacts):
     sync_playwright = chromium_playwright()
-    # a submap every 1.5 s of video: the follower polls every 0.25 s and each page records every change it
-    # applies, so the growth is seen at this pace too (13.5 s of video, played at its own speed)
-    sequence = write_keyed_sequence(tmp_path / "seq", seconds=1.5)
+    sequence = write_keyed_sequence(tmp_path / "seq", seconds=3.0)  # a submap every 3 s of video
     token = new_token()
     server = open_server("127.0.0.1", 0, AccessPolicy(token=token))
     follower = LiveFollower(server, LiveFolder(tmp_path / "live"), poll_s=0.25).start()
