@@ -58,6 +58,13 @@ def project(camera: Camera, points_cam: np.ndarray) -> tuple[np.ndarray, np.ndar
     return uv, inside
 
 
+def spread(count: int, keep: int) -> list[int]:
+    """``keep`` indices evenly spread over ``range(count)`` (all of them when there are fewer)."""
+    if count <= keep:
+        return list(range(count))
+    return sorted({int(round(x)) for x in np.linspace(0, count - 1, keep)})
+
+
 def extent(points: np.ndarray) -> float:
     """A submap's size: the diagonal of the box holding the central 90 % of its points on each axis
     (a few outlier points must not double it)."""

@@ -24,7 +24,7 @@ import numpy as np
 
 from colonslam.features.prefilter import mutual_counts
 from colonslam.io.model import Camera, Submap
-from colonslam.register.geometry import extent, sim3_ransac
+from colonslam.register.geometry import extent, sim3_ransac, spread
 from colonslam.register.lift import lift, sparse_depth
 from colonslam.register.turns import turned_features
 from colonslam.register.visibility import Visibility, visibility
@@ -159,9 +159,7 @@ class Screens:
         """Every keyframe upright; turned, only ``turn_keyframes`` of them spread over the submap
         (each turn costs an extraction per image, and a shared place is seen by many of them)."""
         n = len(submap.keyframes)
-        if turns == 0 or n <= self.config.turn_keyframes:
-            return list(range(n))
-        return sorted({int(round(x)) for x in np.linspace(0, n - 1, self.config.turn_keyframes)})
+        return list(range(n)) if turns == 0 else spread(n, self.config.turn_keyframes)
 
     def screen(self, a: Submap, b: Submap, turns: int = 0) -> np.ndarray:
         """Mutual neighbours of a's keyframes (turned by ``turns``) against b's upright ones."""

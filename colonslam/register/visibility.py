@@ -21,7 +21,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from colonslam.io.model import Camera, Submap
-from colonslam.register.geometry import project
+from colonslam.register.geometry import project, spread
 from colonslam.register.lift import lift, sparse_depth
 
 
@@ -44,13 +44,6 @@ class Visibility:
 
     def __add__(self, other: Visibility) -> Visibility:
         return Visibility(self.surface + other.surface, self.free + other.free)
-
-
-def spread(count: int, keep: int) -> list[int]:
-    """``keep`` indices evenly spread over ``range(count)`` (all of them when there are fewer)."""
-    if count <= keep:
-        return list(range(count))
-    return sorted({int(round(x)) for x in np.linspace(0, count - 1, keep)})
 
 
 def subsample(points: np.ndarray, keep: int) -> np.ndarray:
