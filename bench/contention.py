@@ -146,7 +146,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sequence", required=True, type=Path)
     parser.add_argument("--threads", nargs="+", default=[AS_USER],
-                        help=f"torch threads per run ('{AS_USER}' = no flag: colonslam's default)")
+                        help=f"colonslam --threads per run ('{AS_USER}' = no flag: colonslam's default)")
     parser.add_argument("--wait-policy", nargs="+", default=["colonslam"],
                         choices=["colonslam", "passive", "active", "libgomp"])
     parser.add_argument("--busy", nargs="+", type=int, default=[0, 1, 2], help="competing busy processes")

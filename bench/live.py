@@ -231,7 +231,7 @@ def main() -> None:
                         help="replay these sequences back to back as one long exploration")
     parser.add_argument("--fps", type=float, default=25.0)
     parser.add_argument("--work", type=Path, default=REPO / "runs" / "live-bench")
-    parser.add_argument("--threads", type=int, help="torch threads per process (default: the command's)")
+    parser.add_argument("--threads", type=int, help="colonslam --threads per process (default: the command's)")
     parser.add_argument("--as-fast-as-possible", action="store_true")
     parser.add_argument("--speed", type=float, default=1.0,
                         help="video seconds per second (below 1: a busy machine given the time an idle one would have)")

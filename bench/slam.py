@@ -139,7 +139,7 @@ def main() -> int:
     parser.add_argument("--parts", default="sequences,baseline,scaling",
                         help="which parts to run (comma-separated: sequences, baseline, scaling)")
     parser.add_argument("--max-submaps", type=int, default=None, help="only the first N submaps of each sequence")
-    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: colonslam's own default)")
+    parser.add_argument("--threads", type=int, default=None, help="CPU threads, as colonslam --threads (default: colonslam's own)")
     parser.add_argument("--json", default=str(REPO / "runs" / "bench-slam.json"))
     args = parser.parse_args()
 
@@ -156,7 +156,7 @@ def main() -> int:
     report: dict = {"machine": machine_description(), "load_at_start": os.getloadavg(),
                     "settings": probe.describe(dataclasses.replace(base, mode="full")),
                     "matcher_settings": probe.settings.to_dict(), "config": dataclasses.asdict(base), "sequences": {}}
-    print(f"machine: {report['machine']}; {load()}; {threads} torch threads\n{report['settings']}", flush=True)
+    print(f"machine: {report['machine']}; {load()}; {threads} CPU workers (torch at one thread per call)\n{report['settings']}", flush=True)
     parts = set(args.parts.split(","))
     if "cold" in parts:  # the cold run alone: the real-time figure
         parts.add("sequences")

@@ -291,7 +291,9 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="colonslam", description="Topological SLAM for colonoscopy.")
     parser.add_argument("--version", action="version", version=f"colonslam {__version__}")
     parser.add_argument("--threads", type=int,
-                        help=f"CPU threads for torch and OpenCV (default: half the cores, here {default_threads()})")
+                        help=f"CPU threads: whole LightGlue, descriptor and pre-filter calls side by side, torch at one "
+                             f"thread per call; training steps use them inside torch (default: the usable cores, "
+                             f"at most 4; here {default_threads()})")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for add in (_add_simulate, _add_relabel, _add_run, _add_register, _add_batch, _add_localize, _add_evaluate, _add_explore,
                 _add_train, _add_import_colmap, _add_export, _add_snapshot, _add_video, _add_simulate_video,

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from colonslam.errors import ConfigError
-from colonslam.threads import usable_cores
+from colonslam.threads import configure_threads, usable_cores
 
 INSTALL_HINT = "pip install 'colonslam[distributed]'"
 DEFAULT_RETRIES = 2
@@ -154,7 +154,7 @@ class RayExecutor:
                 capacity = self.slots(resources)
                 while queue and len(pending) < capacity:
                     i, item = queue.popleft()
-                    pending[remote.remote(fn, item)] = i
+                    pending[remote.remote(fn, item, resources.cpus)] = i
                     if on_start is not None:
                         on_start(i)
                 done, _ = ray.wait(list(pending), num_returns=1)
@@ -190,8 +190,13 @@ class RayExecutor:
         self.close()
 
 
-def _apply(fn: Callable[[Any], Any], item: Any) -> Any:
-    """The one remote function: ``fn`` travels with each task, so any picklable callable runs."""
+def _apply(fn: Callable[[Any], Any], item: Any, cpus: float = 1.0) -> Any:
+    """The one remote function: ``fn`` travels with each task, so any picklable callable runs.
+
+    The task uses its CPUs as ``colonslam --threads N`` would (N workers, torch at one thread per
+    call), so its decisions are those of ``colonslam run`` on any number of CPUs.
+    """
+    configure_threads(max(1, int(cpus)))
     return fn(item)
 
 

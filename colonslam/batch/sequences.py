@@ -185,8 +185,10 @@ def device_description() -> str:
 
     if torch.cuda.is_available():
         return f"cuda ({torch.cuda.get_device_name(0)})"
-    threads = torch.get_num_threads()
-    return f"cpu, {threads} thread{'s' if threads != 1 else ''}"
+    from colonslam.threads import workers
+
+    count = workers()
+    return f"cpu, {count} worker{'s' if count != 1 else ''}"
 
 
 def map_job(job: SequenceJob) -> SequenceResult:

@@ -23,6 +23,7 @@ from colonslam.features.cache import ArrayCache, config_key, image_digest
 from colonslam.features.device import resolve_device
 from colonslam.features.masks import MaskConfig, border_mask
 from colonslam.io.model import Keyframe
+from colonslam.threads import parallel_map
 
 PREPROCESS_VERSION = 1  # bump when preprocessing changes, so cached results are recomputed
 
@@ -116,13 +117,17 @@ class DescriptorExtractor:
             result.append(None if hit is None else hit["d"])
             if hit is None:
                 todo.append(i)
-        for chunk in batched(todo, self.batch_size):
+        def run(chunk: list[int]) -> np.ndarray:
             descriptors = self.describe_images([keyframes[i].load_image() for i in chunk])
+            if progress:
+                progress(len(chunk))
+            return descriptors
+
+        chunks = list(batched(todo, self.batch_size))  # the same batches on any number of workers
+        for chunk, descriptors in zip(chunks, parallel_map(run, chunks)):
             for i, d in zip(chunk, descriptors):
                 self.cache.put(keys[i], {"d": d})
                 result[i] = d
-            if progress:
-                progress(len(chunk))
         if not keyframes:
             return np.zeros((0, self.dim), np.float32)
         return np.stack(result).astype(np.float32)

@@ -39,7 +39,9 @@ def describe_device(device: torch.device) -> str:
         index = device.index if device.index is not None else torch.cuda.current_device()
         props = torch.cuda.get_device_properties(index)
         return f"cuda:{index} ({props.name}, {props.total_memory / 2**30:.0f} GiB)"
-    return f"cpu ({torch.get_num_threads()} torch threads)"
+    from colonslam.threads import workers
+
+    return f"cpu ({workers()} workers, {torch.get_num_threads()} torch threads per call)"
 
 
 def half_precision_ok(device: torch.device) -> bool:

@@ -26,6 +26,7 @@ from colonslam.features.device import resolve_device
 from colonslam.features.masks import MaskConfig, keep_keypoints, texture_mask
 from colonslam.features.specs import ExtractorName
 from colonslam.features.weights import WEIGHTS, weight_path
+from colonslam.threads import parallel_map
 
 FEATURES_VERSION = 1  # bump when extraction changes, so cached features are not reused
 EXTRACTOR_WEIGHTS = {"aliked": "aliked-n16", "xfeat": "xfeat"}
@@ -136,7 +137,7 @@ class LocalExtractor:
 
     def extract(self, images: Seq[np.ndarray]) -> list[LocalFeatures]:
         """Features of each image (RGB uint8, any size), batching images that share a size."""
-        prepared = [self._prepare(image) for image in images]
+        prepared = parallel_map(self._prepare, images)
         results: list[LocalFeatures | None] = [None] * len(images)
         groups: dict[tuple[int, int], list[int]] = {}
         for i, (small, _mask) in enumerate(prepared):

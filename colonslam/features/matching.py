@@ -35,6 +35,7 @@ from colonslam.features.local import (
 from colonslam.features.prefilter import PrefilterConfig, mutual_counts, screen
 from colonslam.features.specs import MATCHERS, TH_LG, MatcherSpec
 from colonslam.io.model import Keyframe
+from colonslam.threads import parallel_map, workers
 
 
 @dataclass
@@ -166,7 +167,7 @@ class LightGlueMatcher:
                         if found[key] is None:
                             todo[key] = kf
                 if todo:
-                    images = [kf.load_image() for kf in todo.values()]
+                    images = parallel_map(Keyframe.load_image, list(todo.values()))
                     for key, feats in zip(todo, self.extractor.extract(images)):
                         arrays = feats.to_arrays()
                         self.cache.put(key, arrays)
@@ -190,7 +191,11 @@ class LightGlueMatcher:
         Pairs whose images hold the same numbers of keypoints (the usual case at a fixed top-k
         budget) run through LightGlue together, up to ``batch_pairs`` at a time; with the early
         stoppers off a batch gives each pair exactly its own result. Others run one at a time.
+        With ``batch_pairs`` 1 (a CPU) every pair is its own call, and the CPU workers run them
+        side by side (``threads.parallel_map``): the same results, in about 1/workers the time.
         """
+        if self.config.batch_pairs <= 1:  # a CPU: one pair per call, the calls spread over the workers
+            return parallel_map(lambda pair: self.match_features(*pair), pairs)
         out: list[np.ndarray | None] = [None] * len(pairs)
         groups: dict[tuple[int, int], list[int]] = {}
         for n, (a, b) in enumerate(pairs):
@@ -214,6 +219,11 @@ class LightGlueMatcher:
                 for n, m in zip(chunk, found):
                     out[n] = m.cpu().numpy().astype(np.int64)
         return out  # type: ignore[return-value]
+
+    @property
+    def pairs_at_once(self) -> int:
+        """Pairs worth matching together: a GPU batch, else one per CPU worker."""
+        return self.config.batch_pairs if self.config.batch_pairs > 1 else workers()
 
     def _tensors(self, f: LocalFeatures) -> dict[str, torch.Tensor]:
         return {"keypoints": torch.from_numpy(f.keypoints).to(self.device)[None],
@@ -252,11 +262,15 @@ class LightGlueMatcher:
         by_query: dict[str, list[int]] = {}
         for n, (a, _) in enumerate(keys):
             by_query.setdefault(a, []).append(n)
-        counts = np.zeros(len(pairs), np.int64)
-        for key, members in by_query.items():
+        def count(group: tuple[str, list[int]]) -> np.ndarray:
+            key, members = group
             others = [feats[keys[n][1]].descriptors for n in members]
-            counts[members] = mutual_counts(feats[key].descriptors, others, self.prefilter.min_similarity,
-                                            self.device)
+            return mutual_counts(feats[key].descriptors, others, self.prefilter.min_similarity, self.device)
+
+        counts = np.zeros(len(pairs), np.int64)
+        groups = list(by_query.items())
+        for (_, members), found in zip(groups, parallel_map(count, groups)):
+            counts[members] = found
         with self._count_lock:
             self.pairs_screened += len(pairs)
         return screen(counts, threshold, self.prefilter)

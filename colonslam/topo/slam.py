@@ -330,12 +330,14 @@ class ColonSLAM:
     def _pair_counter(self, images: list[tuple[Keyframe, Keyframe]]) -> Callable[[Keyframe, Keyframe], int]:
         """The match count trigger a asks for, pair by pair in order.
 
-        Through the memo when there is one; otherwise, when the matcher batches (``batch_pairs`` > 1,
-        a GPU), the pairs ahead in the list are matched together as the trigger reaches them.
+        Through the memo when there is one; otherwise, when the matcher takes several pairs at once
+        (a GPU batch, or one pair per CPU worker), the pairs ahead in the list are matched together
+        as the trigger reaches them. A count asked for is the same either way; the pairs matched
+        ahead and never asked for cost time, not decisions.
         """
         if self.match_memo is not None:
             return self.match_memo.counter(self.matcher)
-        step = self.settings.matcher.config.batch_pairs
+        step = getattr(self.matcher, "pairs_at_once", 1)
         if step <= 1 or not hasattr(self.matcher, "count_batch"):
             return self.matcher.count_matches
         keys = [(str(a.image_path), str(b.image_path)) for a, b in images]

@@ -32,6 +32,7 @@ from colonslam.config import at_least, within
 from colonslam.features.backbones import Backbone, BackboneConfig
 from colonslam.features.device import resolve_device
 from colonslam.features.network import HIDDEN, PlaceMLP
+from colonslam.threads import intra_op
 from colonslam.training.calibration import roc_auc
 from colonslam.training.data import PairMasks, TrainingSequence, pair_masks
 from colonslam.training.mining import (
@@ -326,6 +327,10 @@ class Trainer:
         return {"train_loss": float(np.mean(losses)), "epoch_seconds": time.perf_counter() - start_time}
 
     def run(self) -> TrainResult:
+        with intra_op():  # large batches: torch's own threads, not the loop's workers
+            return self._run()
+
+    def _run(self) -> TrainResult:
         t0 = time.perf_counter()
         history = [{"epoch": 0, **self.validation()}]  # untrained: a reference, kept only when fine-tuning
         self.log({"event": "epoch", **history[0]})
