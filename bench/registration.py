@@ -1,6 +1,6 @@
 """How well nodes are registered on simulated colons: share placed, and errors against the true frames.
 
-    .venv/bin/python bench/registration.py MAP [MAP ...] [--compute] [--set cache_dir=runs/cache]
+    .venv/bin/python bench/registration.py MAP [MAP ...] [--compute] [--set cache_dir=runs/cache] [--register pairs=12]
 
 Each MAP is a map folder of a simulated sequence (``colonslam run`` writes its registration.json;
 ``--compute`` registers a map that has none, with the matcher it was built with). Over the
@@ -16,6 +16,7 @@ right, and registering one is an error of its own.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -29,6 +30,7 @@ from colonslam.errors import ColonSLAMError, one_line  # noqa: E402
 from colonslam.io.sequence import read_sequence  # noqa: E402
 from colonslam.register.groundtruth import placement_errors, read_submap_frames  # noqa: E402
 from colonslam.register.maps import register_map  # noqa: E402
+from colonslam.register.pair import RegisterConfig  # noqa: E402
 from colonslam.register.store import read_registration, registration_path  # noqa: E402
 from colonslam.topo.config import config_for_reuse  # noqa: E402
 from colonslam.topo.map import load_map  # noqa: E402
@@ -44,7 +46,20 @@ def _figures(values: list[float], digits: int = 2, percent: bool = False) -> str
     return f"{np.median(a):.{digits}f}{unit} / {np.percentile(a, 90):.{digits}f}{unit}"
 
 
-def measure(folder: str, compute: bool, sets: list[str]) -> dict:
+def register_config(pairs: list[str]) -> RegisterConfig:
+    """The default registration settings with ``KEY=VALUE`` overrides (for comparing settings)."""
+    fields = {f.name: f.type for f in dataclasses.fields(RegisterConfig)}
+    values = {}
+    for item in pairs:
+        key, _, text = item.partition("=")
+        if key not in fields:
+            raise SystemExit(f"error: --register {item}: unknown setting (known: {', '.join(fields)})")
+        default = getattr(RegisterConfig(), key)
+        values[key] = text.lower() in ("1", "true", "yes") if isinstance(default, bool) else type(default)(text)
+    return dataclasses.replace(RegisterConfig(), **values)
+
+
+def measure(folder: str, compute: bool, sets: list[str], register: RegisterConfig | None = None) -> dict:
     tmap = load_map(folder)
     sequence = read_sequence(tmap.sequence_root)
     frames = read_submap_frames(sequence.root)
@@ -52,7 +67,7 @@ def measure(folder: str, compute: bool, sets: list[str]) -> dict:
     if compute and not registration_path(folder).exists():
         models = Models(resolve_settings(None, sets, base=config_for_reuse(tmap.config)))
         start = time.perf_counter()
-        register_map(folder, tmap.nodes, sequence, models.matcher, models.settings.to_dict())
+        register_map(folder, tmap.nodes, sequence, models.matcher, models.settings.to_dict(), register)
         seconds = time.perf_counter() - start
     regs = read_registration(folder)
     if not regs:
@@ -97,9 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--detail", action="store_true", help="also one line per submap: its errors and note")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                         help="with --compute: a matcher option over the map's, e.g. cache_dir=runs/cache")
+    parser.add_argument("--register", action="append", default=[], metavar="KEY=VALUE",
+                        help="with --compute: a registration setting over the default, e.g. pairs=12")
     args = parser.parse_args(argv)
+    register = register_config(args.register)
     try:
-        rows = [measure(folder, args.compute, args.set) for folder in args.maps]
+        rows = [measure(folder, args.compute, args.set, register) for folder in args.maps]
     except ColonSLAMError as error:
         print(f"error: {one_line(str(error))}", file=sys.stderr)
         return 2

@@ -21,6 +21,7 @@ import numpy as np
 from colonslam.config import to_dict
 from colonslam.errors import ConfigError, SequenceError
 from colonslam.io.model import Keyframe, Sequence, Submap
+from colonslam.memory import release_free_memory
 from colonslam.topo.config import SLAMConfig
 from colonslam.topo.map import Decision, TopologicalMap
 from colonslam.topo.rules import (
@@ -131,6 +132,7 @@ class ColonSLAM:
             decision = found.decision(submap.id, window, previous, new_node=found.node is None)
         self.map.apply(decision)
         self.remember(submap.id, keyframes, descriptors)
+        release_free_memory()  # a long run's resident size follows what the map holds, not the heap's leftovers
         decision.elapsed_ms = (time.perf_counter() - start) * 1000.0
         decision.cpu_ms = (time.process_time() - start_cpu) * 1000.0
         return decision
