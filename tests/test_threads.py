@@ -134,8 +134,8 @@ def test_workers_match_pairs_exactly_as_one_thread(two_workers):
     """LightGlue on two workers: every pair's matches equal to the one-thread call, bit for bit."""
     import cv2
 
-    from colonslam.features.matching import LightGlueMatcher, MatcherConfig
     from colonslam.features.local import ExtractorConfig
+    from colonslam.features.matching import LightGlueMatcher, MatcherConfig
 
     rng = np.random.default_rng(0)
     base = cv2.GaussianBlur(rng.integers(0, 255, (240, 320, 3), dtype=np.uint8), (5, 5), 0)
