@@ -9,7 +9,8 @@ image pairs LightGlue tries next, the pre-filter's query images, the batches of 
 feature extraction (``parallel_map``). A call never waits for another, a worker the scheduler
 parks costs only its own call, and every result is the one-thread result bit for bit, so the map
 does not depend on the thread count. ``colonslam --threads N`` sets the count (default: every
-usable core, at most four); ``OMP_NUM_THREADS`` exported by the user is read as the same count.
+usable core, at most four); ``OMP_NUM_THREADS`` exported by the user is read as the same count,
+and processes a colonslam process starts inherit its count (``COLONSLAM_THREADS``).
 Training, whose batches are large, runs torch with that many threads instead (``intra_op``).
 docs/benchmarks.md has the measurements behind the rule.
 """
@@ -27,6 +28,7 @@ from typing import TypeVar
 T = TypeVar("T")
 R = TypeVar("R")
 
+WORKERS_VARIABLE = "COLONSLAM_THREADS"
 MAX_DEFAULT_WORKERS = 4  # beyond a few, trigger a's look-ahead matches pairs it will not need
 
 _workers = 1
@@ -53,10 +55,8 @@ def configure_threads(requested: int | None = None) -> int:
     front end's, which runs beside the loop's workers in ``colonslam live``.
     """
     global _workers
-    if requested is None and os.environ.get("OMP_NUM_THREADS", "").isdigit() and int(os.environ["OMP_NUM_THREADS"]):
-        threads = int(os.environ["OMP_NUM_THREADS"])
-    else:
-        threads = requested or default_threads()
+    threads = requested or _count_from_environment() or default_threads()
+    os.environ[WORKERS_VARIABLE] = str(threads)  # what the processes this one starts inherit
     os.environ["OMP_NUM_THREADS"] = "1"
     opencv = max(1, threads // 2)
     os.environ["OPENCV_FOR_THREADS_NUM"] = str(opencv)
@@ -70,6 +70,19 @@ def configure_threads(requested: int | None = None) -> int:
             _shutdown_pool()
         _workers = threads
     return threads
+
+
+def _count_from_environment() -> int | None:
+    """The count a parent colonslam process passed down, else the user's ``OMP_NUM_THREADS``.
+
+    The parent's own variable comes first: it sets ``OMP_NUM_THREADS`` to 1 for torch, which a
+    child must not read as one worker.
+    """
+    for name in (WORKERS_VARIABLE, "OMP_NUM_THREADS"):
+        value = os.environ.get(name, "")
+        if value.isdigit() and int(value) > 0:
+            return int(value)
+    return None
 
 
 def workers() -> int:

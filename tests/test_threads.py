@@ -21,7 +21,7 @@ def two_workers():
     import torch
 
     before, torch_before = workers(), torch.get_num_threads()
-    saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENCV_FOR_THREADS_NUM")}
+    saved = {k: os.environ.get(k) for k in ("OMP_NUM_THREADS", "OPENCV_FOR_THREADS_NUM", threads.WORKERS_VARIABLE)}
     configure_threads(2)
     yield
     configure_threads(before)
@@ -50,7 +50,8 @@ def _threads_in_fresh_process(env: dict[str, str], argv: list[str]) -> list[str]
 
 
 def _clean_env(**extra: str) -> dict[str, str]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("OMP_") and k != "OPENCV_FOR_THREADS_NUM"}
+    env = {k: v for k, v in os.environ.items()
+           if not k.startswith("OMP_") and k not in ("OPENCV_FOR_THREADS_NUM", threads.WORKERS_VARIABLE)}
     return {**env, **extra}
 
 
@@ -65,6 +66,13 @@ def test_flag_beats_the_environment_and_the_environment_beats_the_default(tmp_pa
     assert (count, pool, policy) == ("3", "1", "ACTIVE")
     count, _, pool, _ = _threads_in_fresh_process(_clean_env(OMP_NUM_THREADS="3"), ["--threads", "1", "info", "-"])
     assert (count, pool) == ("1", "1")
+
+
+def test_a_child_process_inherits_the_count_not_torchs_one_thread(tmp_path):
+    """``colonslam live`` starts its mapping process as a child: it must get the parent's workers."""
+    parent = _clean_env(**{threads.WORKERS_VARIABLE: "3", "OMP_NUM_THREADS": "1"})  # what a parent exports
+    count, omp, pool, _ = _threads_in_fresh_process(parent, ["info", str(tmp_path / "missing")])
+    assert (count, omp, pool) == ("3", "1", "1")
 
 
 def test_configure_tells_libraries_already_loaded(two_workers):
