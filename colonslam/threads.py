@@ -108,7 +108,8 @@ def parallel_map(fn: Callable[[T], R], items: Iterable[T]) -> list[R]:
 def intra_op(threads: int | None = None) -> Iterator[int]:
     """torch at ``threads`` threads per call (default: the worker count) inside the block, for large
     batches such as training steps; ``parallel_map`` runs sequentially meanwhile."""
-    torch = _torch()
+    import torch
+
     count = threads or _workers
     before = torch.get_num_threads()
     torch.set_num_threads(count)
@@ -145,12 +146,6 @@ def _forget_pool_in_child() -> None:
     """A forked child has none of the parent's worker threads: it starts over with one worker."""
     global _pool, _workers, _pool_lock
     _pool, _workers, _pool_lock = None, 1, threading.Lock()
-
-
-def _torch():
-    import torch
-
-    return torch
 
 
 def _torch_threads() -> int:

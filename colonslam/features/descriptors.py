@@ -117,6 +117,7 @@ class DescriptorExtractor:
             result.append(None if hit is None else hit["d"])
             if hit is None:
                 todo.append(i)
+
         def run(chunk: list[int]) -> np.ndarray:
             descriptors = self.describe_images([keyframes[i].load_image() for i in chunk])
             if progress:
